@@ -1,0 +1,245 @@
+//! Rigid transforms and pinhole cameras in the nuScenes conventions (data-formats.md §1.4).
+//!
+//! Naming follows `<target>_from_<source>`: `ego_from_sensor * point_in_sensor = point_in_ego`.
+//! Quaternions on disk are `[w, x, y, z]` (pyquaternion); [`glam::DQuat`] stores `(x, y, z, w)`,
+//! so every conversion goes through [`Pose::from_nuscenes`] / [`Pose::to_nuscenes`].
+//! Frames: ego x forward, y left, z up; cameras x right, y down, z forward (OpenCV).
+
+use glam::{DMat3, DMat4, DQuat, DVec3};
+use serde::{Deserialize, Serialize};
+
+/// A rigid transform `target_from_source`: `p_target = rotation * p_source + translation`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Unit quaternion rotating source axes into target axes.
+    pub rotation: DQuat,
+    /// Origin of the source frame expressed in the target frame (metres).
+    pub translation: DVec3,
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
+impl Pose {
+    /// The identity transform.
+    pub const IDENTITY: Pose = Pose { rotation: DQuat::IDENTITY, translation: DVec3::ZERO };
+
+    /// Builds a pose from a rotation and a translation.
+    pub fn new(rotation: DQuat, translation: DVec3) -> Self {
+        Self { rotation, translation }
+    }
+
+    /// Builds a pose from nuScenes fields: `rotation` is `[w, x, y, z]`, `translation` in metres.
+    /// The quaternion is normalised (nuScenes stores values with ~1e-9 drift).
+    pub fn from_nuscenes(rotation_wxyz: [f64; 4], translation: [f64; 3]) -> Self {
+        let [w, x, y, z] = rotation_wxyz;
+        Self {
+            rotation: DQuat::from_xyzw(x, y, z, w).normalize(),
+            translation: DVec3::from_array(translation),
+        }
+    }
+
+    /// The nuScenes representation: (`[w, x, y, z]`, `[x, y, z]`).
+    pub fn to_nuscenes(&self) -> ([f64; 4], [f64; 3]) {
+        let q = self.rotation;
+        ([q.w, q.x, q.y, q.z], self.translation.to_array())
+    }
+
+    /// A pose with a yaw (rotation about +z, radians) and a translation.
+    pub fn from_yaw(yaw_rad: f64, translation: DVec3) -> Self {
+        Self { rotation: DQuat::from_rotation_z(yaw_rad), translation }
+    }
+
+    /// Builds a pose from a 4x4 homogeneous matrix whose upper-left block is a rotation.
+    pub fn from_matrix(m: &DMat4) -> Self {
+        let r = DMat3::from_mat4(*m);
+        Self { rotation: DQuat::from_mat3(&r).normalize(), translation: m.w_axis.truncate() }
+    }
+
+    /// The 4x4 homogeneous matrix `[R | t; 0 0 0 1]` (column-major glam storage).
+    pub fn matrix(&self) -> DMat4 {
+        DMat4::from_rotation_translation(self.rotation, self.translation)
+    }
+
+    /// The 4x4 matrix as rows, the layout of nuScenes/PyTorch dumps.
+    pub fn matrix_rows(&self) -> [[f64; 4]; 4] {
+        let m = self.matrix().transpose().to_cols_array_2d();
+        [m[0], m[1], m[2], m[3]]
+    }
+
+    /// `source_from_target`.
+    pub fn inverse(&self) -> Self {
+        let rotation = self.rotation.inverse();
+        Self { rotation, translation: -(rotation * self.translation) }
+    }
+
+    /// Maps a point from the source frame into the target frame.
+    pub fn transform_point(&self, point: DVec3) -> DVec3 {
+        self.rotation * point + self.translation
+    }
+
+    /// Maps a direction (no translation) from the source frame into the target frame.
+    pub fn transform_vector(&self, vector: DVec3) -> DVec3 {
+        self.rotation * vector
+    }
+
+    /// Rotation about +z (radians) of this pose's x axis, in the target frame.
+    pub fn yaw_rad(&self) -> f64 {
+        let x = self.rotation * DVec3::X;
+        x.y.atan2(x.x)
+    }
+}
+
+impl std::ops::Mul for Pose {
+    type Output = Pose;
+    /// Composition: `(a_from_b * b_from_c) = a_from_c`.
+    fn mul(self, rhs: Pose) -> Pose {
+        Pose {
+            rotation: (self.rotation * rhs.rotation).normalize(),
+            translation: self.rotation * rhs.translation + self.translation,
+        }
+    }
+}
+
+/// An undistorted pinhole camera (nuScenes `camera_intrinsic`, KITTI `P2[0:3, 0:3]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PinholeCamera {
+    /// Focal length along image x (pixels).
+    pub fx: f64,
+    /// Focal length along image y (pixels).
+    pub fy: f64,
+    /// Principal point x (pixels).
+    pub cx: f64,
+    /// Principal point y (pixels).
+    pub cy: f64,
+    /// Image width (pixels).
+    pub width: u32,
+    /// Image height (pixels).
+    pub height: u32,
+}
+
+/// A point projected into an image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Projection {
+    /// Column (pixels, continuous; pixel `i` covers `[i, i+1)`).
+    pub u: f64,
+    /// Row (pixels, continuous).
+    pub v: f64,
+    /// Depth along the optical axis (metres).
+    pub depth_m: f64,
+}
+
+impl PinholeCamera {
+    /// Builds a camera from a row-major 3x3 intrinsic matrix `[[fx,0,cx],[0,fy,cy],[0,0,1]]`.
+    pub fn from_matrix(k: &[[f64; 3]; 3], width: u32, height: u32) -> Self {
+        Self { fx: k[0][0], fy: k[1][1], cx: k[0][2], cy: k[1][2], width, height }
+    }
+
+    /// The row-major intrinsic matrix.
+    pub fn matrix(&self) -> [[f64; 3]; 3] {
+        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+    }
+
+    /// The same camera looking at an image resized by `scale` (both axes).
+    pub fn scaled(&self, scale: f64) -> Self {
+        Self {
+            fx: self.fx * scale,
+            fy: self.fy * scale,
+            cx: self.cx * scale,
+            cy: self.cy * scale,
+            width: (f64::from(self.width) * scale).round() as u32,
+            height: (f64::from(self.height) * scale).round() as u32,
+        }
+    }
+
+    /// Projects a point in the camera frame. `None` when the point is not in front of the
+    /// camera (`depth <= min_depth_m`). The result may lie outside the image.
+    pub fn project(&self, point_in_cam: DVec3, min_depth_m: f64) -> Option<Projection> {
+        if point_in_cam.z <= min_depth_m {
+            return None;
+        }
+        Some(Projection {
+            u: self.fx * point_in_cam.x / point_in_cam.z + self.cx,
+            v: self.fy * point_in_cam.y / point_in_cam.z + self.cy,
+            depth_m: point_in_cam.z,
+        })
+    }
+
+    /// Whether a projection falls inside the image.
+    pub fn contains(&self, p: &Projection) -> bool {
+        p.u >= 0.0 && p.v >= 0.0 && p.u < f64::from(self.width) && p.v < f64::from(self.height)
+    }
+
+    /// The (unnormalised, z = 1) ray direction through pixel coordinates `(u, v)` in the camera
+    /// frame.
+    pub fn ray_in_cam(&self, u: f64, v: f64) -> DVec3 {
+        DVec3::new((u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EPS: f64 = 1e-9;
+
+    /// The real CAM_FRONT calibration quoted in data-formats.md §1.2.
+    fn cam_front() -> Pose {
+        Pose::from_nuscenes(
+            [0.4998015430569128, -0.5030316162024876, 0.4997798114386805, -0.49737083824542755],
+            [1.70079118954, 0.0159456324149, 1.51095763913],
+        )
+    }
+
+    #[test]
+    fn real_cam_front_looks_forward_with_image_down_as_ego_down() {
+        let ego_from_cam = cam_front();
+        let optical_axis = ego_from_cam.transform_vector(DVec3::Z);
+        let image_down = ego_from_cam.transform_vector(DVec3::Y);
+        let image_right = ego_from_cam.transform_vector(DVec3::X);
+        assert!(optical_axis.x > 0.99, "optical axis {optical_axis}");
+        assert!(image_down.z < -0.99, "image down {image_down}");
+        assert!(image_right.y < -0.99, "image right should be ego -y: {image_right}");
+    }
+
+    #[test]
+    fn inverse_and_composition_round_trip() {
+        let a = cam_front();
+        let b = Pose::from_yaw(0.7, DVec3::new(10.0, -3.0, 0.0));
+        let p = DVec3::new(1.0, 2.0, 3.0);
+        let q = (b * a).transform_point(p);
+        assert!((q - b.transform_point(a.transform_point(p))).length() < EPS);
+        assert!(((a.inverse() * a).transform_point(p) - p).length() < EPS);
+        let m = (b * a).matrix();
+        assert!((m.transform_point3(p) - q).length() < EPS);
+        let back = Pose::from_matrix(&m);
+        assert!((back.transform_point(p) - q).length() < EPS);
+    }
+
+    #[test]
+    fn nuscenes_quaternion_order_round_trips() {
+        let (q, t) = cam_front().to_nuscenes();
+        assert!((q[0] - 0.4998015430569128).abs() < 1e-6, "w first: {q:?}");
+        assert!((t[2] - 1.51095763913).abs() < EPS);
+    }
+
+    #[test]
+    fn point_ahead_projects_to_principal_point() {
+        let k = [[1266.417, 0.0, 816.267], [0.0, 1266.417, 491.507], [0.0, 0.0, 1.0]];
+        let cam = PinholeCamera::from_matrix(&k, 1600, 900);
+        let ego_from_cam = cam_front();
+        // A point 20 m straight ahead along the optical axis.
+        let point_in_ego = ego_from_cam.transform_point(DVec3::new(0.0, 0.0, 20.0));
+        let point_in_cam = ego_from_cam.inverse().transform_point(point_in_ego);
+        let p = cam.project(point_in_cam, 0.0).expect("in front");
+        assert!((p.u - 816.267).abs() < 1e-6 && (p.v - 491.507).abs() < 1e-6);
+        assert!((p.depth_m - 20.0).abs() < 1e-9);
+        // One metre to the camera's right at 10 m depth lands fx/10 pixels right of centre.
+        let p = cam.project(DVec3::new(1.0, 0.0, 10.0), 0.0).expect("in front");
+        assert!((p.u - (816.267 + 126.6417)).abs() < 1e-6);
+        assert!(cam.project(DVec3::new(0.0, 0.0, -1.0), 0.0).is_none());
+    }
+}

@@ -1,0 +1,4 @@
+//! Where data enters forecastocc: the real on-disk formats (nuScenes v1.0 tables, Occ3D-nuScenes
+//! `labels.npz`, SemanticKITTI SSC voxel files, `.npy`/`.npz`), the sample windows the official
+//! dataset builds, the camera-input preprocessing, and the synthetic world that writes datasets
+//! in those same formats. Spec: `shared/spec/data-formats.md`, `shared/spec/official-spec.md` §8.
