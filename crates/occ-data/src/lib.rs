@@ -2,3 +2,7 @@
 //! `labels.npz`, SemanticKITTI SSC voxel files, `.npy`/`.npz`), the sample windows the official
 //! dataset builds, the camera-input preprocessing, and the synthetic world that writes datasets
 //! in those same formats. Spec: `shared/spec/data-formats.md`, `shared/spec/official-spec.md` §8.
+
+pub mod error;
+
+pub use error::{OccDataError, Result};
