@@ -3,6 +3,7 @@
 //! dataset builds, the camera-input preprocessing, and the synthetic world that writes datasets
 //! in those same formats. Spec: `shared/spec/data-formats.md`, `shared/spec/official-spec.md` §8.
 
+pub mod atomic;
 pub mod error;
 
 pub use error::{OccDataError, Result};
