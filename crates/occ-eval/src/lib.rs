@@ -1,0 +1,5 @@
+//! Where results are judged and shown: occupancy metrics in the conventions the field uses
+//! (ForecastOcc, Occ3D, SemanticKITTI SSC; data-formats.md §2.5, §2.6, §3.4) and pictures of
+//! voxel grids that a person can check by eye.
+
+pub mod viz;
