@@ -7,7 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/pip install -q --upgrade pip
-.venv/bin/pip install -q "numpy>=2" "nuscenes-devkit==1.2.0" pillow
+.venv/bin/pip install -q "nuscenes-devkit==1.2.0" pillow
 if [ "${TORCH:-0}" = 1 ]; then
   .venv/bin/pip install -q --index-url https://download.pytorch.org/whl/cpu torch || .venv/bin/pip install -q torch
   .venv/bin/pip install -q timm safetensors

@@ -142,8 +142,9 @@ pub const KITTI_LEARNING_MAP: [(u16, u8); 34] = [
 ];
 
 /// `learning_map_inv`: class id -> raw id (the ids a prediction `.label` must contain).
-pub const KITTI_LEARNING_MAP_INV: [u16; KITTI_NUM_CLASSES] =
-    [0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81];
+pub const KITTI_LEARNING_MAP_INV: [u16; KITTI_NUM_CLASSES] = [
+    0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81,
+];
 
 /// Size of the official SSC lookup table (`max raw key + 100`).
 pub const KITTI_SSC_LUT_LEN: usize = 259 + 100;
@@ -169,7 +170,10 @@ pub fn kitti_ssc_class(raw: u16) -> u8 {
 
 /// Maps a raw SemanticKITTI id with plain `learning_map` (unknown ids -> `None`).
 pub fn kitti_learning_map(raw: u16) -> Option<u8> {
-    KITTI_LEARNING_MAP.iter().find(|(r, _)| *r == raw).map(|(_, c)| *c)
+    KITTI_LEARNING_MAP
+        .iter()
+        .find(|(r, _)| *r == raw)
+        .map(|(_, c)| *c)
 }
 
 #[cfg(test)]

@@ -25,11 +25,17 @@ impl Default for Pose {
 
 impl Pose {
     /// The identity transform.
-    pub const IDENTITY: Pose = Pose { rotation: DQuat::IDENTITY, translation: DVec3::ZERO };
+    pub const IDENTITY: Pose = Pose {
+        rotation: DQuat::IDENTITY,
+        translation: DVec3::ZERO,
+    };
 
     /// Builds a pose from a rotation and a translation.
     pub fn new(rotation: DQuat, translation: DVec3) -> Self {
-        Self { rotation, translation }
+        Self {
+            rotation,
+            translation,
+        }
     }
 
     /// Builds a pose from nuScenes fields: `rotation` is `[w, x, y, z]`, `translation` in metres.
@@ -50,13 +56,19 @@ impl Pose {
 
     /// A pose with a yaw (rotation about +z, radians) and a translation.
     pub fn from_yaw(yaw_rad: f64, translation: DVec3) -> Self {
-        Self { rotation: DQuat::from_rotation_z(yaw_rad), translation }
+        Self {
+            rotation: DQuat::from_rotation_z(yaw_rad),
+            translation,
+        }
     }
 
     /// Builds a pose from a 4x4 homogeneous matrix whose upper-left block is a rotation.
     pub fn from_matrix(m: &DMat4) -> Self {
         let r = DMat3::from_mat4(*m);
-        Self { rotation: DQuat::from_mat3(&r).normalize(), translation: m.w_axis.truncate() }
+        Self {
+            rotation: DQuat::from_mat3(&r).normalize(),
+            translation: m.w_axis.truncate(),
+        }
     }
 
     /// The 4x4 homogeneous matrix `[R | t; 0 0 0 1]` (column-major glam storage).
@@ -73,7 +85,10 @@ impl Pose {
     /// `source_from_target`.
     pub fn inverse(&self) -> Self {
         let rotation = self.rotation.inverse();
-        Self { rotation, translation: -(rotation * self.translation) }
+        Self {
+            rotation,
+            translation: -(rotation * self.translation),
+        }
     }
 
     /// Maps a point from the source frame into the target frame.
@@ -135,12 +150,23 @@ pub struct Projection {
 impl PinholeCamera {
     /// Builds a camera from a row-major 3x3 intrinsic matrix `[[fx,0,cx],[0,fy,cy],[0,0,1]]`.
     pub fn from_matrix(k: &[[f64; 3]; 3], width: u32, height: u32) -> Self {
-        Self { fx: k[0][0], fy: k[1][1], cx: k[0][2], cy: k[1][2], width, height }
+        Self {
+            fx: k[0][0],
+            fy: k[1][1],
+            cx: k[0][2],
+            cy: k[1][2],
+            width,
+            height,
+        }
     }
 
     /// The row-major intrinsic matrix.
     pub fn matrix(&self) -> [[f64; 3]; 3] {
-        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+        [
+            [self.fx, 0.0, self.cx],
+            [0.0, self.fy, self.cy],
+            [0.0, 0.0, 1.0],
+        ]
     }
 
     /// The same camera looking at an image resized by `scale` (both axes).
@@ -189,7 +215,12 @@ mod tests {
     /// The real CAM_FRONT calibration quoted in data-formats.md §1.2.
     fn cam_front() -> Pose {
         Pose::from_nuscenes(
-            [0.4998015430569128, -0.5030316162024876, 0.4997798114386805, -0.49737083824542755],
+            [
+                0.4998015430569128,
+                -0.5030316162024876,
+                0.4997798114386805,
+                -0.49737083824542755,
+            ],
             [1.70079118954, 0.0159456324149, 1.51095763913],
         )
     }
@@ -202,7 +233,10 @@ mod tests {
         let image_right = ego_from_cam.transform_vector(DVec3::X);
         assert!(optical_axis.x > 0.99, "optical axis {optical_axis}");
         assert!(image_down.z < -0.99, "image down {image_down}");
-        assert!(image_right.y < -0.99, "image right should be ego -y: {image_right}");
+        assert!(
+            image_right.y < -0.99,
+            "image right should be ego -y: {image_right}"
+        );
     }
 
     #[test]
@@ -228,7 +262,11 @@ mod tests {
 
     #[test]
     fn point_ahead_projects_to_principal_point() {
-        let k = [[1266.417, 0.0, 816.267], [0.0, 1266.417, 491.507], [0.0, 0.0, 1.0]];
+        let k = [
+            [1266.417, 0.0, 816.267],
+            [0.0, 1266.417, 491.507],
+            [0.0, 0.0, 1.0],
+        ];
         let cam = PinholeCamera::from_matrix(&k, 1600, 900);
         let ego_from_cam = cam_front();
         // A point 20 m straight ahead along the optical axis.
@@ -238,7 +276,9 @@ mod tests {
         assert!((p.u - 816.267).abs() < 1e-6 && (p.v - 491.507).abs() < 1e-6);
         assert!((p.depth_m - 20.0).abs() < 1e-9);
         // One metre to the camera's right at 10 m depth lands fx/10 pixels right of centre.
-        let p = cam.project(DVec3::new(1.0, 0.0, 10.0), 0.0).expect("in front");
+        let p = cam
+            .project(DVec3::new(1.0, 0.0, 10.0), 0.0)
+            .expect("in front");
         assert!((p.u - (816.267 + 126.6417)).abs() < 1e-6);
         assert!(cam.project(DVec3::new(0.0, 0.0, -1.0), 0.0).is_none());
     }

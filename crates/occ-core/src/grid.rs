@@ -26,12 +26,18 @@ pub struct VoxelGridSpec {
 
 impl VoxelGridSpec {
     /// Occ3D-nuScenes: x, y in [-40, 40), z in [-1, 5.4), 0.4 m, 200x200x16.
-    pub const OCC3D: VoxelGridSpec =
-        VoxelGridSpec { lower_m: [-40.0, -40.0, -1.0], voxel_size_m: 0.4, dims: [200, 200, 16] };
+    pub const OCC3D: VoxelGridSpec = VoxelGridSpec {
+        lower_m: [-40.0, -40.0, -1.0],
+        voxel_size_m: 0.4,
+        dims: [200, 200, 16],
+    };
 
     /// SemanticKITTI SSC: x in [0, 51.2), y in [-25.6, 25.6), z in [-2, 4.4), 0.2 m, 256x256x32.
-    pub const KITTI: VoxelGridSpec =
-        VoxelGridSpec { lower_m: [0.0, -25.6, -2.0], voxel_size_m: 0.2, dims: [256, 256, 32] };
+    pub const KITTI: VoxelGridSpec = VoxelGridSpec {
+        lower_m: [0.0, -25.6, -2.0],
+        voxel_size_m: 0.2,
+        dims: [256, 256, 32],
+    };
 
     /// Total number of voxels.
     pub fn num_voxels(&self) -> usize {
@@ -104,7 +110,9 @@ mod tests {
         let g = VoxelGridSpec::OCC3D;
         assert_eq!(g.num_voxels(), 640_000);
         let c = g.voxel_center([0, 199, 15]);
-        assert!((c.x - -39.8).abs() < 1e-9 && (c.y - 39.8).abs() < 1e-9 && (c.z - 5.2).abs() < 1e-9);
+        assert!(
+            (c.x - -39.8).abs() < 1e-9 && (c.y - 39.8).abs() < 1e-9 && (c.z - 5.2).abs() < 1e-9
+        );
         assert_eq!(g.upper_m(), [40.0, 40.0, 5.4].map(|v: f64| v + 0.0));
     }
 
