@@ -4,6 +4,12 @@
 //! in those same formats. Spec: `shared/spec/data-formats.md`, `shared/spec/official-spec.md` §8.
 
 pub mod atomic;
+pub mod camera_input;
 pub mod error;
+pub mod kitti;
+pub mod npz;
+pub mod nuscenes;
+pub mod occ3d;
+pub mod window;
 
 pub use error::{OccDataError, Result};
