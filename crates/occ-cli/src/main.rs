@@ -1,1 +1,140 @@
-fn main() {}
+//! `forecastocc`: the command-line entry point. It holds no logic of its own: each subcommand
+//! parses its arguments and calls one library function (STYLE.md §2.6, §2.8).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context as _, bail};
+use clap::{Parser, Subcommand};
+
+mod commands;
+
+/// Camera-only 3D semantic occupancy forecasting (ForecastOcc) in Rust.
+///
+/// Reads nuScenes + Occ3D-nuScenes and SemanticKITTI exactly as published, and ships a
+/// synthetic driving world that writes datasets in those same formats. Start with
+/// `forecastocc demo`.
+#[derive(Debug, Parser)]
+#[command(version, propagate_version = true)]
+struct Args {
+    #[command(subcommand)]
+    command: Command,
+    /// More log output (-v info, -vv debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Write a synthetic dataset in the real formats (nuScenes v1.0 + Occ3D, or SemanticKITTI).
+    ///
+    /// The world is procedural: roads, sidewalks, buildings, vegetation, parked and moving
+    /// vehicles, pedestrians and cyclists, with an ego car driving through it. Cameras and LiDAR
+    /// are ray cast; Occ3D labels are voxelised with ray-cast lidar/camera masks. Same seed and
+    /// options give byte-identical files.
+    Synth(commands::SynthArgs),
+    /// Render one sample's ground truth: camera images plus top-down occupancy, as a PNG.
+    ///
+    /// For nuScenes pass a sample token; for SemanticKITTI pass `SEQ/FRAME` (e.g. `08/000005`).
+    RenderGt {
+        /// Dataset root (the folder holding `v1.0-*`, or `sequences/`).
+        dir: PathBuf,
+        /// Sample token (nuScenes) or `SEQ/FRAME` (SemanticKITTI). Default: the first sample.
+        #[arg(long)]
+        sample: Option<String>,
+        /// Output PNG.
+        #[arg(long, default_value = "sample.png")]
+        out: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let level = match args.verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level))
+        .format_timestamp(None)
+        .init();
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    match args.command {
+        Command::Synth(synth) => commands::synth(&synth),
+        Command::RenderGt { dir, sample, out } => render_gt(&dir, sample.as_deref(), &out),
+    }
+}
+
+/// The nuScenes versions looked for under a dataset root, in order.
+const VERSIONS: [&str; 3] = ["v1.0-trainval", "v1.0-mini", "v1.0-test"];
+
+/// Opens the first nuScenes version found under `dir`.
+pub(crate) fn open_nuscenes(dir: &Path) -> anyhow::Result<Option<occ_data::nuscenes::NuScenes>> {
+    for version in VERSIONS {
+        if dir.join(version).is_dir() {
+            let nusc = occ_data::nuscenes::NuScenes::load(dir, version)
+                .with_context(|| format!("loading nuScenes {version} from {}", dir.display()))?;
+            return Ok(Some(nusc));
+        }
+    }
+    Ok(None)
+}
+
+fn render_gt(dir: &Path, sample: Option<&str>, out: &Path) -> anyhow::Result<()> {
+    let figure = if let Some(nusc) = open_nuscenes(dir)? {
+        let token = match sample {
+            Some(t) => t.to_owned(),
+            None => match nusc.samples().first() {
+                Some(s) => s.token.clone(),
+                None => bail!("the dataset has no samples: {}", dir.display()),
+            },
+        };
+        occ_eval::figures::nuscenes_sample_figure(&nusc, &token)?
+    } else {
+        let layout = occ_data::kitti::KittiLayout::discover(dir).with_context(|| {
+            format!(
+                "{} holds neither v1.0-* nuScenes tables nor KITTI sequences",
+                dir.display()
+            )
+        })?;
+        let (sequence, frame) = match sample {
+            Some(s) => {
+                let (seq, frame) = s
+                    .split_once('/')
+                    .with_context(|| format!("expected SEQ/FRAME for SemanticKITTI, got {s:?}"))?;
+                (seq.parse::<u32>()?, frame.parse::<u32>()?)
+            }
+            None => first_kitti_frame(&layout)?,
+        };
+        occ_eval::figures::kitti_frame_figure(&layout, sequence, frame)?
+    };
+    occ_eval::figures::save_png(&figure, out)?;
+    println!(
+        "wrote {} ({}x{})",
+        out.display(),
+        figure.width(),
+        figure.height()
+    );
+    Ok(())
+}
+
+fn first_kitti_frame(layout: &occ_data::kitti::KittiLayout) -> anyhow::Result<(u32, u32)> {
+    for sequence in 0..100 {
+        if !layout.sequence_dir(sequence).is_dir() {
+            continue;
+        }
+        if let Some(&frame) = layout.labelled_frames(sequence)?.first() {
+            return Ok((sequence, frame));
+        }
+    }
+    bail!("no labelled frame found under {}", layout.root().display())
+}

@@ -567,6 +567,9 @@ impl WindowInputs {
     }
 
     /// The normalised image of `(cam, frame)`, `[3, h, w]`.
+    ///
+    /// # Panics
+    /// If `cam >= 6` or `frame >= num_frames` (programmer error).
     pub fn image(&self, cam: usize, frame: usize) -> &[f32] {
         let size = 3 * self.height * self.width;
         let start = (cam * self.num_frames + frame) * size;
@@ -749,6 +752,9 @@ pub fn lidar2img(
 ///
 /// # Errors
 /// A missing keyframe, an unreadable or wrongly sized `.pcd.bin`.
+///
+/// # Panics
+/// If `inputs` holds fewer than 6 geometry entries (only possible for a hand-built value).
 pub fn depth_targets(
     nusc: &NuScenes,
     sample_token: &str,

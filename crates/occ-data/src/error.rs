@@ -143,11 +143,17 @@ pub enum OccDataError {
 impl OccDataError {
     /// Shorthand for [`OccDataError::Io`].
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
+        Self::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     /// Shorthand for [`OccDataError::Invalid`].
     pub fn invalid(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        Self::Invalid { path: path.into(), reason: reason.into() }
+        Self::Invalid {
+            path: path.into(),
+            reason: reason.into(),
+        }
     }
 }

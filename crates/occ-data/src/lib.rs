@@ -6,6 +6,7 @@
 pub mod atomic;
 pub mod camera_input;
 pub mod error;
+pub mod inspect;
 pub mod kitti;
 pub mod npz;
 pub mod nuscenes;

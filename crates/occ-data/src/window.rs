@@ -2,7 +2,7 @@
 //!
 //! Reproduced exactly, quirks included:
 //! 1. The split's samples (file order of `sample.json`, filtered with
-//!    [`split_of`](crate::nuscenes::split_of), as the mmdet3d info converter does) are sorted by
+//!    [`split_of`], as the mmdet3d info converter does) are sorted by
 //!    timestamp (stable). Call this the *raw* list.
 //! 2. Raw index `r` is kept only if `r+2`, `r+4` and `r+6` exist and have `r`'s scene, so the
 //!    last 6 keyframes of every scene are dropped. The kept entries form the *filtered* list.

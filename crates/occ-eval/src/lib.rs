@@ -2,6 +2,7 @@
 //! (ForecastOcc, Occ3D, SemanticKITTI SSC; data-formats.md §2.5, §2.6, §3.4) and pictures of
 //! voxel grids that a person can check by eye.
 
+pub mod figures;
 pub mod metrics;
 pub mod report;
 pub mod viz;

@@ -135,6 +135,9 @@ pub fn mini_val() -> Vec<&'static str> {
 /// trainval -> [`Split::Train`] if the name is in the official train list, else [`Split::Val`]
 /// (so unknown names land in val, as in `_fill_trainval_infos`); mini -> Train if in
 /// mini_train, else Val; test -> always [`Split::Test`].
+///
+/// Note for synthetic data: mini_train holds two official *val* scenes (`scene-0553`,
+/// `scene-0796`), so a trainval set reusing mini_train names puts those two into val.
 pub fn split_of(version: Version, scene_name: &str) -> Split {
     match version {
         Version::Trainval if contains(TRAIN_TXT, scene_name) => Split::Train,

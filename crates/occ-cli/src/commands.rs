@@ -1,0 +1,64 @@
+//! Argument structs and thin drivers of the longer subcommands.
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+
+/// Which on-disk format `synth` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SynthFormat {
+    /// nuScenes v1.0 tables + samples/ + Occ3D-nuScenes gts/.
+    Nuscenes,
+    /// SemanticKITTI: sequences/SS/{image_2, voxels, calib.txt, poses.txt, times.txt}.
+    Kitti,
+}
+
+/// Arguments of `forecastocc synth`.
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = SynthFormat::Nuscenes)]
+    pub format: SynthFormat,
+    /// Number of scenes (nuScenes) or sequences (KITTI). Up to 10 nuScenes scenes are written
+    /// as v1.0-mini with the official mini scene names, more as v1.0-trainval.
+    #[arg(long, default_value_t = 10)]
+    pub scenes: usize,
+    /// Output folder (the dataset root).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Random seed: same seed and options give byte-identical files.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Camera image size WxH. nuScenes default 400x225 (full size is 1600x900); KITTI default
+    /// 621x188 (full size is 1241x376). Intrinsics are scaled to match.
+    #[arg(long, value_parser = parse_size)]
+    pub image_size: Option<(u32, u32)>,
+    /// Keyframes per scene (2 Hz; nuScenes) or labelled frames per sequence (every 5th of 10 Hz;
+    /// KITTI). At least 7 are needed for a +3 s forecasting window.
+    #[arg(long)]
+    pub keyframes: Option<usize>,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH, got {s:?}"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .map_err(|e| format!("bad width {w:?}: {e}"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .map_err(|e| format!("bad height {h:?}: {e}"))?;
+    if w < 16 || h < 16 {
+        return Err(format!("image size {w}x{h} is too small (at least 16x16)"));
+    }
+    Ok((w, h))
+}
+
+/// Runs `synth`.
+pub fn synth(args: &SynthArgs) -> anyhow::Result<()> {
+    let _ = args;
+    anyhow::bail!("synth: the writers land with the synthetic world")
+}
