@@ -33,6 +33,22 @@ enum Command {
     /// are ray cast; Occ3D labels are voxelised with ray-cast lidar/camera masks. Same seed and
     /// options give byte-identical files.
     Synth(commands::SynthArgs),
+    /// Show what a dataset holds and any inconsistency found.
+    ///
+    /// nuScenes (+ Occ3D): version, scenes and splits, keyframes, official forecasting windows
+    /// per split, sample_data per channel, LiDAR points, class histogram and mask coverage.
+    /// SemanticKITTI: sequences, frames, labelled frames, windows per split, SSC histogram.
+    /// Then every inconsistency found (missing or corrupt files, wrong image sizes, masks...).
+    Inspect {
+        /// Dataset root (the folder holding `v1.0-*`, or `sequences/` / `dataset/sequences/`).
+        dir: PathBuf,
+        /// Print the full report as JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Exit with status 1 when an inconsistency is found.
+        #[arg(long)]
+        strict: bool,
+    },
     /// Render one sample's ground truth: camera images plus top-down occupancy, as a PNG.
     ///
     /// For nuScenes pass a sample token; for SemanticKITTI pass `SEQ/FRAME` (e.g. `08/000005`).
@@ -70,6 +86,7 @@ fn main() -> ExitCode {
 fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
         Command::Synth(synth) => commands::synth(&synth),
+        Command::Inspect { dir, json, strict } => inspect(&dir, json, strict),
         Command::RenderGt { dir, sample, out } => render_gt(&dir, sample.as_deref(), &out),
     }
 }
@@ -87,6 +104,21 @@ pub(crate) fn open_nuscenes(dir: &Path) -> anyhow::Result<Option<occ_data::nusce
         }
     }
     Ok(None)
+}
+
+fn inspect(dir: &Path, json: bool, strict: bool) -> anyhow::Result<()> {
+    let report = occ_data::inspect::inspect(dir)
+        .with_context(|| format!("inspecting {}", dir.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{report}");
+    }
+    let problems = report.inconsistencies().len();
+    if strict && problems > 0 {
+        bail!("{problems} inconsistencies found in {}", dir.display());
+    }
+    Ok(())
 }
 
 fn render_gt(dir: &Path, sample: Option<&str>, out: &Path) -> anyhow::Result<()> {
