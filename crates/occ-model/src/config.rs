@@ -1,0 +1,198 @@
+//! The whole-model configuration and its named presets: `official_nuscenes` (the released code,
+//! §1.9 shapes, §12 parameter counts), `paper_nuscenes` (the paper's variant where it differs,
+//! §11), `kitti_mono` (monocular SemanticKITTI, §11 row 12) and `tiny` / `kitti_mono_tiny`
+//! (same code, CPU-sized) for tests and demos.
+//!
+//! Spec: official-spec.md §1.1, §1.9, §11, §12.
+
+use burn::prelude::*;
+
+use crate::backbone::efficientnet::EfficientNetConfig;
+use crate::forecast::{ForecastConfig, ForecasterConfig};
+use crate::head::OccHeadConfig;
+use crate::neck::second_fpn::SecondFpnConfig;
+use crate::view::{DepthNetConfig, ViewTransformerConfig};
+use crate::voxel::fpn3d::LssFpn3dConfig;
+use crate::voxel::resnet3d::CustomResNet3dConfig;
+
+/// Names accepted by [`ForecastOccConfig::preset`].
+pub const PRESET_NAMES: [&str; 5] = [
+    "official_nuscenes",
+    "paper_nuscenes",
+    "kitti_mono",
+    "tiny",
+    "kitti_mono_tiny",
+];
+
+/// Configuration of [`crate::ForecastOcc`]; field names follow the official state-dict prefixes.
+#[derive(Config, Debug)]
+pub struct ForecastOccConfig {
+    /// EfficientNet image backbone.
+    pub img_backbone: EfficientNetConfig,
+    /// SECONDFPN neck.
+    pub img_neck: SecondFpnConfig,
+    /// Forecaster (ForecastingModule or Naive).
+    pub forecast_head: ForecasterConfig,
+    /// View transformer (DepthNet, frusta, grid).
+    pub img_view_transformer: ViewTransformerConfig,
+    /// 3D block applied to every lifted volume.
+    pub pre_process_net: CustomResNet3dConfig,
+    /// 3D encoder.
+    pub img_bev_encoder_backbone: CustomResNet3dConfig,
+    /// 3D FPN.
+    pub img_bev_encoder_neck: LssFpn3dConfig,
+    /// `final_conv` + `predicter`.
+    pub head: OccHeadConfig,
+    /// Cameras per frame.
+    pub num_cams: usize,
+    /// Lift every horizon's forecast into its own volume (default). `false` = official-compat:
+    /// only +1 s is splatted and later horizons get zero volumes (official-spec.md §1.7).
+    #[config(default = true)]
+    pub lift_all_horizons: bool,
+    /// Freeze backbone + neck (no gradients, eval-mode BN), as the official training does.
+    #[config(default = true)]
+    pub freeze_image_encoder: bool,
+}
+
+fn nuscenes_view(depth_net: DepthNetConfig) -> ViewTransformerConfig {
+    ViewTransformerConfig::new(depth_net, [256, 704])
+}
+
+impl ForecastOccConfig {
+    /// The released official model (official-spec.md §1, 60,289,723 learnable parameters).
+    pub fn official_nuscenes() -> Self {
+        let backbone = EfficientNetConfig::b3();
+        let neck = SecondFpnConfig::forecastocc(backbone.out_channels(), vec![16, 24, 64, 152]);
+        Self::new(
+            backbone,
+            neck,
+            ForecasterConfig::Transformer(ForecastConfig::new()),
+            nuscenes_view(DepthNetConfig::new()),
+            CustomResNet3dConfig::pre_process(64),
+            CustomResNet3dConfig::official_encoder(),
+            LssFpn3dConfig::new(448, 64),
+            OccHeadConfig::new(),
+            6,
+        )
+    }
+
+    /// The official model with the §1.7 quirk reproduced (only +1 s lifted).
+    pub fn official_compat() -> Self {
+        Self::official_nuscenes().with_lift_all_horizons(false)
+    }
+
+    /// The paper's variant (official-spec.md §11): `L = 3` decoder layers per context frame
+    /// (12 per horizon), head Conv3d + BN + ReLU to 64 and a 128-wide MLP. The 3D encoder keeps
+    /// BasicBlocks with the paper's block counts `[1, 2, 2]` (the paper's bottleneck blocks are not
+    /// implemented).
+    pub fn paper_nuscenes() -> Self {
+        let mut cfg = Self::official_nuscenes();
+        cfg.forecast_head = ForecasterConfig::Transformer(
+            ForecastConfig::new().with_context_schedule(ForecastConfig::blocked_schedule(3, 4)),
+        );
+        cfg.img_bev_encoder_backbone.num_blocks = vec![1, 2, 2];
+        cfg.head = OccHeadConfig::new()
+            .with_conv_channels(64)
+            .with_conv_norm(true)
+            .with_hidden_channels(128);
+        cfg
+    }
+
+    /// Monocular SemanticKITTI: 1 front camera, 192x640 input, 256x256x32 grid at 0.2 m from
+    /// `(0, -25.6, -2)`, 20 classes. Depth bins `[2, 58) m` at 0.5 m (112; not given by the paper).
+    pub fn kitti_mono() -> Self {
+        let mut cfg = Self::official_nuscenes();
+        cfg.num_cams = 1;
+        cfg.forecast_head = ForecasterConfig::Transformer(ForecastConfig::new().with_num_cams(1));
+        let depth_net = DepthNetConfig::new().with_depth_channels(112);
+        cfg.img_view_transformer = ViewTransformerConfig::new(depth_net, [192, 640])
+            .with_depth_bins_m([2.0, 58.0, 0.5])
+            .with_grid_lower_m([0.0, -25.6, -2.0])
+            .with_voxel_size_m(0.2)
+            .with_grid_dims([256, 256, 32]);
+        cfg.head = cfg.head.with_num_classes(20);
+        cfg
+    }
+
+    /// CPU-sized model: same code, widths / resolution / grid reduced; 2 cameras, 64x128 images,
+    /// 8 depth bins, a 16x16x4 grid at 1 m.
+    pub fn tiny() -> Self {
+        let backbone = EfficientNetConfig::new()
+            .with_width_mult(0.25)
+            .with_depth_mult(0.3);
+        let neck_out = vec![4, 4, 8, 16];
+        let c = neck_out.iter().sum::<usize>();
+        let neck = SecondFpnConfig::forecastocc(backbone.out_channels(), neck_out.clone());
+        let forecast = ForecastConfig::new()
+            .with_embed_dims(c)
+            .with_num_heads(4)
+            .with_mlp_ratio(2)
+            .with_num_cams(2)
+            .with_scale_dims(neck_out)
+            .with_context_schedule(ForecastConfig::cyclic_schedule(4, 4));
+        let depth_net = DepthNetConfig::new()
+            .with_in_channels(c)
+            .with_mid_channels(16)
+            .with_context_channels(8)
+            .with_depth_channels(8)
+            .with_aspp_mid_channels(8)
+            .with_aspp_dilations(vec![1, 2, 3]);
+        let view = ViewTransformerConfig::new(depth_net, [64, 128])
+            .with_depth_bins_m([1.0, 9.0, 1.0])
+            .with_grid_lower_m([-8.0, -8.0, -1.0])
+            .with_voxel_size_m(1.0)
+            .with_grid_dims([16, 16, 4]);
+        Self::new(
+            backbone,
+            neck,
+            ForecasterConfig::Transformer(forecast),
+            view,
+            CustomResNet3dConfig::pre_process(8),
+            CustomResNet3dConfig::new(16, vec![8, 16, 32], vec![1, 1, 1], vec![1, 2, 2]),
+            LssFpn3dConfig::new(56, 8),
+            OccHeadConfig::new()
+                .with_in_channels(8)
+                .with_conv_channels(8)
+                .with_hidden_channels(16),
+            2,
+        )
+    }
+
+    /// `tiny` in the monocular KITTI layout: 1 camera, 20 classes, a forward-only grid.
+    pub fn kitti_mono_tiny() -> Self {
+        let mut cfg = Self::tiny();
+        cfg.num_cams = 1;
+        if let ForecasterConfig::Transformer(f) = &mut cfg.forecast_head {
+            f.num_cams = 1;
+        }
+        cfg.img_view_transformer = cfg
+            .img_view_transformer
+            .with_grid_lower_m([0.0, -8.0, -1.0])
+            .with_voxel_size_m(0.5)
+            .with_grid_dims([16, 32, 8]);
+        cfg.head = cfg.head.with_num_classes(20);
+        cfg
+    }
+
+    /// A preset by name (see [`PRESET_NAMES`]).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "official_nuscenes" => Some(Self::official_nuscenes()),
+            "paper_nuscenes" => Some(Self::paper_nuscenes()),
+            "kitti_mono" => Some(Self::kitti_mono()),
+            "tiny" => Some(Self::tiny()),
+            "kitti_mono_tiny" => Some(Self::kitti_mono_tiny()),
+            _ => None,
+        }
+    }
+
+    /// Forecast horizons.
+    pub fn num_horizons(&self) -> usize {
+        self.forecast_head.num_horizons()
+    }
+
+    /// Context frames (encoded images per sample per camera).
+    pub fn num_context(&self) -> usize {
+        self.forecast_head.num_context()
+    }
+}

@@ -1,0 +1,83 @@
+//! Forecasting modules: the official `ForecastingModule` (per-horizon stacks of DETR decoder
+//! layers) and the paper's *Naive* convolutional baseline, behind one interface.
+//!
+//! Spec: official-spec.md §3 (ForecastingModule), paper "Baselines" (Naive).
+
+pub mod decoder_layer;
+pub mod module;
+pub mod naive;
+pub mod positional;
+
+use burn::prelude::*;
+
+pub use module::{ForecastConfig, ForecastingModule};
+pub use naive::{NaiveForecaster, NaiveForecasterConfig};
+
+/// What every forecaster returns.
+#[derive(Debug, Clone)]
+pub struct ForecastOutput {
+    /// Per-layer predictions for deep supervision; each `[num_horizons * b, n_cam, c, h, w]`,
+    /// horizon-major (`[h0 (b); h1 (b); ...]`). The official module has 8 entries.
+    pub per_layer: Vec<Tensor<5>>,
+    /// Final synthesized features `[num_horizons * b, n_cam, c, h, w]` (= last `per_layer`).
+    pub futures: Tensor<5>,
+}
+
+/// Which forecaster sits at `forecast_head`.
+// One instance per model: the size difference of the variants does not matter.
+#[allow(clippy::large_enum_variant)]
+#[derive(Module, Debug)]
+pub enum Forecaster {
+    /// The official / paper ForecastingModule.
+    Transformer(ForecastingModule),
+    /// The paper's Naive baseline.
+    Naive(NaiveForecaster),
+}
+
+/// Selects and configures the forecaster.
+#[derive(Config, Debug)]
+pub enum ForecasterConfig {
+    /// The ForecastingModule.
+    Transformer(ForecastConfig),
+    /// The Naive baseline.
+    Naive(NaiveForecasterConfig),
+}
+
+impl ForecasterConfig {
+    /// Builds the forecaster.
+    pub fn init(&self, device: &Device) -> Forecaster {
+        match self {
+            ForecasterConfig::Transformer(c) => Forecaster::Transformer(c.init(device)),
+            ForecasterConfig::Naive(c) => Forecaster::Naive(c.init(device)),
+        }
+    }
+
+    /// Number of forecast horizons.
+    pub fn num_horizons(&self) -> usize {
+        match self {
+            ForecasterConfig::Transformer(c) => c.num_future_frames,
+            ForecasterConfig::Naive(c) => c.num_future_frames,
+        }
+    }
+
+    /// Number of context frames (past + current).
+    pub fn num_context(&self) -> usize {
+        match self {
+            ForecasterConfig::Transformer(c) => c.num_context,
+            ForecasterConfig::Naive(c) => c.num_context,
+        }
+    }
+}
+
+impl Forecaster {
+    /// # Shapes
+    /// - `past`: `[b, (num_context - 1) * n_cam, c, h, w]`, frames oldest first, camera-minor
+    /// - `current`: `[b, n_cam, c, h, w]`
+    /// - output: see [`ForecastOutput`]
+    pub fn forward(&self, past: Tensor<5>, current: Tensor<5>) -> ForecastOutput {
+        match self {
+            Forecaster::Transformer(m) => m.forward(past, current),
+            Forecaster::Naive(m) => m.forward(past, current),
+        }
+    }
+}
