@@ -2,7 +2,9 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context as _;
 use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
 
 /// Which on-disk format `synth` writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -20,7 +22,8 @@ pub struct SynthArgs {
     #[arg(long, value_enum, default_value_t = SynthFormat::Nuscenes)]
     pub format: SynthFormat,
     /// Number of scenes (nuScenes) or sequences (KITTI). Up to 10 nuScenes scenes are written
-    /// as v1.0-mini with the official mini scene names, more as v1.0-trainval.
+    /// as v1.0-mini with the official mini scene names, more as v1.0-trainval. KITTI: the
+    /// first N-1 official training sequences plus validation sequence 08 (at most 11).
     #[arg(long, default_value_t = 10)]
     pub scenes: usize,
     /// Output folder (the dataset root).
@@ -57,8 +60,72 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
+/// A progress bar in the project's style.
+pub fn progress_bar(what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{what} {{msg:>12}} [{{bar:30}}] {{pos}}/{{len}} {{per_sec}} eta {{eta}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar
+}
+
 /// Runs `synth`.
 pub fn synth(args: &SynthArgs) -> anyhow::Result<()> {
-    let _ = args;
-    anyhow::bail!("synth: the writers land with the synthetic world")
+    let summary = write_synth(args)?;
+    println!(
+        "wrote {} ({} scenes, {} keyframes, {} files, {:.1} MB) to {} in {:.1} s",
+        summary.version,
+        summary.scenes.len(),
+        summary.keyframes,
+        summary.files,
+        summary.bytes as f64 / 1e6,
+        args.out.display(),
+        summary.elapsed_secs
+    );
+    for (name, split) in &summary.scenes {
+        println!("  {name}  {split}");
+    }
+    Ok(())
+}
+
+/// Writes the dataset `args` describes and returns the writer's summary.
+pub fn write_synth(args: &SynthArgs) -> anyhow::Result<occ_synth::SynthSummary> {
+    let bar = progress_bar("synth");
+    let summary = match args.format {
+        SynthFormat::Nuscenes => {
+            let mut config = occ_synth::NuScenesSynthConfig {
+                seed: args.seed,
+                num_scenes: args.scenes,
+                ..Default::default()
+            };
+            if let Some(size) = args.image_size {
+                config.image_size = size;
+            }
+            if let Some(k) = args.keyframes {
+                config.keyframes_per_scene = k;
+            }
+            occ_synth::write_nuscenes(&config, &args.out, &bar)
+        }
+        SynthFormat::Kitti => {
+            let mut config = occ_synth::KittiSynthConfig {
+                seed: args.seed,
+                num_sequences: args.scenes,
+                ..Default::default()
+            };
+            if let Some(size) = args.image_size {
+                config.image_size = size;
+            }
+            if let Some(k) = args.keyframes {
+                config.labelled_frames = k;
+            }
+            occ_synth::write_kitti(&config, &args.out, &bar)
+        }
+    }
+    .with_context(|| format!("writing a synthetic dataset to {}", args.out.display()))?;
+    bar.finish_and_clear();
+    Ok(summary)
 }

@@ -49,6 +49,16 @@ enum Command {
         #[arg(long)]
         strict: bool,
     },
+    /// Print the network's module tree: parameters per top-level module (named as the official
+    /// state-dict prefixes), the total, and the input/output shapes of a preset.
+    ///
+    /// Presets: official_nuscenes (the released model), official_compat (the same with the
+    /// official horizon-lifting quirk), paper_nuscenes, kitti_mono, tiny (CPU demo/tests).
+    ModelSummary {
+        /// Preset name.
+        #[arg(long, default_value = "official_nuscenes")]
+        preset: String,
+    },
     /// Render one sample's ground truth: camera images plus top-down occupancy, as a PNG.
     ///
     /// For nuScenes pass a sample token; for SemanticKITTI pass `SEQ/FRAME` (e.g. `08/000005`).
@@ -87,6 +97,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
         Command::Synth(synth) => commands::synth(&synth),
         Command::Inspect { dir, json, strict } => inspect(&dir, json, strict),
+        Command::ModelSummary { preset } => {
+            print!("{}", occ_model::summary::model_summary(&preset)?);
+            Ok(())
+        }
         Command::RenderGt { dir, sample, out } => render_gt(&dir, sample.as_deref(), &out),
     }
 }
@@ -107,8 +121,8 @@ pub(crate) fn open_nuscenes(dir: &Path) -> anyhow::Result<Option<occ_data::nusce
 }
 
 fn inspect(dir: &Path, json: bool, strict: bool) -> anyhow::Result<()> {
-    let report = occ_data::inspect::inspect(dir)
-        .with_context(|| format!("inspecting {}", dir.display()))?;
+    let report =
+        occ_data::inspect::inspect(dir).with_context(|| format!("inspecting {}", dir.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
