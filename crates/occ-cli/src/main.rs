@@ -8,6 +8,7 @@ use anyhow::{Context as _, bail};
 use clap::{Parser, Subcommand};
 
 mod commands;
+mod demo;
 
 /// Camera-only 3D semantic occupancy forecasting (ForecastOcc) in Rust.
 ///
@@ -26,6 +27,12 @@ struct Args {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The embedded default end to end: synthetic datasets, checks, pictures, a report.
+    ///
+    /// Writes a synthetic nuScenes + Occ3D set and a small SemanticKITTI set under
+    /// `OUT/data`, inspects them, renders sample pictures, and writes `OUT/report/index.html`.
+    /// Needs no arguments; re-running reuses the data unless `--fresh`.
+    Demo(demo::DemoArgs),
     /// Write a synthetic dataset in the real formats (nuScenes v1.0 + Occ3D, or SemanticKITTI).
     ///
     /// The world is procedural: roads, sidewalks, buildings, vegetation, parked and moving
@@ -95,6 +102,11 @@ fn main() -> ExitCode {
 
 fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
+        Command::Demo(args) => {
+            let index = demo::demo(&args)?;
+            println!("report: {}", index.display());
+            Ok(())
+        }
         Command::Synth(synth) => commands::synth(&synth),
         Command::Inspect { dir, json, strict } => inspect(&dir, json, strict),
         Command::ModelSummary { preset } => {
