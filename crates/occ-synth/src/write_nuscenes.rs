@@ -36,7 +36,7 @@ use crate::world::{World, WorldConfig};
 
 /// Keyframe period of nuScenes samples (2 Hz), microseconds.
 const KEYFRAME_PERIOD_US: i64 = 500_000;
-/// First sample timestamp of scene 0 (2018-08-01, µs since the Unix epoch).
+/// First sample timestamp of scene 0 (2018-08-01 08:00 UTC, µs since the Unix epoch).
 const FIRST_TIMESTAMP_US: i64 = 1_533_110_400_000_000;
 /// Gap between the start times of consecutive scenes (µs): scenes never overlap in time.
 const SCENE_SPACING_US: i64 = 3_600_000_000;
@@ -459,9 +459,11 @@ pub(crate) fn scene_seed(seed: u64, index: usize) -> u64 {
     crate::noise::mix64(seed ^ crate::noise::mix64(index as u64 + 1))
 }
 
-/// A log file name in the real pattern (`n015-2018-07-24-11-22-45+0800`).
+/// A log file name in the real pattern (`n015-2018-07-24-11-22-45+0800`): local time of the
+/// start, with the location's UTC offset.
 fn log_file_name(vehicle: &str, start_us: i64, singapore: bool) -> String {
-    let secs = start_us / 1_000_000;
+    let offset_secs = if singapore { 8 * 3600 } else { -4 * 3600 };
+    let secs = start_us / 1_000_000 + offset_secs;
     let days = secs / 86_400;
     let (y, m, d) = civil_from_days(days);
     let tod = secs % 86_400;
