@@ -563,10 +563,14 @@ mod tests {
 
     #[test]
     fn log_names_follow_the_real_pattern() {
-        // 2018-08-01 00:00:00 UTC.
+        // 2018-08-01 08:00:00 UTC = 16:00 in Singapore, 04:00 in Boston.
         assert_eq!(
             log_file_name("n015", FIRST_TIMESTAMP_US, true),
-            "n015-2018-08-01-00-00-00+0800"
+            "n015-2018-08-01-16-00-00+0800"
+        );
+        assert_eq!(
+            log_file_name("n008", FIRST_TIMESTAMP_US, false),
+            "n008-2018-08-01-04-00-00-0400"
         );
         assert_eq!(civil_from_days(0), (1970, 1, 1));
     }
