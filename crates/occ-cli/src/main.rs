@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 
 mod commands;
 mod demo;
+mod eval_cmd;
 
 /// Camera-only 3D semantic occupancy forecasting (ForecastOcc) in Rust.
 ///
@@ -33,6 +34,15 @@ enum Command {
     /// `OUT/data`, inspects them, renders sample pictures, and writes `OUT/report/index.html`.
     /// Needs no arguments; re-running reuses the data unless `--fresh`.
     Demo(demo::DemoArgs),
+    /// Score forecast predictions (any method's) with the official metrics; print the table.
+    ///
+    /// Reads `PRED/<sample_token>.npz` (nuScenes) or `PRED/<SS>/<FFFFFF>.npz` (SemanticKITTI),
+    /// key `semantics`, uint8 (3, X, Y, Z) for +1/+2/+3 s. Writes metrics.json (official key
+    /// names; `occ3d` section) and the Markdown tables beside it. Missing or malformed files
+    /// are errors naming the file.
+    Eval(eval_cmd::EvalArgs),
+    /// Write reference predictions that need no model (copy-current GT, future GT).
+    Baseline(eval_cmd::BaselineArgs),
     /// Write a synthetic dataset in the real formats (nuScenes v1.0 + Occ3D, or SemanticKITTI).
     ///
     /// The world is procedural: roads, sidewalks, buildings, vegetation, parked and moving
@@ -108,6 +118,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Synth(synth) => commands::synth(&synth),
+        Command::Eval(args) => eval_cmd::eval(&args),
+        Command::Baseline(args) => eval_cmd::baseline(&args),
         Command::Inspect { dir, json, strict } => inspect(&dir, json, strict),
         Command::ModelSummary { preset } => {
             print!("{}", occ_model::summary::model_summary(&preset)?);

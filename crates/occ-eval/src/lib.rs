@@ -1,8 +1,12 @@
 //! Where results are judged and shown: occupancy metrics in the conventions the field uses
-//! (ForecastOcc, Occ3D, SemanticKITTI SSC; data-formats.md §2.5, §2.6, §3.4) and pictures of
-//! voxel grids that a person can check by eye.
+//! (ForecastOcc, Occ3D, SemanticKITTI SSC; data-formats.md §2.5, §2.6, §3.4), the forecast
+//! prediction layout and dataset-level evaluation (`metrics.json`, Table-I-shaped Markdown),
+//! model-free reference baselines, and pictures of voxel grids that a person can check by eye.
 
+pub mod baselines;
+pub mod evaluate;
 pub mod figures;
 pub mod metrics;
+pub mod predictions;
 pub mod report;
 pub mod viz;

@@ -1,7 +1,11 @@
 //! The whole-model configuration and its named presets: `official_nuscenes` (the released code,
 //! §1.9 shapes, §12 parameter counts), `paper_nuscenes` (the paper's variant where it differs,
 //! §11), `kitti_mono` (monocular SemanticKITTI, §11 row 12) and `tiny` / `kitti_mono_tiny`
-//! (same code, CPU-sized) for tests and demos.
+//! (same code, CPU-sized) for tests and demos. `official_compat` is `official_nuscenes` with the
+//! §1.7 quirk reproduced.
+//!
+//! Every preset also ships as a human-editable TOML model file under `configs/` at the repo root,
+//! read by [`ForecastOccConfig::from_toml_file`] (`crate::config_file`).
 //!
 //! Spec: official-spec.md §1.1, §1.9, §11, §12.
 
@@ -16,8 +20,9 @@ use crate::voxel::fpn3d::LssFpn3dConfig;
 use crate::voxel::resnet3d::CustomResNet3dConfig;
 
 /// Names accepted by [`ForecastOccConfig::preset`].
-pub const PRESET_NAMES: [&str; 5] = [
+pub const PRESET_NAMES: [&str; 6] = [
     "official_nuscenes",
+    "official_compat",
     "paper_nuscenes",
     "kitti_mono",
     "tiny",
@@ -82,15 +87,15 @@ impl ForecastOccConfig {
     }
 
     /// The paper's variant (official-spec.md §11): `L = 3` decoder layers per context frame
-    /// (12 per horizon), head Conv3d + BN + ReLU to 64 and a 128-wide MLP. The 3D encoder keeps
-    /// BasicBlocks with the paper's block counts `[1, 2, 2]` (the paper's bottleneck blocks are not
-    /// implemented).
+    /// (12 per horizon, row 1); the 3D encoder of bottleneck blocks `[1, 2, 2]` with stage outputs
+    /// 64 / 128 / 256 (row 3, expansion 4: [`CustomResNet3dConfig::paper_encoder`]); head Conv3d +
+    /// BN + ReLU to 64 and a 128-wide MLP (row 4).
     pub fn paper_nuscenes() -> Self {
         let mut cfg = Self::official_nuscenes();
         cfg.forecast_head = ForecasterConfig::Transformer(
             ForecastConfig::new().with_context_schedule(ForecastConfig::blocked_schedule(3, 4)),
         );
-        cfg.img_bev_encoder_backbone.num_blocks = vec![1, 2, 2];
+        cfg.img_bev_encoder_backbone = CustomResNet3dConfig::paper_encoder();
         cfg.head = OccHeadConfig::new()
             .with_conv_channels(64)
             .with_conv_norm(true)
@@ -178,6 +183,7 @@ impl ForecastOccConfig {
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "official_nuscenes" => Some(Self::official_nuscenes()),
+            "official_compat" => Some(Self::official_compat()),
             "paper_nuscenes" => Some(Self::paper_nuscenes()),
             "kitti_mono" => Some(Self::kitti_mono()),
             "tiny" => Some(Self::tiny()),

@@ -12,9 +12,11 @@ pub mod backbone {
 }
 pub mod common;
 pub mod config;
+pub mod config_file;
 pub mod forecast;
 pub mod forecastocc;
 pub mod head;
+pub mod import;
 pub mod neck {
     //! Image necks (official-spec.md §2.2).
     pub mod second_fpn;
@@ -29,6 +31,7 @@ pub mod voxel {
 
 pub use common::{ParamCount, count_params};
 pub use config::{ForecastOccConfig, PRESET_NAMES};
+pub use config_file::ConfigError;
 pub use forecastocc::{
     ForecastOcc, ForecastOccInput, ForecastOccOutput, ForwardMode, SampleGeometry, StageTimes,
     synthetic_input,

@@ -1,6 +1,7 @@
-//! BEVDet `LSSFPN3D`: trilinear (align_corners=True) upsampling of the coarser stages to the finest,
-//! concatenation, 1x1x1 Conv3d (no bias) + BN3d + ReLU. Trilinear is two separable bilinear passes
-//! (burn has no 5-D interpolate; see burn-notes.md §2).
+//! BEVDet `LSSFPN3D`: trilinear (align_corners=True) upsampling of stage `k` by `2^k` (official
+//! `up1` x2, `up2` x4) and, where that misses the finest size (odd grids), a second trilinear
+//! resize to it; concatenation, 1x1x1 Conv3d (no bias) + BN3d + ReLU. Trilinear is two separable
+//! bilinear passes (burn has no 5-D interpolate; see burn-notes.md §2).
 //!
 //! Spec: official-spec.md §6.2, §12 (`img_bev_encoder_neck.conv.{conv,bn}`).
 
@@ -69,9 +70,19 @@ impl LssFpn3d {
         let [_, _, z, y, x] = stages[0].dims();
         let ups: Vec<Tensor<5>> = stages
             .into_iter()
-            .map(|s| {
+            .enumerate()
+            .map(|(k, s)| {
                 let [_, _, sz, sy, sx] = s.dims();
                 if [sz, sy, sx] == [z, y, x] {
+                    return s;
+                }
+                // Official: `nn.Upsample(scale_factor=2^k)` (up1 = x2, up2 = x4), then a second
+                // trilinear resize only where that misses the finest size (odd grids). One direct
+                // resize differs from the two-step one there (parity_resnet3d_fpn3d, odd sizes).
+                let f = 1usize << k;
+                let scaled = [sz * f, sy * f, sx * f];
+                let s = trilinear(s, scaled, true);
+                if scaled == [z, y, x] {
                     s
                 } else {
                     trilinear(s, [z, y, x], true)

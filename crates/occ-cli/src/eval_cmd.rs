@@ -1,0 +1,227 @@
+//! `forecastocc eval` and `forecastocc baseline`: thin drivers over `occ_eval::evaluate` and
+//! `occ_eval::baselines` (issue 4, "Evaluation"; metric: official-spec.md §9, data-formats.md
+//! §2.5, §2.6, §3.4; prediction layout: `occ_eval::predictions`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context as _, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use occ_data::kitti::KittiSplit;
+use occ_data::nuscenes::Split;
+use occ_eval::evaluate::{
+    Convention, DatasetKind, EvalResult, class_table_markdown, detect_dataset, evaluate_kitti_with,
+    evaluate_nuscenes_with, table_markdown_metric,
+};
+
+use crate::commands::progress_bar;
+
+/// A dataset split.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SplitArg {
+    /// nuScenes train (mini_train for v1.0-mini); KITTI 00-07, 09, 10.
+    Train,
+    /// nuScenes val (mini_val); KITTI 08.
+    Val,
+    /// nuScenes test; KITTI 11-21 (no labels, so nothing to score).
+    Test,
+}
+
+impl SplitArg {
+    fn nuscenes(self) -> Split {
+        match self {
+            SplitArg::Train => Split::Train,
+            SplitArg::Val => Split::Val,
+            SplitArg::Test => Split::Test,
+        }
+    }
+
+    fn kitti(self) -> KittiSplit {
+        match self {
+            SplitArg::Train => KittiSplit::Train,
+            SplitArg::Val => KittiSplit::Val,
+            SplitArg::Test => KittiSplit::Test,
+        }
+    }
+}
+
+/// Which nuScenes metric convention(s) to report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ConventionArg {
+    /// ForecastOcc's code: full volume, mIoU over classes 0..16 with absent classes as 0.
+    Official,
+    /// Occ3D: mask_camera voxels only, nanmean over present classes.
+    Occ3d,
+    /// Both, labelled (the ForecastOcc one at the top level of metrics.json).
+    Both,
+}
+
+impl From<ConventionArg> for Convention {
+    fn from(c: ConventionArg) -> Self {
+        match c {
+            ConventionArg::Official => Convention::Official,
+            ConventionArg::Occ3d => Convention::Occ3d,
+            ConventionArg::Both => Convention::Both,
+        }
+    }
+}
+
+/// Arguments of `forecastocc eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Prediction folder: `<sample_token>.npz` (nuScenes) or `<SS>/<FFFFFF>.npz` (KITTI), each
+    /// holding `semantics`, uint8, shape (3, X, Y, Z) for +1/+2/+3 s.
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// Dataset root (the folder holding `v1.0-*` and `gts/`, or `sequences/`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Split whose forecasting windows are scored.
+    #[arg(long, value_enum, default_value_t = SplitArg::Val)]
+    pub split: SplitArg,
+    /// nuScenes metric convention(s); SemanticKITTI always uses the SSC metric.
+    #[arg(long, value_enum, default_value_t = ConventionArg::Both)]
+    pub convention: ConventionArg,
+    /// Where metrics.json is written (atomically); the Markdown tables go beside it (.md).
+    #[arg(long, default_value = "metrics.json")]
+    pub out: PathBuf,
+    /// Method name in the table (default: the prediction folder's name).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Frames per second to show in the table's FPS column, if measured.
+    #[arg(long)]
+    pub fps: Option<f64>,
+}
+
+/// Runs `forecastocc eval`: scores, prints the tables, writes metrics.json and the .md.
+pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let result = evaluate(&args.data, &args.pred, args.split, args.convention.into())?;
+    let name = args.name.clone().unwrap_or_else(|| {
+        args.pred
+            .file_name()
+            .map_or_else(|| "method".into(), |n| n.to_string_lossy().into_owned())
+    });
+    let markdown = markdown(&name, &result, args.fps);
+    // Files first, so a closed stdout (`| head`) cannot lose them.
+    result
+        .write_json(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let md = args.out.with_extension("md");
+    occ_data::atomic::write_atomic(&md, markdown.as_bytes())
+        .with_context(|| format!("writing {}", md.display()))?;
+    print!("{markdown}");
+    println!(
+        "{} samples of {} `{}`; wrote {} and {}",
+        result.num_samples,
+        match result.dataset {
+            DatasetKind::Nuscenes => "nuScenes",
+            DatasetKind::Kitti => "SemanticKITTI",
+        },
+        result.split,
+        args.out.display(),
+        md.display()
+    );
+    Ok(())
+}
+
+/// Scores `pred` against the dataset at `data`, whichever kind it is.
+pub fn evaluate(
+    data: &Path,
+    pred: &Path,
+    split: SplitArg,
+    convention: Convention,
+) -> anyhow::Result<EvalResult> {
+    if !pred.is_dir() {
+        bail!("prediction folder does not exist: {}", pred.display());
+    }
+    let bar = progress_bar("eval");
+    let result = match detect_dataset(data) {
+        Some(DatasetKind::Nuscenes) => {
+            evaluate_nuscenes_with(data, pred, split.nuscenes(), convention, &bar)
+        }
+        Some(DatasetKind::Kitti) => evaluate_kitti_with(data, pred, split.kitti(), &bar),
+        None => bail!(
+            "{} holds neither v1.0-* nuScenes tables nor SemanticKITTI sequences/",
+            data.display()
+        ),
+    };
+    bar.finish_and_clear();
+    result.with_context(|| format!("evaluating {} on {}", pred.display(), data.display()))
+}
+
+/// The Table-I-shaped table of every convention present, then the per-class tables.
+pub fn markdown(name: &str, result: &EvalResult, fps: Option<f64>) -> String {
+    let rows = [(name, result, fps)];
+    let mut out = String::new();
+    for m in result.metrics() {
+        out.push_str(&table_markdown_metric(&rows, m.metric));
+        out.push('\n');
+    }
+    for m in result.metrics() {
+        out.push_str(&class_table_markdown(&[(name, result)], m.metric));
+    }
+    out
+}
+
+/// Arguments of `forecastocc baseline`.
+#[derive(Debug, Args)]
+pub struct BaselineArgs {
+    /// Which reference predictions to write.
+    #[command(subcommand)]
+    pub kind: BaselineKind,
+}
+
+/// Reference predictions that need no model.
+#[derive(Debug, Subcommand)]
+pub enum BaselineKind {
+    /// "copy-current GT" (oracle input): the current frame's ground truth repeated for all
+    /// three horizons. Not the issue's copy-current baseline, which repeats a model's
+    /// current-frame prediction.
+    CopyGt(GtBaselineArgs),
+    /// The future ground truth itself (nuScenes only): checks the evaluation plumbing (IoU 100).
+    FutureGt(GtBaselineArgs),
+}
+
+/// Arguments of the GT baselines.
+#[derive(Debug, Args)]
+pub struct GtBaselineArgs {
+    /// Dataset root (the folder holding `v1.0-*` and `gts/`, or `sequences/`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output prediction folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Split whose forecasting windows get a prediction.
+    #[arg(long, value_enum, default_value_t = SplitArg::Val)]
+    pub split: SplitArg,
+}
+
+/// Runs `forecastocc baseline`.
+pub fn baseline(args: &BaselineArgs) -> anyhow::Result<()> {
+    let (a, future) = match &args.kind {
+        BaselineKind::CopyGt(a) => (a, false),
+        BaselineKind::FutureGt(a) => (a, true),
+    };
+    let bar = progress_bar("baseline");
+    let written = match (detect_dataset(&a.data), future) {
+        (Some(DatasetKind::Nuscenes), false) => {
+            occ_eval::baselines::copy_current_gt(&a.data, &a.out, a.split.nuscenes(), &bar)
+        }
+        (Some(DatasetKind::Nuscenes), true) => {
+            occ_eval::baselines::future_gt_oracle(&a.data, &a.out, a.split.nuscenes(), &bar)
+        }
+        (Some(DatasetKind::Kitti), false) => {
+            occ_eval::baselines::copy_current_gt_kitti(&a.data, &a.out, a.split.kitti(), &bar)
+        }
+        (Some(DatasetKind::Kitti), true) => {
+            bail!("future-gt is implemented for nuScenes only")
+        }
+        (None, _) => bail!(
+            "{} holds neither v1.0-* nuScenes tables nor SemanticKITTI sequences/",
+            a.data.display()
+        ),
+    };
+    bar.finish_and_clear();
+    let written = written.with_context(|| format!("writing predictions to {}", a.out.display()))?;
+    println!("wrote {written} predictions to {}", a.out.display());
+    Ok(())
+}

@@ -1,0 +1,998 @@
+//! Human-edited TOML model files, converted to [`ForecastOccConfig`].
+//!
+//! burn's `#[derive(Config)]` neither applies its `#[config(default)]`s when loading a file nor
+//! rejects unknown keys (STYLE.md §0.6, §2.5), so model files are read into the separate serde
+//! structs below: every table has `#[serde(deny_unknown_fields)]` and every key an explicit
+//! default, written out in the field's doc line. An empty file is `official_nuscenes`.
+//!
+//! Values that the composed model forces to agree are *derived*, not written (so a file cannot
+//! contradict itself): `img_neck.in_channels` (backbone outputs), the forecaster's `embed_dims`,
+//! `scale_dims` and `num_cams` (neck outputs, top-level `num_cams`), `depth_net.in_channels`
+//! (neck width), `depth_net.depth_channels` (number of depth bins), `pre_process_net.in_channels`
+//! (context channels), the encoder's `in_channels` (2 x pre-process output: previous + current
+//! volume), `img_bev_encoder_neck.in_channels` (sum of encoder stages) and `head.in_channels`
+//! (3D neck output).
+//!
+//! One file per preset ships under `configs/` at the repo root; a test checks that each resolves
+//! to its named constructor.
+//!
+//! Spec: official-spec.md §1.1, §1.9, §6, §11; STYLE.md §2.5.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::backbone::efficientnet::EfficientNetConfig;
+use crate::config::ForecastOccConfig;
+use crate::forecast::naive::NaiveForecasterConfig;
+use crate::forecast::{ForecastConfig, ForecasterConfig};
+use crate::head::OccHeadConfig;
+use crate::neck::second_fpn::{Resample, SecondFpnConfig};
+use crate::view::{DepthNetConfig, ViewTransformerConfig};
+use crate::voxel::fpn3d::LssFpn3dConfig;
+use crate::voxel::resnet3d::{BOTTLENECK_EXPANSION, Block3dKind, CustomResNet3dConfig};
+
+/// Name used in errors for text that did not come from a file.
+const INLINE_SOURCE: &str = "<string>";
+
+/// Why a model file could not be turned into a [`ForecastOccConfig`].
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read model file {path}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// TOML syntax error, unknown key or wrongly typed value.
+    #[error("{}{message} in {path}", key.as_ref().map(|k| format!("key `{k}`: ")).unwrap_or_default())]
+    Parse {
+        /// The file (`<string>` for [`ForecastOccConfig::from_toml_str`]).
+        path: PathBuf,
+        /// Dotted key the error points at (`forecast_head.num_heads`), when known.
+        key: Option<String>,
+        /// The parser's message (`unknown field `num_haeds`, expected one of ...`).
+        message: String,
+        /// Line (1-based) of the error, when known.
+        line: Option<usize>,
+    },
+    /// Well-formed but inconsistent or out-of-range value.
+    #[error("key `{key}`: {reason} in {path}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Dotted key.
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+impl ConfigError {
+    /// The offending dotted key, when the error names one.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            Self::Read { .. } => None,
+            Self::Parse { key, .. } => key.as_deref(),
+            Self::Invalid { key, .. } => Some(key),
+        }
+    }
+}
+
+/// A model file (top level).
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelFile {
+    /// Free-form name of the experiment (informational). Default: none.
+    pub name: Option<String>,
+    /// Cameras per frame. Default 6.
+    pub num_cams: usize,
+    /// Lift every horizon's forecast (default `true`); `false` = official-compat (§1.7).
+    pub lift_all_horizons: bool,
+    /// Freeze backbone + neck with eval-mode BN. Default `true`.
+    pub freeze_image_encoder: bool,
+    /// `[img_backbone]`.
+    pub img_backbone: BackboneFile,
+    /// `[img_neck]`.
+    pub img_neck: NeckFile,
+    /// `[forecast_head]`.
+    pub forecast_head: ForecastFile,
+    /// `[img_view_transformer]` (with `[img_view_transformer.depth_net]`).
+    pub img_view_transformer: ViewFile,
+    /// `[pre_process_net]`.
+    pub pre_process_net: PreProcessFile,
+    /// `[img_bev_encoder_backbone]`.
+    pub img_bev_encoder_backbone: EncoderFile,
+    /// `[img_bev_encoder_neck]`.
+    pub img_bev_encoder_neck: Fpn3dFile,
+    /// `[head]` (`final_conv` + `predicter`).
+    pub head: HeadFile,
+}
+
+impl Default for ModelFile {
+    fn default() -> Self {
+        Self {
+            name: None,
+            num_cams: 6,
+            lift_all_horizons: true,
+            freeze_image_encoder: true,
+            img_backbone: BackboneFile::default(),
+            img_neck: NeckFile::default(),
+            forecast_head: ForecastFile::default(),
+            img_view_transformer: ViewFile::default(),
+            pre_process_net: PreProcessFile::default(),
+            img_bev_encoder_backbone: EncoderFile::default(),
+            img_bev_encoder_neck: Fpn3dFile::default(),
+            head: HeadFile::default(),
+        }
+    }
+}
+
+/// `[img_backbone]`: EfficientNet (official-spec.md §2.1).
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BackboneFile {
+    /// Width multiplier. Default 1.2 (b3).
+    pub width_mult: f64,
+    /// Depth multiplier. Default 1.4 (b3).
+    pub depth_mult: f64,
+    /// Returned layer indices. Default `[2, 3, 4, 6]`.
+    pub out_indices: Vec<usize>,
+    /// BatchNorm epsilon. Default 1e-3.
+    pub bn_eps: f64,
+    /// Image channels. Default 3.
+    pub in_channels: usize,
+}
+
+impl Default for BackboneFile {
+    fn default() -> Self {
+        Self {
+            width_mult: 1.2,
+            depth_mult: 1.4,
+            out_indices: vec![2, 3, 4, 6],
+            bn_eps: 1e-3,
+            in_channels: 3,
+        }
+    }
+}
+
+/// One neck branch's resampling, written `{ down = 4 }` or `{ up = 2 }`.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ResampleFile {
+    /// Strided conv, kernel = stride = factor.
+    Down(usize),
+    /// Transposed conv, kernel = stride = factor.
+    Up(usize),
+}
+
+/// `[img_neck]`: SECONDFPN (official-spec.md §2.2). `in_channels` = backbone outputs.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct NeckFile {
+    /// Branch widths, concatenated. Default `[16, 24, 64, 152]`.
+    pub out_channels: Vec<usize>,
+    /// Branch resampling. Default `[{ down = 4 }, { down = 2 }, { up = 1 }, { up = 2 }]`.
+    pub resample: Vec<ResampleFile>,
+    /// BatchNorm epsilon. Default 1e-3.
+    pub bn_eps: f64,
+    /// BatchNorm momentum. Default 0.01.
+    pub bn_momentum: f64,
+}
+
+impl Default for NeckFile {
+    fn default() -> Self {
+        Self {
+            out_channels: vec![16, 24, 64, 152],
+            resample: vec![
+                ResampleFile::Down(4),
+                ResampleFile::Down(2),
+                ResampleFile::Up(1),
+                ResampleFile::Up(2),
+            ],
+            bn_eps: 1e-3,
+            bn_momentum: 0.01,
+        }
+    }
+}
+
+/// Which forecaster sits at `forecast_head`.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ForecasterKind {
+    /// The ForecastingModule (official-spec.md §3).
+    Transformer,
+    /// The paper's Naive baseline.
+    Naive,
+}
+
+/// `[forecast_head]`. `embed_dims` / `scale_dims` = neck outputs, `num_cams` = top level.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ForecastFile {
+    /// `"transformer"` (default) or `"naive"`.
+    pub kind: ForecasterKind,
+    /// Context frames (past + current). Default 4.
+    pub num_context: usize,
+    /// Forecast horizons. Default 3.
+    pub num_future_frames: usize,
+    /// Transformer only: attention heads. Default 16.
+    pub num_heads: Option<usize>,
+    /// Transformer only: FFN width = `mlp_ratio * embed_dims`. Default 4.
+    pub mlp_ratio: Option<usize>,
+    /// Transformer only: context frame (0 = oldest) attended by each decoder layer; its length is
+    /// the number of layers. Default: official, 8 layers cycling the frames (`[0, 1, 2, 3, 0, 1,
+    /// 2, 3]` for 4 frames). Paper: `[0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3]`.
+    pub context_schedule: Option<Vec<usize>>,
+    /// Naive only: projected width per frame. Default 64.
+    pub proj_dims: Option<usize>,
+}
+
+/// Default official decoder layers per horizon.
+const OFFICIAL_NUM_LAYERS: usize = 8;
+
+impl Default for ForecastFile {
+    fn default() -> Self {
+        Self {
+            kind: ForecasterKind::Transformer,
+            num_context: 4,
+            num_future_frames: 3,
+            num_heads: None,
+            mlp_ratio: None,
+            context_schedule: None,
+            proj_dims: None,
+        }
+    }
+}
+
+/// `[img_view_transformer]` (official-spec.md §5).
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewFile {
+    /// Network input `[h, w]`. Default `[256, 704]`.
+    pub image_size: [usize; 2],
+    /// Feature stride of the lifted map. Default 16.
+    pub downsample: usize,
+    /// Feature stride of the stereo map. Default 4.
+    pub stereo_downsample: usize,
+    /// Depth bins `[start, stop, step]` (m); their count is `depth_net.depth_channels`.
+    /// Default `[1.0, 45.0, 0.5]` (88 bins).
+    pub depth_bins_m: [f64; 3],
+    /// Lower grid corner `(x, y, z)` (m). Default `[-40.0, -40.0, -1.0]`.
+    pub grid_lower_m: [f64; 3],
+    /// Voxel edge (m). Default 0.4.
+    pub voxel_size_m: f64,
+    /// Grid `[x, y, z]`. Default `[200, 200, 16]`.
+    pub grid_dims: [usize; 3],
+    /// Channels per cost-volume group. Default 4.
+    pub stereo_group_size: usize,
+    /// Cost added where the warped feature is exactly zero. Default 5.0.
+    pub stereo_invalid_bias: f64,
+    /// `[img_view_transformer.depth_net]`.
+    pub depth_net: DepthNetFile,
+}
+
+impl Default for ViewFile {
+    fn default() -> Self {
+        Self {
+            image_size: [256, 704],
+            downsample: 16,
+            stereo_downsample: 4,
+            depth_bins_m: [1.0, 45.0, 0.5],
+            grid_lower_m: [-40.0, -40.0, -1.0],
+            voxel_size_m: 0.4,
+            grid_dims: [200, 200, 16],
+            stereo_group_size: 4,
+            stereo_invalid_bias: 5.0,
+            depth_net: DepthNetFile::default(),
+        }
+    }
+}
+
+/// `[img_view_transformer.depth_net]` (official-spec.md §5.3). `in_channels` = neck width,
+/// `depth_channels` = number of depth bins.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DepthNetFile {
+    /// Reduced width. Default 256.
+    pub mid_channels: usize,
+    /// Context channels (lifted features). Default 64.
+    pub context_channels: usize,
+    /// ASPP branch width. Default 96.
+    pub aspp_mid_channels: usize,
+    /// ASPP dilations of the 3x3 branches. Default `[6, 12, 18]`.
+    pub aspp_dilations: Vec<usize>,
+    /// ASPP output dropout (train only). Default 0.5.
+    pub aspp_dropout: f64,
+    /// Stereo cost-volume branch. Default `true`.
+    pub stereo: bool,
+}
+
+impl Default for DepthNetFile {
+    fn default() -> Self {
+        Self {
+            mid_channels: 256,
+            context_channels: 64,
+            aspp_mid_channels: 96,
+            aspp_dilations: vec![6, 12, 18],
+            aspp_dropout: 0.5,
+            stereo: true,
+        }
+    }
+}
+
+/// Residual block kind in a file: `"basic"` or `"bottleneck"`.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum BlockFile {
+    /// `BasicBlock3D` (official).
+    Basic,
+    /// `Bottleneck3D` (paper, official-spec.md §11 row 3).
+    Bottleneck,
+}
+
+impl From<BlockFile> for Block3dKind {
+    fn from(b: BlockFile) -> Self {
+        match b {
+            BlockFile::Basic => Block3dKind::Basic,
+            BlockFile::Bottleneck => Block3dKind::Bottleneck,
+        }
+    }
+}
+
+/// `[pre_process_net]` (official-spec.md §6.1). `in_channels` = context channels.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PreProcessFile {
+    /// Stage widths. Default: one stage of `depth_net.context_channels` (official `[64]`).
+    pub channels: Option<Vec<usize>>,
+    /// Blocks per stage. Default `[1]`.
+    pub num_blocks: Vec<usize>,
+    /// First-block stride per stage. Default `[1]`.
+    pub strides: Vec<usize>,
+    /// Block kind. Default `"basic"`.
+    pub block: BlockFile,
+    /// Bottleneck `mid = out / bottleneck_expansion`. Default 4.
+    pub bottleneck_expansion: usize,
+}
+
+impl Default for PreProcessFile {
+    fn default() -> Self {
+        Self {
+            channels: None,
+            num_blocks: vec![1],
+            strides: vec![1],
+            block: BlockFile::Basic,
+            bottleneck_expansion: BOTTLENECK_EXPANSION,
+        }
+    }
+}
+
+/// `[img_bev_encoder_backbone]` (official-spec.md §6.1, §11 row 3). `in_channels` = 2 x the
+/// pre-process output.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct EncoderFile {
+    /// Stage widths. Default `[64, 128, 256]`.
+    pub channels: Vec<usize>,
+    /// Blocks per stage. Default `[1, 2, 4]` (paper `[1, 2, 2]`).
+    pub num_blocks: Vec<usize>,
+    /// First-block stride per stage. Default `[1, 2, 2]`.
+    pub strides: Vec<usize>,
+    /// Block kind. Default `"basic"` (paper `"bottleneck"`).
+    pub block: BlockFile,
+    /// Bottleneck `mid = out / bottleneck_expansion`. Default 4.
+    pub bottleneck_expansion: usize,
+}
+
+impl Default for EncoderFile {
+    fn default() -> Self {
+        Self {
+            channels: vec![64, 128, 256],
+            num_blocks: vec![1, 2, 4],
+            strides: vec![1, 2, 2],
+            block: BlockFile::Basic,
+            bottleneck_expansion: BOTTLENECK_EXPANSION,
+        }
+    }
+}
+
+/// `[img_bev_encoder_neck]` (official-spec.md §6.2). `in_channels` = sum of encoder stages.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Fpn3dFile {
+    /// Output channels. Default 64.
+    pub out_channels: usize,
+}
+
+impl Default for Fpn3dFile {
+    fn default() -> Self {
+        Self { out_channels: 64 }
+    }
+}
+
+/// `[head]` (official-spec.md §7, §11 row 4). `in_channels` = 3D neck output.
+#[derive(Deserialize, Debug, Clone, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct HeadFile {
+    /// `final_conv` width. Default 32 (paper 64).
+    pub conv_channels: usize,
+    /// BatchNorm after `final_conv` (then no conv bias). Default `false` (paper `true`).
+    pub conv_norm: bool,
+    /// MLP hidden width. Default 64 (paper 128).
+    pub hidden_channels: usize,
+    /// Classes. Default 18 (Occ3D; SemanticKITTI 20).
+    pub num_classes: usize,
+}
+
+impl Default for HeadFile {
+    fn default() -> Self {
+        Self {
+            conv_channels: 32,
+            conv_norm: false,
+            hidden_channels: 64,
+            num_classes: 18,
+        }
+    }
+}
+
+/// Collects the first inconsistency as `(key, reason)`.
+fn check(cond: bool, key: &str, reason: impl FnOnce() -> String) -> Result<(), (String, String)> {
+    if cond {
+        Ok(())
+    } else {
+        Err((key.to_string(), reason()))
+    }
+}
+
+fn check_stages(
+    table: &str,
+    channels: &[usize],
+    num_blocks: &[usize],
+    strides: &[usize],
+    block: BlockFile,
+    expansion: usize,
+) -> Result<(), (String, String)> {
+    let n = channels.len();
+    check(n > 0, &format!("{table}.channels"), || {
+        "needs at least one stage".into()
+    })?;
+    check(
+        num_blocks.len() == n,
+        &format!("{table}.num_blocks"),
+        || format!("{} entries for {n} stages", num_blocks.len()),
+    )?;
+    check(
+        num_blocks.iter().all(|&b| b > 0),
+        &format!("{table}.num_blocks"),
+        || "every stage needs a block".into(),
+    )?;
+    check(strides.len() == n, &format!("{table}.strides"), || {
+        format!("{} entries for {n} stages", strides.len())
+    })?;
+    check(
+        strides.iter().all(|&s| s > 0),
+        &format!("{table}.strides"),
+        || "strides must be positive".into(),
+    )?;
+    if block == BlockFile::Bottleneck {
+        check(
+            expansion > 0
+                && channels
+                    .iter()
+                    .all(|&c| c >= expansion && c % expansion == 0),
+            &format!("{table}.channels"),
+            || format!("bottleneck widths {channels:?} must be multiples of {expansion}"),
+        )?;
+    }
+    Ok(())
+}
+
+impl ModelFile {
+    /// Resolves the file into a model config; `Err((key, reason))` names the offending key.
+    fn resolve(&self) -> Result<ForecastOccConfig, (String, String)> {
+        check(self.num_cams > 0, "num_cams", || "must be positive".into())?;
+
+        let b = &self.img_backbone;
+        check(
+            !b.out_indices.is_empty(),
+            "img_backbone.out_indices",
+            || "needs at least one output".into(),
+        )?;
+        check(
+            b.out_indices.iter().all(|&i| i <= 6),
+            "img_backbone.out_indices",
+            || "layer indices are 0..=6".into(),
+        )?;
+        let img_backbone = EfficientNetConfig::new()
+            .with_width_mult(b.width_mult)
+            .with_depth_mult(b.depth_mult)
+            .with_out_indices(b.out_indices.clone())
+            .with_bn_eps(b.bn_eps)
+            .with_in_channels(b.in_channels);
+        let bb_out = img_backbone.out_channels();
+
+        let n = &self.img_neck;
+        check(
+            n.out_channels.len() == bb_out.len(),
+            "img_neck.out_channels",
+            || {
+                format!(
+                    "{} branches for {} backbone outputs",
+                    n.out_channels.len(),
+                    bb_out.len()
+                )
+            },
+        )?;
+        check(
+            n.resample.len() == bb_out.len(),
+            "img_neck.resample",
+            || {
+                format!(
+                    "{} branches for {} backbone outputs",
+                    n.resample.len(),
+                    bb_out.len()
+                )
+            },
+        )?;
+        let resample = n
+            .resample
+            .iter()
+            .map(|r| match *r {
+                ResampleFile::Down(f) => Resample::Down(f),
+                ResampleFile::Up(f) => Resample::Up(f),
+            })
+            .collect();
+        let img_neck = SecondFpnConfig::new(bb_out.clone(), n.out_channels.clone(), resample)
+            .with_bn_eps(n.bn_eps)
+            .with_bn_momentum(n.bn_momentum);
+        let c = img_neck.total_out_channels();
+
+        let f = &self.forecast_head;
+        check(f.num_context >= 3, "forecast_head.num_context", || {
+            format!(
+                "stereo lifting needs >= 3 context frames (got {})",
+                f.num_context
+            )
+        })?;
+        check(
+            f.num_future_frames > 0,
+            "forecast_head.num_future_frames",
+            || "must be positive".into(),
+        )?;
+        let forecast_head = match f.kind {
+            ForecasterKind::Transformer => {
+                check(f.proj_dims.is_none(), "forecast_head.proj_dims", || {
+                    "only applies to kind = \"naive\"".into()
+                })?;
+                let num_heads = f.num_heads.unwrap_or(16);
+                check(
+                    num_heads > 0 && c.is_multiple_of(num_heads),
+                    "forecast_head.num_heads",
+                    || format!("must divide the neck width {c} (got {num_heads})"),
+                )?;
+                let schedule = f.context_schedule.clone().unwrap_or_else(|| {
+                    ForecastConfig::cyclic_schedule(OFFICIAL_NUM_LAYERS, f.num_context)
+                });
+                check(
+                    !schedule.is_empty() && schedule.iter().all(|&i| i < f.num_context),
+                    "forecast_head.context_schedule",
+                    || {
+                        format!(
+                            "needs >= 1 entry, each < num_context {} (got {schedule:?})",
+                            f.num_context
+                        )
+                    },
+                )?;
+                ForecasterConfig::Transformer(
+                    ForecastConfig::new()
+                        .with_embed_dims(c)
+                        .with_num_heads(num_heads)
+                        .with_mlp_ratio(f.mlp_ratio.unwrap_or(4))
+                        .with_num_cams(self.num_cams)
+                        .with_scale_dims(n.out_channels.clone())
+                        .with_num_context(f.num_context)
+                        .with_num_future_frames(f.num_future_frames)
+                        .with_context_schedule(schedule),
+                )
+            }
+            ForecasterKind::Naive => {
+                for (set, key) in [
+                    (f.num_heads.is_some(), "forecast_head.num_heads"),
+                    (f.mlp_ratio.is_some(), "forecast_head.mlp_ratio"),
+                    (
+                        f.context_schedule.is_some(),
+                        "forecast_head.context_schedule",
+                    ),
+                ] {
+                    check(!set, key, || {
+                        "only applies to kind = \"transformer\"".into()
+                    })?;
+                }
+                ForecasterConfig::Naive(
+                    NaiveForecasterConfig::new()
+                        .with_embed_dims(c)
+                        .with_proj_dims(f.proj_dims.unwrap_or(64))
+                        .with_num_context(f.num_context)
+                        .with_num_future_frames(f.num_future_frames),
+                )
+            }
+        };
+
+        let v = &self.img_view_transformer;
+        let d = &v.depth_net;
+        let [start, stop, step] = v.depth_bins_m;
+        check(
+            step > 0.0 && stop > start,
+            "img_view_transformer.depth_bins_m",
+            || format!("needs start < stop and step > 0 (got {:?})", v.depth_bins_m),
+        )?;
+        check(
+            v.downsample > 0
+                && v.image_size[0].is_multiple_of(v.downsample)
+                && v.image_size[1].is_multiple_of(v.downsample),
+            "img_view_transformer.image_size",
+            || {
+                format!(
+                    "{:?} must be divisible by downsample {}",
+                    v.image_size, v.downsample
+                )
+            },
+        )?;
+        let strides = img_backbone.layer_strides();
+        check(
+            strides[b.out_indices[0]] == v.stereo_downsample,
+            "img_view_transformer.stereo_downsample",
+            || {
+                format!(
+                    "must equal the stride {} of the first backbone output",
+                    strides[b.out_indices[0]]
+                )
+            },
+        )?;
+        check(
+            v.stereo_group_size > 0 && bb_out[0].is_multiple_of(v.stereo_group_size),
+            "img_view_transformer.stereo_group_size",
+            || format!("must divide the stereo channels {}", bb_out[0]),
+        )?;
+        let depth_net = DepthNetConfig::new()
+            .with_in_channels(c)
+            .with_mid_channels(d.mid_channels)
+            .with_context_channels(d.context_channels)
+            .with_aspp_mid_channels(d.aspp_mid_channels)
+            .with_aspp_dilations(d.aspp_dilations.clone())
+            .with_aspp_dropout(d.aspp_dropout)
+            .with_stereo(d.stereo);
+        let mut img_view_transformer = ViewTransformerConfig::new(depth_net, v.image_size)
+            .with_downsample(v.downsample)
+            .with_stereo_downsample(v.stereo_downsample)
+            .with_depth_bins_m(v.depth_bins_m)
+            .with_grid_lower_m(v.grid_lower_m)
+            .with_voxel_size_m(v.voxel_size_m)
+            .with_grid_dims(v.grid_dims)
+            .with_stereo_group_size(v.stereo_group_size)
+            .with_stereo_invalid_bias(v.stereo_invalid_bias);
+        img_view_transformer.depth_net.depth_channels = img_view_transformer.depth_bins().len();
+
+        let p = &self.pre_process_net;
+        let pre_channels = p
+            .channels
+            .clone()
+            .unwrap_or_else(|| vec![d.context_channels]);
+        check_stages(
+            "pre_process_net",
+            &pre_channels,
+            &p.num_blocks,
+            &p.strides,
+            p.block,
+            p.bottleneck_expansion,
+        )?;
+        let pre_out = *pre_channels.last().unwrap_or(&0);
+        let pre_process_net = CustomResNet3dConfig::new(
+            d.context_channels,
+            pre_channels,
+            p.num_blocks.clone(),
+            p.strides.clone(),
+        )
+        .with_block(p.block.into())
+        .with_bottleneck_expansion(p.bottleneck_expansion);
+
+        let e = &self.img_bev_encoder_backbone;
+        check_stages(
+            "img_bev_encoder_backbone",
+            &e.channels,
+            &e.num_blocks,
+            &e.strides,
+            e.block,
+            e.bottleneck_expansion,
+        )?;
+        let img_bev_encoder_backbone = CustomResNet3dConfig::new(
+            2 * pre_out,
+            e.channels.clone(),
+            e.num_blocks.clone(),
+            e.strides.clone(),
+        )
+        .with_block(e.block.into())
+        .with_bottleneck_expansion(e.bottleneck_expansion);
+
+        let img_bev_encoder_neck = LssFpn3dConfig::new(
+            e.channels.iter().sum(),
+            self.img_bev_encoder_neck.out_channels,
+        );
+
+        let h = &self.head;
+        let head = OccHeadConfig::new()
+            .with_in_channels(self.img_bev_encoder_neck.out_channels)
+            .with_conv_channels(h.conv_channels)
+            .with_conv_norm(h.conv_norm)
+            .with_hidden_channels(h.hidden_channels)
+            .with_num_classes(h.num_classes);
+
+        Ok(ForecastOccConfig::new(
+            img_backbone,
+            img_neck,
+            forecast_head,
+            img_view_transformer,
+            pre_process_net,
+            img_bev_encoder_backbone,
+            img_bev_encoder_neck,
+            head,
+            self.num_cams,
+        )
+        .with_lift_all_horizons(self.lift_all_horizons)
+        .with_freeze_image_encoder(self.freeze_image_encoder))
+    }
+}
+
+/// The dotted key whose name or value span covers `pos` (innermost wins).
+fn key_at(table: &toml::de::DeTable<'_>, pos: usize, prefix: &str) -> Option<String> {
+    for (k, v) in table {
+        let path = if prefix.is_empty() {
+            k.get_ref().to_string()
+        } else {
+            format!("{prefix}.{}", k.get_ref())
+        };
+        if k.span().contains(&pos) {
+            return Some(path);
+        }
+        if let Some(inner) = value_key_at(v, pos, &path) {
+            return Some(inner);
+        }
+    }
+    None
+}
+
+fn value_key_at(
+    v: &toml::Spanned<toml::de::DeValue<'_>>,
+    pos: usize,
+    path: &str,
+) -> Option<String> {
+    match v.get_ref() {
+        toml::de::DeValue::Table(t) => key_at(t, pos, path),
+        toml::de::DeValue::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, item)| value_key_at(item, pos, &format!("{path}[{i}]")))
+            .or_else(|| v.span().contains(&pos).then(|| path.to_string())),
+        _ => v.span().contains(&pos).then(|| path.to_string()),
+    }
+}
+
+fn parse_error(text: &str, path: &Path, e: &toml::de::Error) -> ConfigError {
+    let pos = e.span().map(|s| s.start);
+    let key = pos.and_then(|pos| {
+        let doc = toml::de::DeTable::parse(text).ok()?;
+        key_at(doc.get_ref(), pos, "")
+    });
+    let line = pos.map(|p| text[..p.min(text.len())].matches('\n').count() + 1);
+    ConfigError::Parse {
+        path: path.to_path_buf(),
+        key,
+        message: e.message().to_string(),
+        line,
+    }
+}
+
+/// Parses `text` as a [`ModelFile`]; `path` only names the source in errors.
+pub fn parse_model_file(text: &str, path: &Path) -> Result<ModelFile, ConfigError> {
+    toml::from_str(text).map_err(|e| parse_error(text, path, &e))
+}
+
+impl ForecastOccConfig {
+    /// Reads a TOML model file (see [`crate::config_file`]; presets ship under `configs/`).
+    pub fn from_toml_file(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_named(&text, path)
+    }
+
+    /// Parses TOML model-file text; errors name the source `<string>`.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        Self::from_toml_named(text, Path::new(INLINE_SOURCE))
+    }
+
+    fn from_toml_named(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        parse_model_file(text, path)?
+            .resolve()
+            .map_err(|(key, reason)| ConfigError::Invalid {
+                path: path.to_path_buf(),
+                key,
+                reason,
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::PRESET_NAMES;
+
+    fn configs_dir() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs")
+    }
+
+    #[test]
+    fn every_shipped_file_is_its_preset() {
+        for name in PRESET_NAMES {
+            let path = configs_dir().join(format!("{name}.toml"));
+            let from_file = ForecastOccConfig::from_toml_file(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let preset = ForecastOccConfig::preset(name).expect("named preset");
+            assert_eq!(from_file.to_string(), preset.to_string(), "{name}");
+            assert_eq!(format!("{from_file:?}"), format!("{preset:?}"), "{name}");
+        }
+        // No stray files: every shipped file is a preset.
+        let mut shipped: Vec<String> = std::fs::read_dir(configs_dir())
+            .expect("configs/")
+            .filter_map(|e| {
+                let p = e.ok()?.path();
+                (p.extension()? == "toml").then(|| p.file_stem()?.to_str().map(String::from))?
+            })
+            .collect();
+        shipped.sort();
+        let mut names: Vec<String> = PRESET_NAMES.iter().map(|s| s.to_string()).collect();
+        names.sort();
+        assert_eq!(shipped, names);
+    }
+
+    #[test]
+    fn empty_file_is_official() {
+        let cfg = ForecastOccConfig::from_toml_str("").expect("empty is valid");
+        assert_eq!(
+            cfg.to_string(),
+            ForecastOccConfig::official_nuscenes().to_string()
+        );
+    }
+
+    #[test]
+    fn typo_is_rejected_naming_the_key() {
+        let text = "num_cams = 6\n\n[forecast_head]\nnum_haeds = 16\n";
+        let err = ForecastOccConfig::from_toml_str(text).unwrap_err();
+        assert_eq!(err.key(), Some("forecast_head.num_haeds"), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("forecast_head.num_haeds") && msg.contains("<string>"),
+            "{msg}"
+        );
+        assert!(
+            matches!(err, ConfigError::Parse { line: Some(4), .. }),
+            "{err:?}"
+        );
+
+        // Top level, dotted keys and inline tables.
+        for (text, key) in [
+            ("lift_all_horizon = false\n", "lift_all_horizon"),
+            (
+                "img_view_transformer.depth_net.contxt_channels = 8\n",
+                "img_view_transformer.depth_net.contxt_channels",
+            ),
+            (
+                "[img_neck]\nresample = [{ down = 4 }, { dwn = 2 }]\n",
+                "img_neck.resample[1].dwn",
+            ),
+            (
+                "[img_bev_encoder_backbone]\nblock = \"botleneck\"\n",
+                "img_bev_encoder_backbone.block",
+            ),
+            ("[head]\nnum_classes = \"18\"\n", "head.num_classes"),
+        ] {
+            let err = ForecastOccConfig::from_toml_str(text).unwrap_err();
+            assert_eq!(err.key(), Some(key), "{text}: {err}");
+        }
+    }
+
+    #[test]
+    fn file_errors_name_the_file() {
+        let dir = std::env::temp_dir().join(format!("occ-model-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp dir");
+        let path = dir.join("bad.toml");
+        std::fs::write(&path, "[head]\nnum_clases = 20\n").expect("write");
+        let err = ForecastOccConfig::from_toml_file(&path).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("head.num_clases") && msg.contains(&path.display().to_string()),
+            "{msg}"
+        );
+        let missing = ForecastOccConfig::from_toml_file(dir.join("absent.toml")).unwrap_err();
+        assert!(matches!(missing, ConfigError::Read { .. }), "{missing}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn missing_keys_take_documented_defaults() {
+        // Only the paper's head width is set; everything else is the official default.
+        let cfg = ForecastOccConfig::from_toml_str("[head]\nconv_channels = 64\n").expect("valid");
+        assert_eq!(cfg.head.conv_channels, 64);
+        assert_eq!(cfg.head.hidden_channels, 64);
+        assert_eq!(cfg.head.num_classes, 18);
+        assert!(!cfg.head.conv_norm);
+        assert!(cfg.lift_all_horizons && cfg.freeze_image_encoder);
+        assert_eq!(cfg.num_cams, 6);
+        let ForecasterConfig::Transformer(f) = &cfg.forecast_head else {
+            panic!("default forecaster is the transformer");
+        };
+        assert_eq!(f.context_schedule, vec![0, 1, 2, 3, 0, 1, 2, 3]);
+        assert_eq!(f.num_heads, 16);
+        assert_eq!(cfg.img_bev_encoder_backbone.num_blocks, vec![1, 2, 4]);
+        assert_eq!(cfg.img_bev_encoder_backbone.block, Block3dKind::Basic);
+        // Derived: pre-process width follows the context channels, depth channels the bins.
+        let cfg = ForecastOccConfig::from_toml_str(
+            "[img_view_transformer]\ndepth_bins_m = [2.0, 58.0, 0.5]\n\
+             [img_view_transformer.depth_net]\ncontext_channels = 32\n",
+        )
+        .expect("valid");
+        assert_eq!(cfg.img_view_transformer.depth_net.depth_channels, 112);
+        assert_eq!(cfg.pre_process_net.channels, vec![32]);
+        assert_eq!(cfg.img_bev_encoder_backbone.in_channels, 64);
+    }
+
+    #[test]
+    fn inconsistent_values_are_rejected_naming_the_key() {
+        for (text, key) in [
+            (
+                "[forecast_head]\ncontext_schedule = [0, 4]\n",
+                "forecast_head.context_schedule",
+            ),
+            (
+                "[forecast_head]\nkind = \"naive\"\nnum_heads = 8\n",
+                "forecast_head.num_heads",
+            ),
+            (
+                "[forecast_head]\nproj_dims = 8\n",
+                "forecast_head.proj_dims",
+            ),
+            (
+                "[img_neck]\nout_channels = [16, 24]\n",
+                "img_neck.out_channels",
+            ),
+            (
+                "[img_bev_encoder_backbone]\nblock = \"bottleneck\"\nchannels = [64, 130, 256]\n",
+                "img_bev_encoder_backbone.channels",
+            ),
+            (
+                "[img_bev_encoder_backbone]\nnum_blocks = [1, 2]\n",
+                "img_bev_encoder_backbone.num_blocks",
+            ),
+        ] {
+            let err = ForecastOccConfig::from_toml_str(text).unwrap_err();
+            assert!(matches!(err, ConfigError::Invalid { .. }), "{text}: {err}");
+            assert_eq!(err.key(), Some(key), "{text}: {err}");
+        }
+    }
+
+    #[test]
+    fn naive_forecaster_from_file() {
+        let cfg =
+            ForecastOccConfig::from_toml_str("[forecast_head]\nkind = \"naive\"\n").expect("valid");
+        let ForecasterConfig::Naive(n) = &cfg.forecast_head else {
+            panic!("naive");
+        };
+        assert_eq!((n.embed_dims, n.proj_dims, n.num_context), (256, 64, 4));
+    }
+}

@@ -1,0 +1,51 @@
+//! Parity of the ForecastingModule (scale / temporal / camera embeddings, sine positional
+//! encoding, per-horizon decoder stacks, post-norm + future MLP + scale factor after every layer)
+//! in both layer schedules: the official cyclic `l mod 4` and the paper's blocked one.
+//! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py forecasting_cyclic
+//! forecasting_blocked` (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/forecasting_*/README.md).
+
+mod common;
+
+use burn::prelude::*;
+use common::{Io, assert_close, load};
+use occ_model::forecast::ForecastConfig;
+use occ_model::import::forecast::FORECASTING_MODULE_KEYS;
+
+fn check(case: &str, schedule: Vec<usize>) {
+    let d = Device::flex();
+    let n_layers = schedule.len();
+    let cfg = ForecastConfig::new()
+        .with_embed_dims(16)
+        .with_num_heads(2)
+        .with_mlp_ratio(2)
+        .with_num_cams(2)
+        .with_scale_dims(vec![2, 4, 4, 6])
+        .with_context_schedule(schedule);
+    let m = load(cfg.init(&d), case, FORECASTING_MODULE_KEYS);
+    let io = Io::open(case);
+    let out = m.forward(io.tensor("past", &d), io.tensor("current", &d));
+    assert_eq!(out.per_layer.len(), n_layers);
+    for (i, p) in out.per_layer.into_iter().enumerate() {
+        let key = format!("layer{i}");
+        assert_close(&format!("{case} {key}"), p, io.tensor(&key, &d));
+    }
+    let last = format!("layer{}", n_layers - 1);
+    assert_close(
+        &format!("{case} futures"),
+        out.futures,
+        io.tensor(&last, &d),
+    );
+}
+
+#[test]
+fn forecasting_module_official_cyclic_schedule_matches() {
+    check("forecasting_cyclic", vec![0, 1, 2, 3, 0]);
+}
+
+#[test]
+fn forecasting_module_paper_blocked_schedule_matches() {
+    check(
+        "forecasting_blocked",
+        ForecastConfig::blocked_schedule(2, 4),
+    );
+}

@@ -1,0 +1,150 @@
+//! Parity of the composed detector at tiny widths against the reference `ForecastOccRef`
+//! (tools/parity/reference.py: the official `simple_test` path on reference modules): image
+//! encoder on 4 frames, stereo BEV of t-1 and t, ForecastingModule, forecast lifting with a zero
+//! cost volume, pair fusion, 3D encoder, head. Both lifting modes: official-compat (only +1 s is
+//! splatted, +2 s / +3 s identical; official-spec.md §1.7) and the default (every horizon lifted),
+//! in `Train` (with the current-time slot) and `Inference` (deduplicated) forward modes.
+//! The whole state dict is imported with the official prefixes (`import::load_official`).
+//! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py forecastocc_tiny`
+//! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/forecastocc_tiny/README.md).
+
+mod common;
+
+use burn::prelude::*;
+use common::{Io, assert_close, weights};
+use occ_model::backbone::efficientnet::EfficientNetConfig;
+use occ_model::forecast::{ForecastConfig, ForecasterConfig};
+use occ_model::head::OccHeadConfig;
+use occ_model::import::load_official;
+use occ_model::neck::second_fpn::SecondFpnConfig;
+use occ_model::view::{CameraGeometry, DepthNetConfig, ViewTransformerConfig};
+use occ_model::voxel::fpn3d::LssFpn3dConfig;
+use occ_model::voxel::resnet3d::CustomResNet3dConfig;
+use occ_model::{ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry};
+
+const CASE: &str = "forecastocc_tiny";
+
+fn config() -> ForecastOccConfig {
+    let backbone = EfficientNetConfig::new()
+        .with_width_mult(0.1)
+        .with_depth_mult(0.3);
+    let neck_out = vec![2, 2, 4, 8];
+    let neck = SecondFpnConfig::forecastocc(backbone.out_channels(), neck_out.clone());
+    let forecast = ForecastConfig::new()
+        .with_embed_dims(16)
+        .with_num_heads(2)
+        .with_mlp_ratio(2)
+        .with_num_cams(2)
+        .with_scale_dims(neck_out)
+        .with_context_schedule(ForecastConfig::cyclic_schedule(4, 4));
+    let depth_net = DepthNetConfig::new()
+        .with_in_channels(16)
+        .with_mid_channels(16)
+        .with_context_channels(8)
+        .with_depth_channels(8)
+        .with_aspp_mid_channels(8)
+        .with_aspp_dilations(vec![1, 2, 3]);
+    let view = ViewTransformerConfig::new(depth_net, [32, 64])
+        .with_depth_bins_m([1.0, 9.0, 1.0])
+        .with_grid_lower_m([-8.0, -8.0, -1.0])
+        .with_voxel_size_m(2.0)
+        .with_grid_dims([8, 8, 4]);
+    ForecastOccConfig::new(
+        backbone,
+        neck,
+        ForecasterConfig::Transformer(forecast),
+        view,
+        CustomResNet3dConfig::pre_process(8),
+        CustomResNet3dConfig::new(16, vec![8, 8, 16], vec![1, 1, 1], vec![1, 2, 2]),
+        LssFpn3dConfig::new(32, 8),
+        OccHeadConfig::new()
+            .with_in_channels(8)
+            .with_conv_channels(8)
+            .with_hidden_channels(16),
+        2,
+    )
+}
+
+fn input(io: &Io, d: &Device) -> ForecastOccInput {
+    let (f, n) = (4, 2);
+    let intrins = io.mat3s("intrins");
+    let post_rot = io.mat3s("post_rot");
+    let post_tran = io.vec3s("post_tran");
+    let s2k = io.mat4s("sensor2keyego");
+    let curr2adj = io.mat4s("curr2adj");
+    let cams = (0..f)
+        .map(|fr| {
+            (0..n)
+                .map(|c| {
+                    let i = fr * n + c;
+                    CameraGeometry {
+                        intrins: intrins[i],
+                        post_rot: post_rot[i],
+                        post_tran: post_tran[i],
+                        sensor2keyego: s2k[i],
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let curr2adj = (0..f)
+        .map(|fr| (0..n).map(|c| curr2adj[fr * n + c]).collect())
+        .collect();
+    ForecastOccInput {
+        images: io.tensor("images", d),
+        future_images: None,
+        geometry: vec![SampleGeometry {
+            cams,
+            curr2adj,
+            bda: io.mat3s("bda")[0],
+        }],
+    }
+}
+
+fn check_mode(model: &ForecastOcc, io: &Io, input: &ForecastOccInput, key: &str, d: &Device) {
+    let expected = io.tensor::<5>(key, d); // [current, +1 s, +2 s, +3 s]
+    let train = model.forward(input, ForwardMode::Train);
+    let current = train
+        .current_logits
+        .expect("train mode has the current slot");
+    assert_close(
+        &format!("{key} current"),
+        current,
+        expected.clone().narrow(0, 0, 1),
+    );
+    assert_close(
+        &format!("{key} future (train)"),
+        train.future_logits,
+        expected.clone().narrow(0, 1, 3),
+    );
+    assert_close(&format!("{key} depth"), train.depth, io.tensor("depth", d));
+    let last = train.forecast_per_layer.last().cloned().expect("layers");
+    assert_close(
+        &format!("{key} forecast"),
+        last,
+        io.tensor("forecast_last", d),
+    );
+    let inference = model.forward(input, ForwardMode::Inference);
+    assert_close(
+        &format!("{key} future (inference)"),
+        inference.future_logits,
+        expected.narrow(0, 1, 3),
+    );
+}
+
+#[test]
+fn composed_model_matches_reference_in_both_lifting_modes() {
+    let d = Device::flex();
+    let model = config().with_lift_all_horizons(false).init(&d);
+    let (mut model, report) = load_official(model, &weights(CASE))
+        .unwrap_or_else(|e| panic!("strict import failed:\n{e}"));
+    assert!(
+        report.ignored > 0,
+        "num_batches_tracked entries are ignored"
+    );
+    let io = Io::open(CASE);
+    let input = input(&io, &d);
+    check_mode(&model, &io, &input, "logits_compat", &d);
+    model.lift_all_horizons = true;
+    check_mode(&model, &io, &input, "logits_default", &d);
+}

@@ -1,0 +1,689 @@
+//! Training data: host samples, the [`SampleSource`] trait, a deterministic epoch order, a
+//! prefetching [`Loader`] (worker threads, one bounded `sync_channel` per worker, consumed
+//! round-robin so the batch order is fixed), and [`WindowSource`] over occ-data windows.
+//!
+//! Spec: official-spec.md §1.2-1.5 (frame roles, input layouts, key ego, `curr2adj`), §4.2-4.3
+//! (targets), §8 (pipeline); burn-notes.md §5 (own loader).
+//!
+//! The order of epoch `e` is a Fisher-Yates shuffle driven by splitmix64 of `(seed, e)`, and the
+//! augmentation seed of a sample is a hash of `(seed, e, index)`: a resumed run that restarts
+//! epoch `e` at batch `k` sees exactly the batches an uninterrupted run saw.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+
+use occ_core::grid::VoxelGridSpec;
+use occ_data::camera_input::{
+    AugMode, CameraInputConfig, FrameSelection, ImageAugConfig, NUM_CAMS, WindowInputs,
+    load_window_inputs, window_depth_targets,
+};
+use occ_data::nuscenes::{CAMS_FORECASTOCC, NuScenes, Split};
+use occ_data::occ3d::{OCC3D_SHAPE, read_semantics};
+use occ_data::window::Window;
+use occ_model::{CameraGeometry, ForecastOccConfig, SampleGeometry};
+
+use crate::trainer::{DataConfig, resolve_version};
+use crate::{OccTrainError, Result};
+
+/// One training sample on the host, in the model's layouts.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    /// Context images `[f, n, 3, h, w]`, frames `[t, t-1, t-2, t-3]`.
+    pub images: Vec<f32>,
+    /// Future images `[horizons, n, 3, h, w]` (stage 2 alignment targets).
+    pub future_images: Option<Vec<f32>>,
+    /// Geometry.
+    pub geometry: SampleGeometry,
+    /// Labels `[x, y, z]` in model grid order: `[current, +1 s, +2 s, +3 s]` (stage 1 needs
+    /// only the current one).
+    pub labels: Vec<Vec<u8>>,
+    /// LiDAR depth maps `[n, h, w]` (0 = empty), same frames as `labels`; empty = no depth loss.
+    pub depth: Vec<Vec<f32>>,
+}
+
+/// A host batch.
+#[derive(Debug, Clone)]
+pub struct HostBatch {
+    /// Source indices.
+    pub indices: Vec<usize>,
+    /// Samples.
+    pub samples: Vec<Sample>,
+}
+
+/// Anything that can produce training samples.
+pub trait SampleSource: Send + Sync {
+    /// Number of samples per epoch.
+    fn len(&self) -> usize;
+    /// True if there are no samples.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Sample `index` with augmentation seed `aug_seed`.
+    ///
+    /// # Errors
+    /// Unreadable or malformed sample files.
+    fn get(&self, index: usize, aug_seed: u64) -> Result<Sample>;
+}
+
+/// splitmix64.
+pub fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = x;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A stream id from several words.
+pub fn mix(words: &[u64]) -> u64 {
+    words
+        .iter()
+        .fold(0x5EED_u64, |acc, &w| splitmix64(acc ^ splitmix64(w)))
+}
+
+/// Sample order of `epoch`: a permutation of `0..len` from `(seed, epoch)`, or `0..len`.
+pub fn epoch_order(len: usize, seed: u64, epoch: u64, shuffle: bool) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..len).collect();
+    if shuffle {
+        let mut state = mix(&[seed, epoch, 0x0_5B_u64]);
+        for i in (1..len).rev() {
+            state = splitmix64(state);
+            let j = (state % (i as u64 + 1)) as usize;
+            order.swap(i, j);
+        }
+    }
+    order
+}
+
+/// Augmentation seed of a sample.
+pub fn aug_seed(seed: u64, epoch: u64, index: usize) -> u64 {
+    mix(&[seed, epoch, index as u64, 0xA06])
+}
+
+/// Batches of an epoch: `ceil(len / batch_size)` (the last one may be short).
+pub fn batches_per_epoch(len: usize, batch_size: usize) -> usize {
+    len.div_ceil(batch_size.max(1))
+}
+
+fn load_batch(
+    source: &dyn SampleSource,
+    order: &[usize],
+    batch: usize,
+    batch_size: usize,
+    seed: u64,
+    epoch: u64,
+) -> Result<HostBatch> {
+    let start = batch * batch_size;
+    let end = (start + batch_size).min(order.len());
+    let indices = order[start..end].to_vec();
+    let samples = indices
+        .iter()
+        .map(|&i| source.get(i, aug_seed(seed, epoch, i)))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(HostBatch { indices, samples })
+}
+
+/// Loader settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoaderConfig {
+    /// Samples per batch.
+    pub batch_size: usize,
+    /// Worker threads (0 = load on the calling thread).
+    pub workers: usize,
+    /// Batches buffered ahead in total.
+    pub prefetch: usize,
+    /// Shuffle each epoch.
+    pub shuffle: bool,
+}
+
+/// Loads the batches of one epoch, from batch `start_batch` on, in a fixed order.
+pub struct Loader {
+    source: Arc<dyn SampleSource>,
+    order: Vec<usize>,
+    cfg: LoaderConfig,
+    seed: u64,
+    epoch: u64,
+    start_batch: usize,
+    next_batch: usize,
+    num_batches: usize,
+    receivers: Vec<Receiver<Result<HostBatch>>>,
+    stop: Arc<AtomicBool>,
+    handles: Vec<JoinHandle<()>>,
+}
+
+impl Loader {
+    /// Starts the workers of `epoch`.
+    pub fn new(
+        source: Arc<dyn SampleSource>,
+        cfg: LoaderConfig,
+        seed: u64,
+        epoch: u64,
+        start_batch: usize,
+    ) -> Self {
+        let order = epoch_order(source.len(), seed, epoch, cfg.shuffle);
+        let num_batches = batches_per_epoch(order.len(), cfg.batch_size);
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut receivers = Vec::new();
+        let mut handles = Vec::new();
+        let workers = cfg.workers;
+        let cap = (cfg.prefetch / workers.max(1)).max(1);
+        for w in 0..workers {
+            let (tx, rx): (SyncSender<Result<HostBatch>>, _) = sync_channel(cap);
+            let source = Arc::clone(&source);
+            let order = order.clone();
+            let stop = Arc::clone(&stop);
+            let handle = std::thread::Builder::new()
+                .name(format!("occ-loader-{w}"))
+                .spawn(move || {
+                    let mut b = start_batch + w;
+                    while b < num_batches && !stop.load(Ordering::Relaxed) {
+                        let r = load_batch(&*source, &order, b, cfg.batch_size, seed, epoch);
+                        if tx.send(r).is_err() {
+                            break;
+                        }
+                        b += workers;
+                    }
+                });
+            match handle {
+                Ok(h) => {
+                    handles.push(h);
+                    receivers.push(rx);
+                }
+                Err(e) => {
+                    log::warn!("could not spawn a loader thread ({e}); loading inline");
+                    break;
+                }
+            }
+        }
+        Self {
+            source,
+            order,
+            cfg,
+            seed,
+            epoch,
+            start_batch,
+            next_batch: start_batch,
+            num_batches,
+            receivers,
+            stop,
+            handles,
+        }
+    }
+
+    /// Batches in this epoch.
+    pub fn num_batches(&self) -> usize {
+        self.num_batches
+    }
+
+    /// The next batch, `None` at the end of the epoch.
+    pub fn next_batch(&mut self) -> Option<Result<HostBatch>> {
+        if self.next_batch >= self.num_batches {
+            return None;
+        }
+        let b = self.next_batch;
+        self.next_batch += 1;
+        if self.receivers.len() < self.cfg.workers.max(1) {
+            // inline (workers = 0 or spawning failed)
+            return Some(load_batch(
+                &*self.source,
+                &self.order,
+                b,
+                self.cfg.batch_size,
+                self.seed,
+                self.epoch,
+            ));
+        }
+        let k = self.receivers.len();
+        let idx = (b - self.start_batch) % k;
+        Some(
+            self.receivers[idx]
+                .recv()
+                .unwrap_or_else(|_| Err(OccTrainError::Loader("worker exited early".into()))),
+        )
+    }
+}
+
+impl Drop for Loader {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        // dropping the receivers unblocks workers waiting on a full channel
+        self.receivers.clear();
+        for h in self.handles.drain(..) {
+            let _ = h.join();
+        }
+    }
+}
+
+/// A source that returns clones of fixed samples (tests, smoke runs).
+#[derive(Debug, Clone)]
+pub struct InMemorySource {
+    /// The samples.
+    pub samples: Vec<Sample>,
+}
+
+impl SampleSource for InMemorySource {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+    fn get(&self, index: usize, _aug_seed: u64) -> Result<Sample> {
+        self.samples
+            .get(index)
+            .cloned()
+            .ok_or_else(|| OccTrainError::Sample {
+                index,
+                reason: "index out of range".into(),
+            })
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Geometry (official-spec.md §1.5)
+
+type M4 = [[f64; 4]; 4];
+
+fn m4(rows: &[[f32; 4]; 4]) -> M4 {
+    rows.map(|r| r.map(f64::from))
+}
+
+fn mul(a: &M4, b: &M4) -> M4 {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..4).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+/// Inverse of a rigid transform `[R t; 0 1]`.
+fn rigid_inverse(m: &M4) -> M4 {
+    let mut out = [[0.0; 4]; 4];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = m[j][i];
+        }
+        out[i][3] = -(0..3).map(|k| m[k][i] * m[k][3]).sum::<f64>();
+    }
+    out[3][3] = 1.0;
+    out
+}
+
+/// Model geometry of a window: `sensor2keyego[f][n] = inv(keyego2global) · ego2global[f][n] ·
+/// sensor2ego[f][n]` with the key ego = frame 0, official camera 0 (CAM_FRONT_LEFT);
+/// `curr2adj[f][n] = inv(sensor2global[f+1][n]) · sensor2global[f][n]` for `f + 1 < frames`
+/// (identity for the last). `cams` selects official camera indices.
+pub fn window_geometry(
+    inputs: &WindowInputs,
+    cams: &[usize],
+    num_context: usize,
+) -> SampleGeometry {
+    let key = rigid_inverse(&m4(&inputs.ego2globals[inputs.geometry_index(0, 0)]));
+    let s2g = |f: usize, c: usize| {
+        let i = inputs.geometry_index(f, c);
+        mul(&m4(&inputs.ego2globals[i]), &m4(&inputs.sensor2egos[i]))
+    };
+    let cam_geom = |f: usize, c: usize| {
+        let i = inputs.geometry_index(f, c);
+        CameraGeometry {
+            intrins: inputs.intrins[i].map(|r| r.map(f64::from)),
+            post_rot: inputs.post_rots[i].map(|r| r.map(f64::from)),
+            post_tran: inputs.post_trans[i].map(f64::from),
+            sensor2keyego: mul(&key, &s2g(f, c)),
+        }
+    };
+    let identity: M4 =
+        std::array::from_fn(|i| std::array::from_fn(|j| f64::from(u8::from(i == j))));
+    SampleGeometry {
+        cams: (0..num_context)
+            .map(|f| cams.iter().map(|&c| cam_geom(f, c)).collect())
+            .collect(),
+        curr2adj: (0..num_context)
+            .map(|f| {
+                cams.iter()
+                    .map(|&c| {
+                        if f + 1 < num_context {
+                            mul(&rigid_inverse(&s2g(f + 1, c)), &s2g(f, c))
+                        } else {
+                            identity
+                        }
+                    })
+                    .collect()
+            })
+            .collect(),
+        bda: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    }
+}
+
+/// Resamples Occ3D labels (`[200][200][16]`, [`VoxelGridSpec::OCC3D`]) onto `grid`: each
+/// target voxel takes the class of the Occ3D voxel containing its centre, free (17) outside.
+/// The identity when `grid` is the Occ3D grid.
+pub fn resample_labels(occ3d: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
+    let src = VoxelGridSpec::OCC3D;
+    if *grid == src {
+        return occ3d.to_vec();
+    }
+    let [sx, sy, sz] = OCC3D_SHAPE;
+    let [gx, gy, gz] = grid.dims;
+    let idx = |axis: usize, i: usize, n: usize| -> Option<usize> {
+        let p = grid.lower_m[axis] + (i as f64 + 0.5) * grid.voxel_size_m;
+        let k = ((p - src.lower_m[axis]) / src.voxel_size_m).floor();
+        (k >= 0.0 && (k as usize) < n).then_some(k as usize)
+    };
+    let mut out = vec![occ_core::classes::OCC3D_FREE; gx * gy * gz];
+    for x in 0..gx {
+        let Some(ix) = idx(0, x, sx) else { continue };
+        for y in 0..gy {
+            let Some(iy) = idx(1, y, sy) else { continue };
+            for z in 0..gz {
+                let Some(iz) = idx(2, z, sz) else { continue };
+                out[(x * gy + y) * gz + z] = occ3d[(ix * sy + iy) * sz + iz];
+            }
+        }
+    }
+    out
+}
+
+/// Samples from occ-data windows: camera inputs ([`load_window_inputs`]), Occ3D semantics of
+/// the current and future frames and LiDAR depth targets ([`window_depth_targets`]).
+pub struct WindowSource {
+    /// The dataset.
+    pub nusc: NuScenes,
+    /// Windows of the split.
+    pub windows: Vec<Window>,
+    /// Occ3D root (holding `gts/`).
+    pub occ_root: PathBuf,
+    /// Camera preprocessing (its `final_dim` must be the model's image size).
+    pub camera: CameraInputConfig,
+    /// Official camera indices fed to the model (all 6 for the official presets).
+    pub cams: Vec<usize>,
+    /// The model's voxel grid.
+    pub grid: VoxelGridSpec,
+    /// Context frames of the model.
+    pub num_context: usize,
+    /// Load future images, future labels and future depth (stage 2).
+    pub with_future: bool,
+    /// Random train-time augmentation (else the test transform).
+    pub augment: bool,
+    /// Compute LiDAR depth targets.
+    pub with_depth: bool,
+}
+
+/// What a [`WindowSource`] loads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SourceMode {
+    /// Future images, labels and depth (stage 2).
+    pub with_future: bool,
+    /// Random train-time augmentation (else the deterministic test transform).
+    pub augment: bool,
+    /// LiDAR depth targets.
+    pub with_depth: bool,
+}
+
+impl SourceMode {
+    /// Inference: the four context frames with the test transform, no labels beyond the
+    /// current one, no depth.
+    pub const INFERENCE: Self = Self {
+        with_future: false,
+        augment: false,
+        with_depth: false,
+    };
+}
+
+/// The official input size `(h, w)` = (256, 704) and source width 1600 that the official
+/// augmentation ranges were chosen for.
+const OFFICIAL_FINAL_W: f64 = 704.0;
+const OFFICIAL_SRC_W: f64 = 1600.0;
+
+/// The camera preprocessing of a model with input `image_size = [h, w]` on source images
+/// `src_w` pixels wide: [`ImageAugConfig`] with `final_dim = (h, w)` (test transform: scale
+/// `w / src_w`, crop the bottom `h` rows, centred in x; `post_rot`/`post_tran` follow from the
+/// chosen [`occ_data::camera_input::ImageAug`]) and the official train ranges with the
+/// resize offsets scaled by `(w / src_w) / (704 / 1600)`, so the relative zoom range is the
+/// official one (for 400x225 -> 64x128: base scale 0.32, offsets (−0.044, 0.080)).
+pub fn camera_config(image_size: [usize; 2], src_w: u32) -> CameraInputConfig {
+    let [h, w] = image_size;
+    let official = ImageAugConfig::default();
+    let k = (w as f64 / f64::from(src_w.max(1))) / (OFFICIAL_FINAL_W / OFFICIAL_SRC_W);
+    CameraInputConfig {
+        aug: ImageAugConfig {
+            final_dim: (h as u32, w as u32),
+            resize_lim: (official.resize_lim.0 * k, official.resize_lim.1 * k),
+            ..official
+        },
+        norm: Default::default(),
+    }
+}
+
+impl WindowSource {
+    /// The source over the official windows of `split` of the nuScenes + Occ3D set at
+    /// `data_root` for a model: its cameras (`data.cams` or the first `num_cams`), image size
+    /// ([`camera_config`], source width from the first window's first camera), grid and
+    /// context length.
+    ///
+    /// # Errors
+    /// A dataset that does not load, camera indices that do not fit the model.
+    pub fn open(
+        model_cfg: &ForecastOccConfig,
+        data: &DataConfig,
+        data_root: &Path,
+        split: Split,
+        mode: SourceMode,
+    ) -> Result<Self> {
+        let version = resolve_version(data_root, &data.version)?;
+        let (nusc, windows) = open_windows(data_root, &version, split)?;
+        let cams = data
+            .cams
+            .clone()
+            .unwrap_or_else(|| (0..model_cfg.num_cams).collect());
+        if cams.len() != model_cfg.num_cams || cams.iter().any(|&c| c >= NUM_CAMS) {
+            return Err(OccTrainError::Config(format!(
+                "data.cams {cams:?} must hold {} camera indices < {NUM_CAMS}",
+                model_cfg.num_cams
+            )));
+        }
+        let src_w = match windows.first() {
+            Some(w) => nusc.keyframe(&w.current, CAMS_FORECASTOCC[cams[0]])?.width,
+            None => OFFICIAL_SRC_W as u32,
+        };
+        Ok(Self {
+            nusc,
+            windows,
+            occ_root: data_root.join(&data.occ_dir),
+            camera: camera_config(model_cfg.img_view_transformer.image_size, src_w),
+            cams,
+            grid: model_cfg.img_view_transformer.grid(),
+            num_context: model_cfg.num_context(),
+            with_future: mode.with_future,
+            augment: mode.augment,
+            with_depth: mode.with_depth,
+        })
+    }
+
+    fn sample(&self, index: usize, aug_seed: u64) -> Result<Sample> {
+        let window = self
+            .windows
+            .get(index)
+            .ok_or_else(|| OccTrainError::Sample {
+                index,
+                reason: "index out of range".into(),
+            })?;
+        let mode = if self.augment {
+            AugMode::Train { seed: aug_seed }
+        } else {
+            AugMode::Test
+        };
+        // the four context frames suffice unless the future images are needed
+        let selection = if self.with_future || self.num_context > 4 {
+            FrameSelection::Train
+        } else {
+            FrameSelection::Test
+        };
+        let inputs = load_window_inputs(&self.nusc, window, selection, mode, &self.camera)?;
+        if self.cams.iter().any(|&c| c >= NUM_CAMS) {
+            return Err(OccTrainError::Sample {
+                index,
+                reason: format!("camera index >= {NUM_CAMS} in {:?}", self.cams),
+            });
+        }
+        let (h, w) = (inputs.height, inputs.width);
+        let frames = |range: std::ops::Range<usize>| -> Vec<f32> {
+            let mut out = Vec::with_capacity(range.len() * self.cams.len() * 3 * h * w);
+            for f in range {
+                for &c in &self.cams {
+                    out.extend_from_slice(inputs.image(c, f));
+                }
+            }
+            out
+        };
+        let images = frames(0..self.num_context);
+        let future_images = self.with_future.then(|| frames(4..7));
+        let geometry = window_geometry(&inputs, &self.cams, self.num_context);
+        let gts = window.gt_paths(&self.occ_root);
+        let used = if self.with_future { 4 } else { 1 };
+        let labels = gts[..used]
+            .iter()
+            .map(|p| read_semantics(p).map(|s| resample_labels(&s, &self.grid)))
+            .collect::<occ_data::Result<Vec<_>>>()?;
+        let depth = if self.with_depth {
+            let maps = window_depth_targets(&self.nusc, window, &inputs)?;
+            maps[..used]
+                .iter()
+                .map(|m| select_cams(m, &self.cams, h * w))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Ok(Sample {
+            images,
+            future_images,
+            geometry,
+            labels,
+            depth,
+        })
+    }
+}
+
+fn select_cams(maps: &[f32], cams: &[usize], plane: usize) -> Vec<f32> {
+    cams.iter()
+        .flat_map(|&c| maps[c * plane..(c + 1) * plane].iter().copied())
+        .collect()
+}
+
+impl SampleSource for WindowSource {
+    fn len(&self) -> usize {
+        self.windows.len()
+    }
+    fn get(&self, index: usize, aug_seed: u64) -> Result<Sample> {
+        self.sample(index, aug_seed)
+    }
+}
+
+/// Opens a nuScenes-layout dataset (`version` folder under `data_root`) and builds the windows
+/// of `split`.
+///
+/// # Errors
+/// As [`NuScenes::load`] and [`occ_data::window::build_windows`].
+pub fn open_windows(
+    data_root: &Path,
+    version: &str,
+    split: occ_data::nuscenes::Split,
+) -> Result<(NuScenes, Vec<Window>)> {
+    let nusc = NuScenes::load(data_root, version)?;
+    let windows = occ_data::window::build_windows(&nusc, split)?;
+    Ok((nusc, windows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epoch_order_is_a_seeded_permutation() {
+        let a = epoch_order(50, 3, 1, true);
+        let mut s = a.clone();
+        s.sort_unstable();
+        assert_eq!(s, (0..50).collect::<Vec<_>>());
+        assert_eq!(a, epoch_order(50, 3, 1, true));
+        assert_ne!(a, epoch_order(50, 3, 2, true));
+        assert_ne!(a, epoch_order(50, 4, 1, true));
+        assert_eq!(epoch_order(4, 3, 1, false), vec![0, 1, 2, 3]);
+    }
+
+    struct Slow;
+    impl SampleSource for Slow {
+        fn len(&self) -> usize {
+            23
+        }
+        fn get(&self, index: usize, aug_seed: u64) -> Result<Sample> {
+            std::thread::sleep(std::time::Duration::from_millis((index % 3) as u64));
+            Ok(Sample {
+                images: vec![index as f32, aug_seed as f32],
+                future_images: None,
+                geometry: SampleGeometry {
+                    cams: vec![],
+                    curr2adj: vec![],
+                    bda: [[0.0; 3]; 3],
+                },
+                labels: vec![],
+                depth: vec![],
+            })
+        }
+    }
+
+    fn drain(workers: usize, start: usize) -> Vec<Vec<usize>> {
+        let cfg = LoaderConfig {
+            batch_size: 4,
+            workers,
+            prefetch: 3,
+            shuffle: true,
+        };
+        let mut l = Loader::new(Arc::new(Slow), cfg, 9, 2, start);
+        assert_eq!(l.num_batches(), 6);
+        let mut out = Vec::new();
+        while let Some(b) = l.next_batch() {
+            let b = b.expect("batch");
+            assert!(
+                b.samples
+                    .iter()
+                    .zip(&b.indices)
+                    .all(|(s, &i)| s.images[0] == i as f32)
+            );
+            out.push(b.indices);
+        }
+        out
+    }
+
+    #[test]
+    fn parallel_loader_keeps_the_order_and_resumes_mid_epoch() {
+        let inline = drain(0, 0);
+        assert_eq!(inline.len(), 6);
+        assert_eq!(inline.iter().map(Vec::len).sum::<usize>(), 23);
+        assert_eq!(drain(3, 0), inline);
+        assert_eq!(drain(2, 4), inline[4..].to_vec());
+        // dropping a loader mid-epoch joins its workers
+        let cfg = LoaderConfig {
+            batch_size: 1,
+            workers: 2,
+            prefetch: 2,
+            shuffle: false,
+        };
+        let mut l = Loader::new(Arc::new(Slow), cfg, 0, 0, 0);
+        assert!(l.next_batch().is_some());
+        drop(l);
+    }
+
+    #[test]
+    fn labels_resample_by_voxel_centre() {
+        let mut occ = vec![17u8; OCC3D_SHAPE.iter().product()];
+        // Occ3D voxel containing (0.5, 0.5, 0.5): ((0.5 + 40) / 0.4, ..., (0.5 + 1) / 0.4)
+        let (ix, iy, iz) = (101, 101, 3);
+        occ[(ix * 200 + iy) * 16 + iz] = 4;
+        let grid = VoxelGridSpec {
+            lower_m: [-8.0, -8.0, -1.0],
+            voxel_size_m: 1.0,
+            dims: [16, 16, 4],
+        };
+        let out = resample_labels(&occ, &grid);
+        assert_eq!(out.len(), 16 * 16 * 4);
+        assert_eq!(out[(8 * 16 + 8) * 4 + 1], 4);
+        assert_eq!(out.iter().filter(|&&c| c != 17).count(), 1);
+        assert_eq!(resample_labels(&occ, &VoxelGridSpec::OCC3D), occ);
+    }
+}

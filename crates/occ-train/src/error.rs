@@ -1,0 +1,95 @@
+//! The crate's error type (STYLE.md §2.6: one thiserror enum, paths last).
+
+use std::path::PathBuf;
+
+/// Errors of occ-train.
+#[derive(Debug, thiserror::Error)]
+pub enum OccTrainError {
+    /// An operating-system I/O error on a file or folder.
+    #[error("I/O error: {source}: {path}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A JSON file that does not parse or does not match the schema.
+    #[error("malformed JSON ({source}): {path}")]
+    Json {
+        /// The JSON file.
+        path: PathBuf,
+        /// The parser's error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A checkpoint that is truncated, inconsistent or does not fit the model.
+    #[error("bad checkpoint: {reason}: {path}")]
+    Checkpoint {
+        /// What is wrong.
+        reason: String,
+        /// The checkpoint file.
+        path: PathBuf,
+    },
+    /// `resume` was requested but the run folder holds no checkpoint.
+    #[error("no checkpoint to resume from in {path}")]
+    NoCheckpoint {
+        /// The run folder.
+        path: PathBuf,
+    },
+    /// An invalid training configuration.
+    #[error("invalid training config: {0}")]
+    Config(String),
+    /// A data-loading error from occ-data.
+    #[error(transparent)]
+    Data(#[from] occ_data::OccDataError),
+    /// A sample that does not fit the model (shapes, cameras, classes).
+    #[error("bad sample {index}: {reason}")]
+    Sample {
+        /// Index of the sample in the source.
+        index: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A data-loader worker thread died.
+    #[error("data loader worker failed: {0}")]
+    Loader(String),
+    /// Writing the loss-curve PNG failed.
+    #[error("PNG encoding failed ({source}): {path}")]
+    Image {
+        /// The PNG file.
+        path: PathBuf,
+        /// The encoder's error.
+        #[source]
+        source: image::ImageError,
+    },
+    /// The loss became NaN or infinite.
+    #[error("non-finite loss {value} at step {step}")]
+    NonFinite {
+        /// Optimizer step.
+        step: u64,
+        /// The loss value.
+        value: f32,
+    },
+}
+
+impl OccTrainError {
+    /// An [`OccTrainError::Io`].
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// An [`OccTrainError::Checkpoint`].
+    pub fn checkpoint(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        Self::Checkpoint {
+            reason: reason.into(),
+            path: path.into(),
+        }
+    }
+}
+
+/// `Result` with [`OccTrainError`].
+pub type Result<T> = std::result::Result<T, OccTrainError>;

@@ -1,0 +1,29 @@
+//! Training of ForecastOcc (official-spec.md §4 losses, §10 recipe, §11 paper-vs-code):
+//!
+//! - [`losses`]: Future State Alignment (official smooth-L1 + cosine, paper Huber-on-norm +
+//!   cosine), the occupancy cross-entropy and the LiDAR depth BCE;
+//! - [`optim`]: AdamW with PyTorch semantics, the `forecast_head` x100 parameter group, global
+//!   L2-norm gradient clipping and the mmcv warmup + step schedule;
+//! - [`ema`]: MEGVII EMA of every float state entry (weights and BatchNorm statistics);
+//! - [`checkpoint`]: atomic checkpoints keyed by parameter path, with the resolved config beside
+//!   them, and resume from the latest one;
+//! - [`data`]: batches, the [`data::BatchSource`] trait, a prefetching loader with worker threads
+//!   and the source over occ-data windows;
+//! - [`trainer`]: the custom loop for the two official stages and the public [`train`] entry.
+//!
+//! burn-notes.md §3 explains why the optimizer, clipping and EMA are our own: burn's clipping
+//! is per parameter, it has no EMA, and its optimizer records are keyed by `ParamId`, which a
+//! freshly built model does not share; everything here is keyed by the dotted parameter path.
+
+pub mod checkpoint;
+pub mod data;
+pub mod ema;
+pub mod error;
+pub mod losses;
+pub mod optim;
+pub mod plot;
+pub mod state;
+pub mod trainer;
+
+pub use error::{OccTrainError, Result};
+pub use trainer::{Stage, TrainConfig, TrainProgress, TrainSummary, train};

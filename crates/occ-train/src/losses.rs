@@ -1,0 +1,362 @@
+//! Training losses (official-spec.md §4, §11 row 5).
+//!
+//! - Future State Alignment (§4.1), two variants: [`FsaVariant::Official`] = element-wise
+//!   smooth-L1 (beta 1, mean over elements) + `1 - mean_cam cos` per horizon, averaged over
+//!   horizons, on every decoder layer, each layer weighted 30; [`FsaVariant::Paper`] = Huber
+//!   (delta 2) of `‖F - G‖₂` + the same cosine term (§11 row 5; the norm is taken over each
+//!   camera's flattened feature map, the unit the cosine uses).
+//! - Occupancy cross-entropy (§4.2): softmax CE over current + 3 horizons, mean over **all**
+//!   voxels (free class included, no visibility mask).
+//! - Depth BCE (§4.3): LiDAR depth -> per-patch minimum of the non-zero depths -> bin -> 88-dim
+//!   one-hot; BCE summed over foreground patches x bins / max(1, #fg), weight 0.05, logs clamped
+//!   at -100 (PyTorch `binary_cross_entropy`).
+
+use burn::prelude::*;
+use burn::tensor::activation::log_softmax;
+
+/// Weight of each decoder layer's alignment loss (official `loss_consistency` weight).
+pub const FSA_LAYER_WEIGHT: f64 = 30.0;
+/// Smooth-L1 beta of the official alignment loss.
+pub const SMOOTH_L1_BETA: f64 = 1.0;
+/// Huber delta of the paper's alignment loss.
+pub const PAPER_HUBER_DELTA: f64 = 2.0;
+/// `cosine_similarity` eps.
+pub const COSINE_EPS: f64 = 1e-8;
+/// Depth-loss weight (`loss_depth_weight`).
+pub const DEPTH_LOSS_WEIGHT: f64 = 0.05;
+/// Value that replaces empty depth pixels before the patch minimum.
+pub const EMPTY_DEPTH: f32 = 1e5;
+/// PyTorch's clamp of `log` inside `binary_cross_entropy`.
+pub const BCE_LOG_CLAMP: f64 = -100.0;
+
+/// Which Future-State-Alignment loss to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FsaVariant {
+    /// Released code: smooth-L1 (beta 1) + cosine.
+    #[default]
+    Official,
+    /// Paper: Huber (delta 2) on the L2 norm of the difference + cosine.
+    Paper,
+}
+
+/// Element-wise smooth-L1 `0.5 d² / beta` if `|d| < beta` else `|d| - 0.5 beta`, averaged.
+pub fn smooth_l1_mean<const D: usize>(pred: Tensor<D>, target: Tensor<D>, beta: f64) -> Tensor<1> {
+    let d = (pred - target).abs();
+    let quad = d.clone().powf_scalar(2.0).mul_scalar(0.5 / beta);
+    let lin = d.clone().sub_scalar(0.5 * beta);
+    lin.mask_where(d.lower_elem(beta), quad).mean()
+}
+
+/// Huber of non-negative values `x`: `0.5 x²` if `x <= delta` else `delta (x - 0.5 delta)`.
+pub fn huber<const D: usize>(x: Tensor<D>, delta: f64) -> Tensor<D> {
+    let quad = x.clone().powf_scalar(2.0).mul_scalar(0.5);
+    let lin = x.clone().sub_scalar(0.5 * delta).mul_scalar(delta);
+    lin.mask_where(x.lower_equal_elem(delta), quad)
+}
+
+/// Row-wise cosine similarity of `[k, m]` matrices, PyTorch 1.11 semantics:
+/// `x·y / sqrt(max(‖x‖² ‖y‖², eps²))`. Returns `[k]`.
+pub fn cosine_rows(x: Tensor<2>, y: Tensor<2>, eps: f64) -> Tensor<1> {
+    let [k, _] = x.dims();
+    let dot = (x.clone() * y.clone()).sum_dim(1);
+    let n1 = x.powf_scalar(2.0).sum_dim(1);
+    let n2 = y.powf_scalar(2.0).sum_dim(1);
+    let denom = (n1 * n2).clamp_min(eps * eps).sqrt();
+    (dot / denom).reshape([k])
+}
+
+/// Alignment loss of one decoder layer, unweighted.
+///
+/// # Shapes
+/// - `pred`, `target`: `[items, n_cam, c, h, w]` (items = horizons x batch)
+pub fn fsa_layer_loss(pred: Tensor<5>, target: Tensor<5>, variant: FsaVariant) -> Tensor<1> {
+    let [items, n, c, h, w] = pred.dims();
+    let p = pred.reshape([items * n, c * h * w]);
+    let t = target.reshape([items * n, c * h * w]);
+    let cos_term = cosine_rows(p.clone(), t.clone(), COSINE_EPS)
+        .mean()
+        .neg()
+        .add_scalar(1.0);
+    let reg = match variant {
+        // mean over items of per-item element means = the overall element mean
+        FsaVariant::Official => smooth_l1_mean(p, t, SMOOTH_L1_BETA),
+        FsaVariant::Paper => {
+            let norm = (p - t).powf_scalar(2.0).sum_dim(1).sqrt();
+            huber(norm, PAPER_HUBER_DELTA).mean()
+        }
+    };
+    reg + cos_term
+}
+
+/// Deep-supervised alignment: `sum_l weight * fsa_layer_loss(P_l, T)`.
+pub fn fsa_loss(
+    per_layer: &[Tensor<5>],
+    target: &Tensor<5>,
+    variant: FsaVariant,
+    weight: f64,
+) -> Option<Tensor<1>> {
+    per_layer
+        .iter()
+        .map(|p| fsa_layer_loss(p.clone(), target.clone(), variant).mul_scalar(weight))
+        .reduce(|a, b| a + b)
+}
+
+/// Softmax cross-entropy, mean over every row.
+///
+/// # Shapes
+/// - `logits`: `[n, classes]`, `labels`: `[n]` class ids
+pub fn cross_entropy_mean(logits: Tensor<2>, labels: Tensor<1, Int>) -> Tensor<1> {
+    let [n, _] = logits.dims();
+    let logp = log_softmax(logits, 1);
+    logp.gather(1, labels.reshape([n, 1])).mean().neg()
+}
+
+/// Occupancy CE over voxel logits `[s, x, y, z, classes]` and labels `[s, x, y, z]`.
+pub fn occupancy_ce(logits: Tensor<5>, labels: Tensor<4, Int>) -> Tensor<1> {
+    let [s, x, y, z, k] = logits.dims();
+    let n = s * x * y * z;
+    cross_entropy_mean(logits.reshape([n, k]), labels.reshape([n]))
+}
+
+/// Depth-bin layout of the DepthNet (`[start, stop, step]` metres, `num_bins` channels).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthBinning {
+    /// `dbound[0]` (official 1.0 m).
+    pub start_m: f32,
+    /// `dbound[2]` (official 0.5 m).
+    pub step_m: f32,
+    /// DepthNet channels `D` (official 88).
+    pub num_bins: usize,
+    /// Patch edge = feature stride (official 16).
+    pub downsample: usize,
+}
+
+/// Downsampled one-hot depth targets of `m` maps `[m, H, W]` (row-major, 0 = no LiDAR):
+/// returns `(one_hot [m, h, w, D], foreground [m, h, w])` as flat f32 vectors with
+/// `h = H / ds`, `w = W / ds` (BEVDepth `get_downsampled_gt_depth`).
+///
+/// Per patch the minimum non-zero depth `d` (empty -> 1e5) gives `b = (d - (start - step)) / step`;
+/// `b` is kept if `0 <= b < D + 1` (else 0), truncated to an integer class, one-hot with
+/// `D + 1` classes and class 0 dropped, so channel `k` covers `[start + k step, start + (k+1) step)`.
+///
+/// # Panics
+/// If `depth.len() != m * height * width` or the size is not a multiple of `downsample`.
+pub fn depth_targets(
+    depth: &[f32],
+    m: usize,
+    height: usize,
+    width: usize,
+    bins: DepthBinning,
+) -> (Vec<f32>, Vec<f32>) {
+    let ds = bins.downsample;
+    assert_eq!(depth.len(), m * height * width, "depth_targets: size");
+    assert!(
+        height.is_multiple_of(ds) && width.is_multiple_of(ds),
+        "depth_targets: {height}x{width} not a multiple of {ds}"
+    );
+    let (h, w) = (height / ds, width / ds);
+    let nb = bins.num_bins;
+    let mut one_hot = vec![0f32; m * h * w * nb];
+    let mut fg = vec![0f32; m * h * w];
+    for map in 0..m {
+        for pi in 0..h {
+            for pj in 0..w {
+                let mut dmin = EMPTY_DEPTH;
+                for y in pi * ds..(pi + 1) * ds {
+                    let row = &depth[(map * height + y) * width..][..width];
+                    for &d in &row[pj * ds..(pj + 1) * ds] {
+                        let d = if d == 0.0 { EMPTY_DEPTH } else { d };
+                        dmin = dmin.min(d);
+                    }
+                }
+                let b = (dmin - (bins.start_m - bins.step_m)) / bins.step_m;
+                let b = if (0.0..(nb + 1) as f32).contains(&b) {
+                    b
+                } else {
+                    0.0
+                };
+                let class = b as usize; // truncation, as `.long()`
+                if class >= 1 {
+                    let cell = (map * h + pi) * w + pj;
+                    one_hot[cell * nb + class - 1] = 1.0;
+                    fg[cell] = 1.0;
+                }
+            }
+        }
+    }
+    (one_hot, fg)
+}
+
+/// Depth BCE (unweighted): `sum_fg BCE(pred, one_hot) / max(1, #fg)`.
+///
+/// # Shapes
+/// - `pred`: `[m, D, h, w]` softmax probabilities; `one_hot`: `[m, h, w, D]`; `fg`: `[m, h, w]`
+pub fn depth_bce(pred: Tensor<4>, one_hot: Tensor<4>, fg: Tensor<3>) -> Tensor<1> {
+    let [m, d, h, w] = pred.dims();
+    let p = pred.permute([0, 2, 3, 1]).reshape([m * h * w, d]);
+    let y = one_hot.reshape([m * h * w, d]);
+    let fg = fg.reshape([m * h * w, 1]);
+    let num_fg = fg.clone().sum().clamp_min(1.0);
+    let logp = p.clone().log().clamp_min(BCE_LOG_CLAMP);
+    let log1mp = p.neg().add_scalar(1.0).log().clamp_min(BCE_LOG_CLAMP);
+    let bce = (y.clone() * logp + y.neg().add_scalar(1.0) * log1mp).neg();
+    (bce * fg).sum() / num_fg
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dev() -> Device {
+        Device::flex()
+    }
+
+    fn t1(v: &[f32]) -> Tensor<1> {
+        Tensor::from_data(TensorData::new(v.to_vec(), [v.len()]), &dev())
+    }
+
+    fn scalar(t: Tensor<1>) -> f64 {
+        f64::from(t.into_scalar::<f32>())
+    }
+
+    fn close(a: f64, b: f64, tol: f64) {
+        assert!((a - b).abs() <= tol, "{a} vs {b}");
+    }
+
+    #[test]
+    fn smooth_l1_by_hand() {
+        // d = [0.5, -2, 1, 0] -> [0.125, 1.5, 0.5, 0] -> mean 0.53125
+        let p = t1(&[1.5, -1.0, 3.0, 2.0]);
+        let t = t1(&[1.0, 1.0, 2.0, 2.0]);
+        close(scalar(smooth_l1_mean(p, t, 1.0)), 0.53125, 1e-7);
+        // beta 2: |d|=0.5 -> 0.0625, 2 -> 1, 1 -> 0.25, 0 -> 0 ; mean 0.328125
+        let p = t1(&[1.5, -1.0, 3.0, 2.0]);
+        let t = t1(&[1.0, 1.0, 2.0, 2.0]);
+        close(scalar(smooth_l1_mean(p, t, 2.0)), 0.328125, 1e-7);
+    }
+
+    #[test]
+    fn huber_by_hand() {
+        // delta 2: 1 -> 0.5, 2 -> 2 (both branches agree), 3 -> 2 (3 - 1) = 4, 0 -> 0
+        let h = huber(t1(&[1.0, 2.0, 3.0, 0.0]), 2.0);
+        let v = h.to_data().convert::<f32>();
+        let v = v.as_slice::<f32>().expect("f32");
+        assert_eq!(v, &[0.5, 2.0, 4.0, 0.0]);
+    }
+
+    #[test]
+    fn cosine_by_hand_and_zero_vector() {
+        let d = dev();
+        let x = Tensor::<2>::from_data(
+            TensorData::new(vec![1.0f32, 0.0, 3.0, 4.0, 0.0, 0.0], [3, 2]),
+            &d,
+        );
+        let y = Tensor::<2>::from_data(
+            TensorData::new(vec![1.0f32, 1.0, -3.0, -4.0, 1.0, 0.0], [3, 2]),
+            &d,
+        );
+        let c = cosine_rows(x, y, 1e-8).to_data().convert::<f32>();
+        let c = c.as_slice::<f32>().expect("f32").to_vec();
+        close(f64::from(c[0]), 1.0 / 2f64.sqrt(), 1e-6);
+        close(f64::from(c[1]), -1.0, 1e-6);
+        assert_eq!(c[2], 0.0, "zero vector: eps keeps it finite");
+    }
+
+    #[test]
+    fn fsa_official_and_paper_by_hand() {
+        let d = dev();
+        // one item, 2 cameras, c*h*w = 2 each
+        let p = Tensor::<5>::from_data(
+            TensorData::new(vec![1.0f32, 0.0, 0.0, 2.0], [1, 2, 2, 1, 1]),
+            &d,
+        );
+        let t = Tensor::<5>::from_data(
+            TensorData::new(vec![1.0f32, 0.0, 0.0, -1.0], [1, 2, 2, 1, 1]),
+            &d,
+        );
+        // smooth-L1: d = [0, 0, 0, 3] -> [0, 0, 0, 2.5] -> mean 0.625
+        // cos: cam0 = 1, cam1 = -1 -> 1 - mean = 1
+        close(
+            scalar(fsa_layer_loss(p.clone(), t.clone(), FsaVariant::Official)),
+            1.625,
+            1e-6,
+        );
+        // paper: norms [0, 3] -> huber2 [0, 2 (3 - 1) = 4] -> mean 2, + cos 1
+        close(
+            scalar(fsa_layer_loss(p.clone(), t.clone(), FsaVariant::Paper)),
+            3.0,
+            1e-6,
+        );
+        let two = fsa_loss(&[p.clone(), p], &t, FsaVariant::Official, 30.0).expect("layers");
+        close(scalar(two), 2.0 * 30.0 * 1.625, 1e-4);
+    }
+
+    #[test]
+    fn cross_entropy_by_hand() {
+        let d = dev();
+        // row 0: logits [0, ln 3] label 1 -> -ln(3/4) ; row 1: [0, 0] label 0 -> ln 2
+        let logits = Tensor::<2>::from_data(
+            TensorData::new(vec![0.0f32, 3f32.ln(), 0.0, 0.0], [2, 2]),
+            &d,
+        );
+        let labels = Tensor::<1, Int>::from_data(TensorData::new(vec![1i64, 0], [2]), &d);
+        let expected = ((4.0f64 / 3.0).ln() + 2f64.ln()) / 2.0;
+        close(scalar(cross_entropy_mean(logits, labels)), expected, 1e-6);
+    }
+
+    #[test]
+    fn depth_targets_patch_min_and_bin_edges() {
+        let bins = DepthBinning {
+            start_m: 1.0,
+            step_m: 0.5,
+            num_bins: 88,
+            downsample: 2,
+        };
+        // one 2x8 map -> 4 patches of 2x2
+        #[rustfmt::skip]
+        let depth = vec![
+            // p0: min non-zero 3.2 (zeros ignored); p1: 1.0 exactly; p2: 0.9 (< start); p3: empty
+            0.0, 3.2,   1.0, 7.0,   0.9, 0.0,   0.0, 0.0,
+            5.0, 0.0,   1.49, 2.0,  2.0, 1.0,   0.0, 0.0,
+        ];
+        let (oh, fg) = depth_targets(&depth, 1, 2, 8, bins);
+        assert_eq!(fg, vec![1.0, 1.0, 0.0, 0.0]);
+        // 3.2 -> b = (3.2 - 0.5) / 0.5 = 5.4 -> class 5 -> channel 4 ([3.0, 3.5))
+        let hot =
+            |cell: usize| -> Vec<usize> { (0..88).filter(|&k| oh[cell * 88 + k] == 1.0).collect() };
+        assert_eq!(hot(0), vec![4]);
+        // 1.0 -> b = 1 -> channel 0 ([1.0, 1.5))
+        assert_eq!(hot(1), vec![0]);
+        assert!(hot(2).is_empty() && hot(3).is_empty());
+        // upper edge: 44.99 -> b = 88.98 -> class 88 -> channel 87; 45.0 -> b = 89 -> dropped
+        let (oh, fg) = depth_targets(&[44.99, 0.0, 0.0, 0.0], 1, 2, 2, bins);
+        assert_eq!(fg, vec![1.0]);
+        assert_eq!(oh[87], 1.0);
+        let (_, fg) = depth_targets(&[45.0, 0.0, 0.0, 0.0], 1, 2, 2, bins);
+        assert_eq!(fg, vec![0.0]);
+    }
+
+    #[test]
+    fn depth_bce_by_hand() {
+        let d = dev();
+        // m=1, D=2, 1x2 patches: patch 0 fg with target bin 1, pred [0.25, 0.75]; patch 1 bg
+        let pred = Tensor::<4>::from_data(
+            TensorData::new(vec![0.25f32, 0.5, 0.75, 0.5], [1, 2, 1, 2]),
+            &d,
+        );
+        let one_hot = Tensor::<4>::from_data(
+            TensorData::new(vec![0.0f32, 1.0, 1.0, 0.0], [1, 1, 2, 2]),
+            &d,
+        );
+        let fg = Tensor::<3>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 1, 2]), &d);
+        // -(ln 0.75) - ln(0.75) = 2 ln(4/3), over 1 fg patch
+        let expected = 2.0 * (4.0f64 / 3.0).ln();
+        close(scalar(depth_bce(pred, one_hot, fg)), expected, 1e-6);
+        // log clamp: p = 0 with target 1 costs exactly 100
+        let pred = Tensor::<4>::from_data(TensorData::new(vec![0.0f32, 1.0], [1, 2, 1, 1]), &d);
+        let one_hot = Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 1, 1, 2]), &d);
+        let fg = Tensor::<3>::from_data(TensorData::new(vec![1.0f32], [1, 1, 1]), &d);
+        close(scalar(depth_bce(pred, one_hot, fg)), 200.0, 1e-3);
+    }
+}

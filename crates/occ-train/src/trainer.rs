@@ -1,0 +1,1152 @@
+//! The custom training loop for the two official stages (official-spec.md §10, issue 4) and the
+//! public entry point [`train`].
+//!
+//! - [`Stage::Current`]: the current-occupancy model: image encoder (frozen), view transformer
+//!   on `t` (with `t-1` as the no-grad previous BEV and `t-1`/`t-2` stereo references, §1.2), the
+//!   3D encoder and head; losses = CE on the current labels + depth BCE on the current cameras.
+//!   The forecaster is not run and receives no gradient.
+//! - [`Stage::Forecast`]: ForecastOcc initialised from a stage-1 checkpoint (every entry but
+//!   `forecast_head.*`, which keeps its fresh init; mmcv non-strict `load_from`); losses =
+//!   alignment on every decoder layer (x30) + CE on current + 3 horizons + depth BCE x0.05 (§4.4).
+//!
+//! Each step: reseed the device from `(seed, step)` (dropout), forward, losses, backward,
+//! global-norm clip, AdamW with the `forecast_head` group, EMA, metrics line, periodic atomic
+//! checkpoint. Resume restores model, optimizer, EMA, step, epoch and the position in the epoch,
+//! so the continued run equals an uninterrupted one (CPU).
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::prelude::*;
+use occ_model::forecast::{ForecasterConfig, NaiveForecasterConfig};
+use occ_model::view::{MLP_INPUT_DIM, mlp_input};
+use occ_model::{
+    CameraGeometry, ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry,
+};
+
+use crate::checkpoint::{
+    Checkpoint, LoopState, latest_checkpoint, load_checkpoint, save_checkpoint,
+};
+use crate::data::{HostBatch, Loader, LoaderConfig, SampleSource, SourceMode, WindowSource, mix};
+use crate::ema::{EMA_DECAY, Ema};
+use crate::losses::{
+    DEPTH_LOSS_WEIGHT, DepthBinning, FSA_LAYER_WEIGHT, FsaVariant, depth_bce, depth_targets,
+    fsa_loss, occupancy_ce,
+};
+use crate::optim::{AdamW, AdamWConfig, LrSchedule, ParamGroupRule, clip_global_norm};
+use crate::state::{float_entries, host_state, load_host};
+use crate::{OccTrainError, Result};
+
+/// Training stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Stage 1: current-frame occupancy.
+    Current,
+    /// Stage 2: ForecastOcc.
+    Forecast,
+}
+
+/// Forecaster override of [`TrainConfig::forecaster`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ForecasterChoice {
+    /// The ForecastingModule with the preset's settings (only meaningful when the preset or
+    /// model file has a Naive forecaster: then the tiny-sized default transformer is not known,
+    /// so this is rejected).
+    Transformer,
+    /// The paper's Naive convolutional baseline ([`occ_model::forecast::NaiveForecasterConfig`]).
+    Naive,
+}
+
+/// nuScenes versions tried, in order, by `data.version = "auto"`.
+pub const NUSCENES_VERSIONS: [&str; 3] = ["v1.0-trainval", "v1.0-mini", "v1.0-test"];
+
+/// The nuScenes version folder of `data_root` for `version` (`auto` = the first of
+/// [`NUSCENES_VERSIONS`] present).
+///
+/// # Errors
+/// [`OccTrainError::Config`] when `auto` finds no version folder.
+pub fn resolve_version(data_root: &Path, version: &str) -> Result<String> {
+    if version != "auto" {
+        return Ok(version.to_string());
+    }
+    NUSCENES_VERSIONS
+        .iter()
+        .find(|v| data_root.join(v).is_dir())
+        .map(|v| (*v).to_string())
+        .ok_or_else(|| {
+            OccTrainError::Config(format!(
+                "no nuScenes version folder ({}) under {}",
+                NUSCENES_VERSIONS.join(", "),
+                data_root.display()
+            ))
+        })
+}
+
+/// Dataset settings of [`train`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// nuScenes version folder (`v1.0-trainval`, `v1.0-mini`, ...), or `auto` (default): the
+    /// first of [`NUSCENES_VERSIONS`] present under the data root.
+    pub version: String,
+    /// Occ3D root relative to the data root (holding `gts/`).
+    pub occ_dir: String,
+    /// Official camera indices fed to the model; `None` = the first `num_cams`.
+    pub cams: Option<Vec<usize>>,
+    /// Random image augmentation.
+    pub augment: bool,
+    /// LiDAR depth supervision.
+    pub depth: bool,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        Self {
+            version: "auto".into(),
+            occ_dir: ".".into(),
+            cams: None,
+            augment: true,
+            depth: true,
+        }
+    }
+}
+
+/// Everything [`train`] needs; serde with explicit defaults and `deny_unknown_fields`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Model preset ([`occ_model::PRESET_NAMES`]); ignored when `model_toml` is set.
+    pub preset: String,
+    /// A model file inline (the TOML text of a `configs/*.toml` file, read by
+    /// [`ForecastOccConfig::from_toml_str`]); overrides `preset`. Stored as text so the run's
+    /// `config.json` and every checkpoint rebuild the same model without the file.
+    pub model_toml: Option<String>,
+    /// Replace the preset's forecaster (`None` = keep it). `naive` is the paper's Naive baseline.
+    pub forecaster: Option<ForecasterChoice>,
+    /// Naive forecaster: projected width per frame (`None` = min(64, neck width)).
+    pub naive_proj_dims: Option<usize>,
+    /// Stage.
+    pub stage: Stage,
+    /// Stage-1 checkpoint to initialise stage 2 from (everything but `forecast_head`).
+    pub init_from: Option<PathBuf>,
+    /// Initialise from the EMA weights of `init_from` instead of the raw ones.
+    pub init_from_ema: bool,
+    /// Epochs (official 12).
+    pub epochs: u64,
+    /// Stop after this many optimizer steps (all epochs counted).
+    pub max_steps: Option<u64>,
+    /// Stop after this many seconds of training (checked between steps).
+    pub time_budget_s: Option<f64>,
+    /// Base learning rate (official 1e-5).
+    pub lr: f64,
+    /// Learning-rate multiplier of `forecast_head` (official 100).
+    pub forecast_lr_mult: f64,
+    /// AdamW hyper-parameters.
+    pub adamw: AdamWConfig,
+    /// Warmup iterations (official 200).
+    pub warmup_iters: u64,
+    /// Warmup start ratio (official 0.001).
+    pub warmup_ratio: f64,
+    /// lr x `lr_gamma` at these epochs (official `[100]`).
+    pub lr_step_epochs: Vec<u64>,
+    /// Step factor.
+    pub lr_gamma: f64,
+    /// Global gradient-norm clip (official 5); `None` = off.
+    pub clip_grad_norm: Option<f64>,
+    /// EMA on/off.
+    pub ema: bool,
+    /// EMA decay (official 0.999).
+    pub ema_decay: f64,
+    /// EMA starting update count (official ForecastOcc config 10560).
+    pub ema_init_updates: u64,
+    /// Alignment-loss variant.
+    pub fsa_variant: FsaVariant,
+    /// Alignment weight per decoder layer (official 30).
+    pub fsa_weight: f64,
+    /// Depth-loss weight (official 0.05).
+    pub depth_weight: f64,
+    /// Samples per batch (official 1 per GPU).
+    pub batch_size: usize,
+    /// Loader worker threads.
+    pub workers: usize,
+    /// Batches prefetched.
+    pub prefetch: usize,
+    /// Shuffle samples each epoch.
+    pub shuffle: bool,
+    /// Checkpoint every N steps (0 = only at epoch ends and at the end).
+    pub checkpoint_every: u64,
+    /// Checkpoints kept (0 = all).
+    pub keep_checkpoints: usize,
+    /// Run seed.
+    pub seed: u64,
+    /// Continue from the latest checkpoint of the run folder (fresh start if there is none).
+    pub resume: bool,
+    /// Dataset settings.
+    pub data: DataConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            preset: "tiny".into(),
+            model_toml: None,
+            forecaster: None,
+            naive_proj_dims: None,
+            stage: Stage::Forecast,
+            init_from: None,
+            init_from_ema: false,
+            epochs: 12,
+            max_steps: None,
+            time_budget_s: None,
+            lr: 1e-5,
+            forecast_lr_mult: 100.0,
+            adamw: AdamWConfig::OFFICIAL,
+            warmup_iters: 200,
+            warmup_ratio: 0.001,
+            lr_step_epochs: vec![100],
+            lr_gamma: 0.1,
+            clip_grad_norm: Some(5.0),
+            ema: true,
+            ema_decay: EMA_DECAY,
+            ema_init_updates: 0,
+            fsa_variant: FsaVariant::Official,
+            fsa_weight: FSA_LAYER_WEIGHT,
+            depth_weight: DEPTH_LOSS_WEIGHT,
+            batch_size: 1,
+            workers: 2,
+            prefetch: 4,
+            shuffle: true,
+            checkpoint_every: 500,
+            keep_checkpoints: 2,
+            seed: 0,
+            resume: false,
+            data: DataConfig::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The model configuration of [`Self::preset`].
+    ///
+    /// # Errors
+    /// [`OccTrainError::Config`] for an unknown preset.
+    pub fn model_config(&self) -> Result<ForecastOccConfig> {
+        let mut cfg = match &self.model_toml {
+            Some(text) => ForecastOccConfig::from_toml_str(text)
+                .map_err(|e| OccTrainError::Config(format!("model_toml: {e}")))?,
+            None => ForecastOccConfig::preset(&self.preset).ok_or_else(|| {
+                OccTrainError::Config(format!(
+                    "unknown preset {:?} (known: {})",
+                    self.preset,
+                    occ_model::PRESET_NAMES.join(", ")
+                ))
+            })?,
+        };
+        match (self.forecaster, &cfg.forecast_head) {
+            (None, _)
+            | (Some(ForecasterChoice::Transformer), ForecasterConfig::Transformer(_))
+            | (Some(ForecasterChoice::Naive), ForecasterConfig::Naive(_)) => {}
+            (Some(ForecasterChoice::Naive), ForecasterConfig::Transformer(_)) => {
+                let c = cfg.img_neck.total_out_channels();
+                cfg.forecast_head = ForecasterConfig::Naive(
+                    NaiveForecasterConfig::new()
+                        .with_embed_dims(c)
+                        .with_proj_dims(self.naive_proj_dims.unwrap_or(c.min(64)))
+                        .with_num_context(cfg.num_context())
+                        .with_num_future_frames(cfg.num_horizons()),
+                );
+            }
+            (Some(ForecasterChoice::Transformer), ForecasterConfig::Naive(_)) => {
+                return Err(OccTrainError::Config(
+                    "forecaster = transformer needs a model with a transformer forecaster \
+                     (use a preset or model file that has one)"
+                        .into(),
+                ));
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// The learning-rate schedule.
+    pub fn schedule(&self) -> LrSchedule {
+        LrSchedule {
+            base_lr: self.lr,
+            warmup_iters: self.warmup_iters,
+            warmup_ratio: self.warmup_ratio,
+            step_epochs: self.lr_step_epochs.clone(),
+            gamma: self.lr_gamma,
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(OccTrainError::Config(m.to_string()));
+        if self.batch_size == 0 {
+            return bad("batch_size must be >= 1");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr must be positive");
+        }
+        if self.epochs == 0 && self.max_steps.is_none() {
+            return bad("epochs must be >= 1");
+        }
+        Ok(())
+    }
+}
+
+/// Loss values of one step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossParts {
+    /// Total.
+    pub loss: f32,
+    /// Alignment (all layers, weighted).
+    pub loss_fsa: f32,
+    /// Occupancy CE.
+    pub loss_occ: f32,
+    /// Depth BCE (weighted).
+    pub loss_depth: f32,
+}
+
+/// One metrics line (`metrics.jsonl`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StepRecord {
+    /// Step number (1-based, after the update).
+    pub step: u64,
+    /// Epoch.
+    pub epoch: u64,
+    /// Losses.
+    #[serde(flatten)]
+    pub losses: LossParts,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Base learning rate used.
+    pub lr: f64,
+    /// Wall-clock seconds of this step (incl. waiting for data).
+    pub step_s: f64,
+    /// Seconds spent waiting for the loader.
+    pub data_wait_s: f64,
+    /// Samples per second of this step.
+    pub samples_per_s: f64,
+}
+
+/// Why training stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// All epochs done.
+    Epochs,
+    /// `max_steps` reached.
+    MaxSteps,
+    /// Time budget spent.
+    TimeBudget,
+}
+
+/// What [`train`] returns.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainSummary {
+    /// Steps done in total (across resumes).
+    pub steps: u64,
+    /// Steps done by this call.
+    pub steps_this_run: u64,
+    /// Epoch at the end.
+    pub epoch: u64,
+    /// Mean of the last (up to 10) total losses.
+    pub final_loss: Option<f32>,
+    /// First total loss of this call.
+    pub first_loss: Option<f32>,
+    /// Mean seconds per step of this call.
+    pub mean_step_s: f64,
+    /// The last checkpoint.
+    pub checkpoint: Option<PathBuf>,
+    /// Why it stopped.
+    pub stop: StopReason,
+    /// Whether it resumed.
+    pub resumed_from: Option<PathBuf>,
+}
+
+/// Progress reporting hooks (the CLI passes [`BarProgress`], tests [`NoProgress`]).
+pub trait TrainProgress {
+    /// Called before a run of a multi-run driver ([`crate::demo::demo_training`]) with its name.
+    fn phase(&self, _name: &str) {}
+    /// Called once with the number of steps planned (if known) and the first step.
+    fn start(&self, _total_steps: Option<u64>, _first_step: u64) {}
+    /// Called after every step.
+    fn step(&self, _record: &StepRecord) {}
+    /// Called when a checkpoint was written.
+    fn checkpoint(&self, _path: &Path) {}
+    /// Called at the end.
+    fn finish(&self, _summary: &TrainSummary) {}
+}
+
+/// No output.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoProgress;
+impl TrainProgress for NoProgress {}
+
+/// An indicatif bar with loss, lr and throughput.
+#[derive(Debug)]
+pub struct BarProgress {
+    bar: indicatif::ProgressBar,
+}
+
+impl Default for BarProgress {
+    fn default() -> Self {
+        let bar = indicatif::ProgressBar::new(0);
+        let style = indicatif::ProgressStyle::with_template(
+            "{prefix} {spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+        bar.set_style(style);
+        Self { bar }
+    }
+}
+
+impl TrainProgress for BarProgress {
+    fn phase(&self, name: &str) {
+        self.bar.reset();
+        self.bar.set_prefix(name.to_string());
+    }
+    fn start(&self, total: Option<u64>, first: u64) {
+        if let Some(t) = total {
+            self.bar.set_length(t);
+        }
+        self.bar.set_position(first);
+    }
+    fn step(&self, r: &StepRecord) {
+        self.bar.set_position(r.step);
+        self.bar.set_message(format!(
+            "loss {:.4} (occ {:.4} fsa {:.4} depth {:.4}) lr {:.2e} {:.2} samples/s",
+            r.losses.loss,
+            r.losses.loss_occ,
+            r.losses.loss_fsa,
+            r.losses.loss_depth,
+            r.lr,
+            r.samples_per_s
+        ));
+    }
+    fn checkpoint(&self, path: &Path) {
+        self.bar.println(format!("checkpoint: {}", path.display()));
+    }
+    fn finish(&self, s: &TrainSummary) {
+        self.bar.finish_with_message(format!(
+            "done: {} steps, loss {:?}, {:.3} s/step",
+            s.steps, s.final_loss, s.mean_step_s
+        ));
+    }
+}
+
+/// Trains on an occ-data dataset under `data_root` (see [`DataConfig`]), writing checkpoints,
+/// `metrics.jsonl`, `loss.png` and `config.json` into `run_dir`.
+///
+/// # Errors
+/// Config, data, checkpoint and I/O errors.
+pub fn train(
+    config: &TrainConfig,
+    data_root: &Path,
+    run_dir: &Path,
+    progress: &dyn TrainProgress,
+) -> Result<TrainSummary> {
+    let model_cfg = config.model_config()?;
+    let source = WindowSource::open(
+        &model_cfg,
+        &config.data,
+        data_root,
+        occ_data::nuscenes::Split::Train,
+        SourceMode {
+            with_future: config.stage == Stage::Forecast,
+            augment: config.data.augment,
+            with_depth: config.data.depth,
+        },
+    )?;
+    train_with_source(config, Arc::new(source), run_dir, progress)
+}
+
+/// Folder of the checkpoints of a run.
+pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints")
+}
+
+/// The training state the loop carries.
+pub struct Trainer {
+    /// Resolved config.
+    pub config: TrainConfig,
+    /// Model config.
+    pub model_cfg: ForecastOccConfig,
+    /// Autodiff device.
+    pub device: Device,
+    /// Model.
+    pub model: ForecastOcc,
+    /// Optimizer.
+    pub optim: AdamW,
+    /// EMA.
+    pub ema: Option<Ema>,
+    /// Loop state.
+    pub state: LoopState,
+}
+
+impl Trainer {
+    /// A fresh trainer: seeded model init (materialised immediately so the init is reproducible),
+    /// stage-2 initialisation from `init_from`.
+    ///
+    /// # Errors
+    /// Unknown preset, unreadable or unfitting `init_from`.
+    pub fn new(config: &TrainConfig) -> Result<Self> {
+        config.validate()?;
+        let model_cfg = config.model_config()?;
+        let device = Device::flex().autodiff();
+        device.seed(config.seed);
+        let mut model = model_cfg.init(&device);
+        let _ = float_entries(&model);
+        if let Some(path) = &config.init_from {
+            let ckpt = load_checkpoint(path)?;
+            let src = if config.init_from_ema {
+                ckpt.ema.as_ref().ok_or_else(|| {
+                    OccTrainError::checkpoint(path, "init_from_ema but the checkpoint has no EMA")
+                })?
+            } else {
+                &ckpt.model
+            };
+            let keep = |p: &str| !p.starts_with("forecast_head");
+            let (m, report) = load_host(model, src, &device, keep);
+            if !report.mismatched.is_empty() || !report.unused.is_empty() {
+                return Err(OccTrainError::checkpoint(
+                    path,
+                    format!(
+                        "does not fit preset {}: mismatched {:?}, unknown {:?}",
+                        config.preset, report.mismatched, report.unused
+                    ),
+                ));
+            }
+            model = m;
+        }
+        let groups = vec![ParamGroupRule {
+            key: "forecast_head".into(),
+            lr_mult: config.forecast_lr_mult,
+        }];
+        let ema = config
+            .ema
+            .then(|| Ema::new(&model, config.ema_decay, config.ema_init_updates));
+        Ok(Self {
+            config: config.clone(),
+            model_cfg,
+            device,
+            model,
+            optim: AdamW::new(config.adamw, groups),
+            state: LoopState {
+                step: 0,
+                epoch: 0,
+                batch_in_epoch: 0,
+                seed: config.seed,
+                ema_updates: ema.as_ref().map(|e| e.updates),
+                optim_steps: Default::default(),
+                samples_seen: 0,
+                elapsed_s: 0.0,
+            },
+            ema,
+        })
+    }
+
+    /// Replaces model, optimizer, EMA and loop state by a checkpoint's.
+    ///
+    /// # Errors
+    /// A checkpoint that does not fit the model.
+    pub fn restore(&mut self, path: &Path, ckpt: &Checkpoint) -> Result<()> {
+        let model = self.model.clone();
+        let (model, report) = load_host(model, &ckpt.model, &self.device, |_| true);
+        let total = float_entries(&model).len();
+        if report.applied != total || !report.unused.is_empty() {
+            return Err(OccTrainError::checkpoint(
+                path,
+                format!(
+                    "does not fit preset {}: {} of {total} entries applied, unknown {:?}",
+                    self.config.preset, report.applied, report.unused
+                ),
+            ));
+        }
+        self.model = model;
+        self.optim
+            .load_host(&ckpt.optim, &ckpt.state.optim_steps, &self.device)
+            .ok_or_else(|| OccTrainError::checkpoint(path, "optimizer state incomplete"))?;
+        self.ema = match (&ckpt.ema, ckpt.state.ema_updates, self.config.ema) {
+            (Some(h), Some(u), true) => {
+                Some(Ema::from_host(self.config.ema_decay, u, h, &self.device))
+            }
+            (_, _, false) => None,
+            _ => return Err(OccTrainError::checkpoint(path, "EMA enabled but missing")),
+        };
+        self.state = ckpt.state.clone();
+        Ok(())
+    }
+
+    /// The in-memory checkpoint of the current state.
+    pub fn snapshot(&self) -> Checkpoint {
+        let (optim, steps) = self.optim.to_host();
+        let mut state = self.state.clone();
+        state.optim_steps = steps;
+        state.ema_updates = self.ema.as_ref().map(|e| e.updates);
+        Checkpoint {
+            state,
+            model: host_state(&self.model),
+            optim,
+            ema: self.ema.as_ref().map(Ema::to_host),
+        }
+    }
+
+    /// One optimisation step on a host batch; returns the losses, grad norm and lr.
+    ///
+    /// # Errors
+    /// A batch that does not fit the model, or a non-finite loss.
+    pub fn train_step(&mut self, batch: &HostBatch) -> Result<(LossParts, f64, f64)> {
+        self.device
+            .seed(mix(&[self.state.seed, self.state.step, 0xD0]));
+        let stage = self.config.stage;
+        let inputs = collate(&self.model_cfg, batch, stage, &self.device)?;
+        let (total, parts) = compute_losses(&self.model, &self.model_cfg, &self.config, &inputs)?;
+        if !parts.loss.is_finite() {
+            return Err(OccTrainError::NonFinite {
+                step: self.state.step,
+                value: parts.loss,
+            });
+        }
+        let grads = total.backward();
+        let mut gmap = crate::state::gradients(&self.model, &grads);
+        drop(grads);
+        let norm = match self.config.clip_grad_norm {
+            Some(max) => clip_global_norm(&mut gmap, max),
+            None => crate::optim::global_grad_norm(&gmap),
+        };
+        let lr = self.config.schedule().lr(self.state.step, self.state.epoch);
+        let model = self.model.clone();
+        let (model, _) = self.optim.step(model, &gmap, lr);
+        self.model = model;
+        if let Some(ema) = &mut self.ema {
+            ema.update(&self.model);
+        }
+        self.state.step += 1;
+        self.state.samples_seen += batch.samples.len() as u64;
+        Ok((parts, norm, lr))
+    }
+}
+
+/// Model input and targets of a batch, on the device.
+pub struct BatchTensors {
+    /// Model input.
+    pub input: ForecastOccInput,
+    /// Labels `[(1 + horizons) b, x, y, z]` (stage 1: `[b, ...]`), slot-major.
+    pub labels: Tensor<4, Int>,
+    /// Depth one-hot `[m, h, w, D]` and foreground `[m, h, w]`, or `None` without LiDAR.
+    pub depth: Option<(Tensor<4>, Tensor<3>)>,
+}
+
+/// Stacks a host batch into tensors.
+///
+/// # Errors
+/// [`OccTrainError::Sample`] for samples whose sizes do not fit the model.
+pub fn collate(
+    cfg: &ForecastOccConfig,
+    batch: &HostBatch,
+    stage: Stage,
+    device: &Device,
+) -> Result<BatchTensors> {
+    let b = batch.samples.len();
+    let vt = &cfg.img_view_transformer;
+    let [hi, wi] = vt.image_size;
+    let n = cfg.num_cams;
+    let f = cfg.num_context();
+    let nh = cfg.num_horizons();
+    let [gx, gy, gz] = vt.grid_dims;
+    let slots = if stage == Stage::Forecast { 1 + nh } else { 1 };
+    let img = 3 * hi * wi;
+    let mut images = Vec::with_capacity(b * f * n * img);
+    let mut future = Vec::with_capacity(b * nh * n * img);
+    let mut labels = vec![0i64; slots * b * gx * gy * gz];
+    let mut have_depth = true;
+    for (k, s) in batch.samples.iter().enumerate() {
+        let index = batch.indices.get(k).copied().unwrap_or(k);
+        let bad = |reason: String| OccTrainError::Sample { index, reason };
+        if s.images.len() != f * n * img {
+            return Err(bad(format!(
+                "images have {} values, expected {f}x{n}x3x{hi}x{wi}",
+                s.images.len()
+            )));
+        }
+        images.extend_from_slice(&s.images);
+        if stage == Stage::Forecast {
+            let fi = s
+                .future_images
+                .as_ref()
+                .filter(|v| v.len() == nh * n * img)
+                .ok_or_else(|| bad("missing or mis-sized future images".into()))?;
+            future.extend_from_slice(fi);
+        }
+        if s.labels.len() < slots {
+            return Err(bad(format!("{} label grids, need {slots}", s.labels.len())));
+        }
+        for (slot, l) in s.labels.iter().take(slots).enumerate() {
+            if l.len() != gx * gy * gz {
+                return Err(bad(format!(
+                    "label grid has {} voxels, expected {gx}x{gy}x{gz}",
+                    l.len()
+                )));
+            }
+            let off = (slot * b + k) * gx * gy * gz;
+            for (dst, &c) in labels[off..off + l.len()].iter_mut().zip(l) {
+                if usize::from(c) >= cfg.head.num_classes {
+                    return Err(bad(format!("class {c} >= {}", cfg.head.num_classes)));
+                }
+                *dst = i64::from(c);
+            }
+        }
+        if s.depth.len() < slots || s.depth.iter().take(slots).any(|d| d.len() != n * hi * wi) {
+            have_depth = false;
+        }
+        if s.geometry.cams.len() < f || s.geometry.cams.iter().any(|c| c.len() != n) {
+            return Err(bad("geometry does not match frames x cameras".into()));
+        }
+    }
+    let images = Tensor::<6>::from_data(TensorData::new(images, [b, f, n, 3, hi, wi]), device);
+    let future_images = (stage == Stage::Forecast)
+        .then(|| Tensor::<6>::from_data(TensorData::new(future, [b, nh, n, 3, hi, wi]), device));
+    let labels =
+        Tensor::<4, Int>::from_data(TensorData::new(labels, [slots * b, gx, gy, gz]), device);
+    let depth = have_depth.then(|| {
+        let mut maps = Vec::with_capacity(slots * b * n * hi * wi);
+        for slot in 0..slots {
+            for s in &batch.samples {
+                maps.extend_from_slice(&s.depth[slot]);
+            }
+        }
+        let bins = DepthBinning {
+            start_m: vt.depth_bins_m[0] as f32,
+            step_m: vt.depth_bins_m[2] as f32,
+            num_bins: vt.depth_net.depth_channels,
+            downsample: vt.downsample,
+        };
+        let m = slots * b * n;
+        let (oh, fg) = depth_targets(&maps, m, hi, wi, bins);
+        let (h, w) = (hi / vt.downsample, wi / vt.downsample);
+        (
+            Tensor::<4>::from_data(TensorData::new(oh, [m, h, w, bins.num_bins]), device),
+            Tensor::<3>::from_data(TensorData::new(fg, [m, h, w]), device),
+        )
+    });
+    let geometry: Vec<SampleGeometry> = batch.samples.iter().map(|s| s.geometry.clone()).collect();
+    Ok(BatchTensors {
+        input: ForecastOccInput {
+            images,
+            future_images,
+            geometry,
+        },
+        labels,
+        depth,
+    })
+}
+
+fn to_f32(t: &Tensor<1>) -> f32 {
+    t.clone().into_scalar::<f32>()
+}
+
+/// Forward + losses of a batch: `(total, parts)`.
+///
+/// # Errors
+/// Never at present (kept fallible for future checks).
+pub fn compute_losses(
+    model: &ForecastOcc,
+    cfg: &ForecastOccConfig,
+    train: &TrainConfig,
+    batch: &BatchTensors,
+) -> Result<(Tensor<1>, LossParts)> {
+    let device = batch.input.images.device();
+    let zero = || Tensor::<1>::zeros([1], &device);
+    let (logits, depth_pred, fsa) = match train.stage {
+        Stage::Current => {
+            let (logits, depth) = forward_current(model, cfg, &batch.input);
+            (logits, depth, None)
+        }
+        Stage::Forecast => {
+            let out = model.forward(&batch.input, ForwardMode::Train);
+            let current = out.current_logits.clone().ok_or_else(|| {
+                OccTrainError::Config("train forward without current logits".into())
+            })?;
+            let logits = Tensor::cat(vec![current, out.future_logits.clone()], 0);
+            let fsa = out.future_targets.as_ref().and_then(|t| {
+                fsa_loss(
+                    &out.forecast_per_layer,
+                    t,
+                    train.fsa_variant,
+                    train.fsa_weight,
+                )
+            });
+            (logits, out.depth, fsa)
+        }
+    };
+    let occ = occupancy_ce(logits, batch.labels.clone());
+    let depth = match &batch.depth {
+        Some((oh, fg)) => {
+            depth_bce(depth_pred, oh.clone(), fg.clone()).mul_scalar(train.depth_weight)
+        }
+        None => zero(),
+    };
+    let fsa = fsa.unwrap_or_else(zero);
+    let parts = LossParts {
+        loss: 0.0,
+        loss_fsa: to_f32(&fsa),
+        loss_occ: to_f32(&occ),
+        loss_depth: to_f32(&depth),
+    };
+    let total = occ + depth + fsa;
+    let parts = LossParts {
+        loss: to_f32(&total),
+        ..parts
+    };
+    Ok((total, parts))
+}
+
+fn mlp_inputs(geometry: &[SampleGeometry], frame: usize, n: usize, device: &Device) -> Tensor<2> {
+    let mut data = Vec::with_capacity(geometry.len() * n * MLP_INPUT_DIM);
+    for g in geometry {
+        for (cam, key) in g.cams[frame].iter().zip(&g.cams[0]) {
+            data.extend_from_slice(&mlp_input(cam, key, &g.bda));
+        }
+    }
+    Tensor::from_data(
+        TensorData::new(data, [geometry.len() * n, MLP_INPUT_DIM]),
+        device,
+    )
+}
+
+/// The stage-1 forward (current-occupancy model): frames `t`, `t-1`, `t-2` through the frozen
+/// encoder, stereo depth of `t` (vs `t-1`) and of `t-1` (vs `t-2`, no grad), `t-1` lifted as
+/// the no-grad previous volume, fused with `t` and decoded. Same modules and order as
+/// [`ForecastOcc::forward`]'s current slot (official-spec.md §1.6, §1.8), without the
+/// forecaster.
+///
+/// # Shapes
+/// - returns logits `[b, x, y, z, classes]` and depth `[b n, d, h, w]`
+pub fn forward_current(
+    model: &ForecastOcc,
+    cfg: &ForecastOccConfig,
+    input: &ForecastOccInput,
+) -> (Tensor<5>, Tensor<4>) {
+    let [b, f, n, _, hi, wi] = input.images.dims();
+    let used = 3.min(f);
+    let device = input.images.device();
+    let vt = &model.img_view_transformer;
+    let imgs = input.images.clone().narrow(1, 0, used);
+    let enc = model.encode_images(imgs.reshape([b * used * n, 3, hi, wi]));
+    let [_, c, h, w] = enc.neck.dims();
+    let [_, cs, hs, ws] = enc.stereo.dims();
+    let neck = enc.neck.reshape([b, used, n, c, h, w]);
+    let stereo = enc.stereo.reshape([b, used, n, cs, hs, ws]);
+    let frame_neck = |k: usize| {
+        let x = neck.clone().narrow(1, k, 1).reshape([b * n, c, h, w]);
+        if k == 0 { x } else { x.detach() }
+    };
+    let frame_stereo = |k: usize| {
+        stereo
+            .clone()
+            .narrow(1, k, 1)
+            .reshape([b * n, cs, hs, ws])
+            .detach()
+    };
+    let depth_of = |frame: usize| {
+        let cv = vt.config.depth_net.stereo.then(|| {
+            let cams: Vec<CameraGeometry> = input
+                .geometry
+                .iter()
+                .flat_map(|g| g.cams[frame].iter().copied())
+                .collect();
+            let k2s: Vec<[[f64; 4]; 4]> = input
+                .geometry
+                .iter()
+                .flat_map(|g| g.curr2adj[frame].iter().copied())
+                .collect();
+            vt.cost_volume(frame_stereo(frame), frame_stereo(frame + 1), &cams, &k2s)
+        });
+        vt.depth(
+            frame_neck(frame),
+            mlp_inputs(&input.geometry, frame, n, &device),
+            cv,
+        )
+    };
+    let rig = |k: usize| -> Vec<&[CameraGeometry]> {
+        input
+            .geometry
+            .iter()
+            .map(|g| g.cams[k].as_slice())
+            .collect()
+    };
+    let bdas: Vec<[[f64; 3]; 3]> = input.geometry.iter().map(|g| g.bda).collect();
+    let index_prev = vt.pool_index(&rig(1), &bdas).to_device(&device);
+    let index_cur = vt.pool_index(&rig(0), &bdas).to_device(&device);
+    let prev_out = depth_of(1);
+    let cur_out = depth_of(0);
+    let pre = |v: Tensor<5>| {
+        model
+            .pre_process_net
+            .forward(v)
+            .stages
+            .pop()
+            .expect("pre_process_net has a stage")
+    };
+    let bev_prev = pre(vt.pool(&prev_out, &index_prev, b).detach()).detach();
+    let bev_cur = pre(vt.pool(&cur_out, &index_cur, b));
+    let _ = cfg;
+    let logits = model.encode_volume(Tensor::cat(vec![bev_prev, bev_cur], 1));
+    (logits, cur_out.depth)
+}
+
+/// Trains from any [`SampleSource`] (see [`train`]).
+///
+/// # Errors
+/// As [`train`].
+pub fn train_with_source(
+    config: &TrainConfig,
+    source: Arc<dyn SampleSource>,
+    run_dir: &Path,
+    progress: &dyn TrainProgress,
+) -> Result<TrainSummary> {
+    std::fs::create_dir_all(run_dir).map_err(|e| OccTrainError::io(run_dir, e))?;
+    if source.is_empty() {
+        return Err(OccTrainError::Config(
+            "the data source has no samples".into(),
+        ));
+    }
+    let ckpt_dir = checkpoint_dir(run_dir);
+    let mut trainer = Trainer::new(config)?;
+    let mut resumed_from = None;
+    if config.resume {
+        if let Some((path, ckpt)) = latest_checkpoint(&ckpt_dir)? {
+            trainer.restore(&path, &ckpt)?;
+            resumed_from = Some(path);
+        } else {
+            log::info!(
+                "resume: no checkpoint in {}, starting fresh",
+                ckpt_dir.display()
+            );
+        }
+    }
+    let config_json = serde_json::to_value(config).map_err(|e| OccTrainError::Json {
+        path: run_dir.join("config.json"),
+        source: e,
+    })?;
+    let cfg_text = serde_json::to_vec_pretty(&config_json).map_err(|e| OccTrainError::Json {
+        path: run_dir.join("config.json"),
+        source: e,
+    })?;
+    occ_data::atomic::write_atomic(&run_dir.join("config.json"), &cfg_text)?;
+    let metrics_path = run_dir.join("metrics.jsonl");
+    truncate_metrics(&metrics_path, trainer.state.step)?;
+    let mut metrics = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(|e| OccTrainError::io(&metrics_path, e))?;
+
+    let loader_cfg = LoaderConfig {
+        batch_size: config.batch_size,
+        workers: config.workers,
+        prefetch: config.prefetch,
+        shuffle: config.shuffle,
+    };
+    let per_epoch = crate::data::batches_per_epoch(source.len(), config.batch_size) as u64;
+    let planned = config.max_steps.map_or(per_epoch * config.epochs, |m| {
+        m.min(per_epoch * config.epochs.max(1))
+    });
+    progress.start(
+        Some(planned.max(config.max_steps.unwrap_or(0))),
+        trainer.state.step,
+    );
+    let started = Instant::now();
+    let elapsed_before = trainer.state.elapsed_s;
+    let first_step = trainer.state.step;
+    let mut recent: Vec<f32> = Vec::new();
+    let mut first_loss = None;
+    let mut last_ckpt: Option<PathBuf> = resumed_from.clone();
+    let mut saved_at = trainer.state.step;
+    let mut step_time_sum = 0.0;
+    let save = |trainer: &mut Trainer, saved_at: &mut u64| -> Result<PathBuf> {
+        trainer.state.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
+        let p = save_checkpoint(
+            &ckpt_dir,
+            &trainer.snapshot(),
+            &config_json,
+            config.keep_checkpoints,
+        )?;
+        *saved_at = trainer.state.step;
+        progress.checkpoint(&p);
+        Ok(p)
+    };
+    let stop = 'outer: loop {
+        if trainer.state.epoch >= config.epochs {
+            break StopReason::Epochs;
+        }
+        let mut loader = Loader::new(
+            Arc::clone(&source),
+            loader_cfg,
+            config.seed,
+            trainer.state.epoch,
+            trainer.state.batch_in_epoch as usize,
+        );
+        loop {
+            if config.max_steps.is_some_and(|m| trainer.state.step >= m) {
+                break 'outer StopReason::MaxSteps;
+            }
+            if config
+                .time_budget_s
+                .is_some_and(|b| elapsed_before + started.elapsed().as_secs_f64() >= b)
+            {
+                break 'outer StopReason::TimeBudget;
+            }
+            let t0 = Instant::now();
+            let Some(batch) = loader.next_batch() else {
+                break;
+            };
+            let batch = batch?;
+            let wait = t0.elapsed().as_secs_f64();
+            let (parts, grad_norm, lr) = trainer.train_step(&batch)?;
+            trainer.state.batch_in_epoch += 1;
+            let step_s = t0.elapsed().as_secs_f64();
+            step_time_sum += step_s;
+            first_loss.get_or_insert(parts.loss);
+            recent.push(parts.loss);
+            if recent.len() > 10 {
+                recent.remove(0);
+            }
+            let record = StepRecord {
+                step: trainer.state.step,
+                epoch: trainer.state.epoch,
+                losses: parts,
+                grad_norm,
+                lr,
+                step_s,
+                data_wait_s: wait,
+                samples_per_s: batch.samples.len() as f64 / step_s.max(1e-9),
+            };
+            let line = serde_json::to_string(&record).map_err(|e| OccTrainError::Json {
+                path: metrics_path.clone(),
+                source: e,
+            })?;
+            writeln!(metrics, "{line}").map_err(|e| OccTrainError::io(&metrics_path, e))?;
+            progress.step(&record);
+            if config.checkpoint_every > 0 && trainer.state.step % config.checkpoint_every == 0 {
+                last_ckpt = Some(save(&mut trainer, &mut saved_at)?);
+            }
+        }
+        drop(loader);
+        trainer.state.epoch += 1;
+        trainer.state.batch_in_epoch = 0;
+        last_ckpt = Some(save(&mut trainer, &mut saved_at)?);
+    };
+    if saved_at != trainer.state.step || last_ckpt.is_none() {
+        last_ckpt = Some(save(&mut trainer, &mut saved_at)?);
+    }
+    metrics
+        .flush()
+        .map_err(|e| OccTrainError::io(&metrics_path, e))?;
+    if let Err(e) = crate::plot::plot_metrics(&metrics_path, &run_dir.join("loss.png")) {
+        log::warn!("loss plot failed: {e}");
+    }
+    let steps_this_run = trainer.state.step - first_step;
+    let summary = TrainSummary {
+        steps: trainer.state.step,
+        steps_this_run,
+        epoch: trainer.state.epoch,
+        final_loss: (!recent.is_empty()).then(|| recent.iter().sum::<f32>() / recent.len() as f32),
+        first_loss,
+        mean_step_s: step_time_sum / steps_this_run.max(1) as f64,
+        checkpoint: last_ckpt,
+        stop,
+        resumed_from,
+    };
+    progress.finish(&summary);
+    Ok(summary)
+}
+
+/// Keeps only the metric lines with `step <= keep_until` (a resumed run rewrites the steps after
+/// its checkpoint).
+fn truncate_metrics(path: &Path, keep_until: u64) -> Result<()> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(OccTrainError::io(path, e)),
+    };
+    let kept: String = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v.get("step").and_then(serde_json::Value::as_u64))
+                .is_some_and(|s| s <= keep_until)
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    occ_data::atomic::write_atomic(path, kept.as_bytes())?;
+    Ok(())
+}
+
+/// Loads a trained model from a checkpoint (EMA weights if `use_ema` and present).
+///
+/// # Errors
+/// Unreadable checkpoint, missing side JSON, or a checkpoint that does not fit the preset.
+pub fn load_trained_model(
+    checkpoint: &Path,
+    use_ema: bool,
+    device: &Device,
+) -> Result<(ForecastOcc, TrainConfig)> {
+    let side_path = checkpoint.with_extension("json");
+    let text = std::fs::read_to_string(&side_path).map_err(|e| OccTrainError::io(&side_path, e))?;
+    let side: serde_json::Value = serde_json::from_str(&text).map_err(|e| OccTrainError::Json {
+        path: side_path.clone(),
+        source: e,
+    })?;
+    let config: TrainConfig =
+        serde_json::from_value(side.get("config").cloned().unwrap_or_default()).map_err(|e| {
+            OccTrainError::Json {
+                path: side_path.clone(),
+                source: e,
+            }
+        })?;
+    let ckpt = load_checkpoint(checkpoint)?;
+    let model = config.model_config()?.init(device);
+    let src = match (use_ema, &ckpt.ema) {
+        (true, Some(e)) => e,
+        _ => &ckpt.model,
+    };
+    let (model, report) = load_host(model, src, device, |_| true);
+    if !report.unused.is_empty() || !report.mismatched.is_empty() {
+        return Err(OccTrainError::checkpoint(
+            checkpoint,
+            "does not fit its preset",
+        ));
+    }
+    Ok((model, config))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn config_round_trips_and_rejects_unknown_fields() {
+        let cfg = TrainConfig::default();
+        let text = serde_json::to_string(&cfg).expect("ser");
+        let back: TrainConfig = serde_json::from_str(&text).expect("de");
+        assert_eq!(back, cfg);
+        let partial: TrainConfig =
+            serde_json::from_str(r#"{"preset": "tiny", "stage": "current", "max_steps": 3}"#)
+                .expect("defaults fill the rest");
+        assert_eq!(partial.stage, Stage::Current);
+        assert_eq!(partial.adamw, AdamWConfig::OFFICIAL);
+        let err = serde_json::from_str::<TrainConfig>(r#"{"lerning_rate": 1.0}"#).unwrap_err();
+        assert!(err.to_string().contains("unknown field"), "{err}");
+        let bad = TrainConfig {
+            preset: "nope".into(),
+            ..TrainConfig::default()
+        };
+        assert!(bad.model_config().is_err());
+    }
+}

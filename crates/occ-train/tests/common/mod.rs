@@ -1,0 +1,59 @@
+//! Synthetic samples for the tiny preset.
+
+use burn::prelude::*;
+use occ_model::{ForecastOccConfig, synthetic_input};
+use occ_train::data::{Sample, splitmix64};
+
+/// A deterministic sample: smooth pseudo-random images, labels = a ground slab (class 11 at
+/// z = 0) with one car (class 4) and free above, depth maps with a few LiDAR hits.
+pub fn tiny_sample(cfg: &ForecastOccConfig, k: u64) -> Sample {
+    let geom = synthetic_input(cfg, 1, false, &Device::flex())
+        .geometry
+        .remove(0);
+    let [hi, wi] = cfg.img_view_transformer.image_size;
+    let n = cfg.num_cams;
+    let f = cfg.num_context();
+    let nh = cfg.num_horizons();
+    let mut state = splitmix64(k + 1);
+    let mut noise = |len: usize| -> Vec<f32> {
+        (0..len)
+            .map(|_| {
+                state = splitmix64(state);
+                (state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+            })
+            .collect()
+    };
+    let images = noise(f * n * 3 * hi * wi);
+    let future_images = Some(noise(nh * n * 3 * hi * wi));
+    let [gx, gy, gz] = cfg.img_view_transformer.grid_dims;
+    let labels = (0..=nh)
+        .map(|h| {
+            let mut l = vec![17u8; gx * gy * gz];
+            for x in 0..gx {
+                for y in 0..gy {
+                    l[(x * gy + y) * gz] = 11;
+                    if (x + h + k as usize) % gx == 3 && y == 5 {
+                        l[(x * gy + y) * gz + 1] = 4;
+                    }
+                }
+            }
+            l
+        })
+        .collect();
+    let depth = (0..=nh)
+        .map(|h| {
+            let mut d = vec![0f32; n * hi * wi];
+            for (i, v) in d.iter_mut().enumerate().step_by(37) {
+                *v = 1.0 + ((i + h) % 7) as f32;
+            }
+            d
+        })
+        .collect();
+    Sample {
+        images,
+        future_images,
+        geometry: geom,
+        labels,
+        depth,
+    }
+}

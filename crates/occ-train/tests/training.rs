@@ -1,0 +1,187 @@
+//! Learning smoke, resume exactness and stage-1 -> stage-2 initialisation on the tiny preset
+//! (CPU, deterministic). STYLE.md §2.7 tier 4.
+
+mod common;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use occ_model::ForecastOccConfig;
+use occ_train::checkpoint::latest_checkpoint;
+use occ_train::data::{InMemorySource, SampleSource};
+use occ_train::trainer::{NoProgress, checkpoint_dir, train_with_source};
+use occ_train::{Stage, TrainConfig};
+
+/// burn's device RNG is process-global (`Device::seed` "may be applied globally"): the training
+/// tests reseed it every step, so they must not interleave.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn source(num: u64) -> Arc<dyn SampleSource> {
+    let cfg = ForecastOccConfig::tiny();
+    Arc::new(InMemorySource {
+        samples: (0..num).map(|k| common::tiny_sample(&cfg, k)).collect(),
+    })
+}
+
+fn base(stage: Stage) -> TrainConfig {
+    TrainConfig {
+        preset: "tiny".into(),
+        stage,
+        epochs: 100,
+        lr: 1e-3,
+        forecast_lr_mult: 10.0,
+        warmup_iters: 0,
+        workers: 0,
+        checkpoint_every: 0,
+        keep_checkpoints: 0,
+        seed: 3,
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn tiny_loss_falls_on_one_repeated_batch() {
+    let _guard = serial();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = TrainConfig {
+        max_steps: Some(12),
+        ema: false,
+        ..base(Stage::Forecast)
+    };
+    let t = Instant::now();
+    let s = train_with_source(&cfg, source(1), dir.path(), &NoProgress).expect("train");
+    eprintln!(
+        "stage 2 tiny: {} steps in {:.2}s ({:.3} s/step), loss {:?} -> {:?}",
+        s.steps,
+        t.elapsed().as_secs_f64(),
+        s.mean_step_s,
+        s.first_loss,
+        s.final_loss
+    );
+    let (first, last) = (s.first_loss.expect("first"), s.final_loss.expect("last"));
+    assert!(last < 0.8 * first, "{first} -> {last}");
+    assert!(dir.path().join("loss.png").is_file());
+    let lines = std::fs::read_to_string(dir.path().join("metrics.jsonl")).expect("metrics");
+    assert_eq!(lines.lines().count(), 12);
+}
+
+#[test]
+fn resume_equals_an_uninterrupted_run() {
+    let _guard = serial();
+    let src = source(3);
+    let cfg = |steps: u64, resume: bool| TrainConfig {
+        max_steps: Some(steps),
+        resume,
+        workers: 2,
+        ..base(Stage::Forecast)
+    };
+    let a = tempfile::tempdir().expect("tempdir");
+    let b = tempfile::tempdir().expect("tempdir");
+    train_with_source(&cfg(4, false), Arc::clone(&src), a.path(), &NoProgress).expect("run a");
+    // "killed" after 2 steps, mid-epoch (3 batches per epoch), then resumed to step 4
+    let s = train_with_source(&cfg(2, false), Arc::clone(&src), b.path(), &NoProgress).expect("b1");
+    assert_eq!(s.steps, 2);
+    let s = train_with_source(&cfg(4, true), Arc::clone(&src), b.path(), &NoProgress).expect("b2");
+    assert!(s.resumed_from.is_some());
+    assert_eq!((s.steps, s.steps_this_run), (4, 2));
+    let (_, ca) = latest_checkpoint(&checkpoint_dir(a.path()))
+        .expect("a")
+        .expect("a ckpt");
+    let (_, cb) = latest_checkpoint(&checkpoint_dir(b.path()))
+        .expect("b")
+        .expect("b ckpt");
+    assert_eq!(ca.state.step, 4);
+    assert_eq!(ca.state.epoch, 1);
+    assert_eq!(ca.state.batch_in_epoch, 1);
+    let mut sa = ca.state.clone();
+    let mut sb = cb.state.clone();
+    sa.elapsed_s = 0.0;
+    sb.elapsed_s = 0.0;
+    assert_eq!(sa, sb);
+    assert!(ca.model == cb.model, "model state differs after resume");
+    assert!(ca.optim == cb.optim, "optimizer state differs after resume");
+    assert!(ca.ema == cb.ema, "EMA differs after resume");
+    let ma = std::fs::read_to_string(a.path().join("metrics.jsonl")).expect("a");
+    let mb = std::fs::read_to_string(b.path().join("metrics.jsonl")).expect("b");
+    let strip = |s: &str| -> Vec<(u64, f64)> {
+        s.lines()
+            .map(|l| {
+                let v: serde_json::Value = serde_json::from_str(l).expect("json");
+                (
+                    v["step"].as_u64().expect("step"),
+                    v["loss"].as_f64().expect("loss"),
+                )
+            })
+            .collect()
+    };
+    assert_eq!(strip(&ma), strip(&mb));
+}
+
+#[test]
+fn stage_two_starts_from_stage_one_except_the_forecaster() {
+    let _guard = serial();
+    let src = source(1);
+    let one = tempfile::tempdir().expect("tempdir");
+    let s1 = TrainConfig {
+        max_steps: Some(2),
+        ema: false,
+        ..base(Stage::Current)
+    };
+    let t = Instant::now();
+    let r1 = train_with_source(&s1, Arc::clone(&src), one.path(), &NoProgress).expect("stage 1");
+    eprintln!(
+        "stage 1 tiny: {:.3} s/step ({:.2}s)",
+        r1.mean_step_s,
+        t.elapsed().as_secs_f64()
+    );
+    let ckpt1 = r1.checkpoint.expect("ckpt");
+    let stage1 = occ_train::checkpoint::load_checkpoint(&ckpt1).expect("load");
+    // stage 1 never touches the forecaster: no optimizer state for it
+    assert!(stage1.optim.keys().all(|k| !k.starts_with("forecast_head")));
+    assert!(
+        stage1
+            .optim
+            .keys()
+            .any(|k| k.starts_with("img_view_transformer"))
+    );
+    // the frozen image encoder is never updated
+    assert!(
+        stage1
+            .optim
+            .keys()
+            .all(|k| !k.starts_with("img_backbone") && !k.starts_with("img_neck"))
+    );
+    let two = tempfile::tempdir().expect("tempdir");
+    let s2 = TrainConfig {
+        max_steps: Some(0),
+        epochs: 1,
+        init_from: Some(ckpt1),
+        seed: 4,
+        ..base(Stage::Forecast)
+    };
+    let r2 = train_with_source(&s2, src, two.path(), &NoProgress).expect("stage 2");
+    let stage2 =
+        occ_train::checkpoint::load_checkpoint(&r2.checkpoint.expect("ckpt")).expect("load");
+    for (k, v) in &stage2.model {
+        if k.starts_with("forecast_head") {
+            continue;
+        }
+        assert_eq!(Some(v), stage1.model.get(k), "{k}");
+    }
+    let fk = stage2
+        .model
+        .keys()
+        .find(|k| k.starts_with("forecast_head"))
+        .expect("forecaster");
+    assert_ne!(
+        stage2.model.get(fk),
+        stage1.model.get(fk),
+        "forecaster re-initialised"
+    );
+}

@@ -1,0 +1,536 @@
+"""Exports the PyTorch parity fixtures read by crates/occ-model/tests/parity_*.rs.
+
+    TORCH=1 bash tools/setup_venv.sh            # once: torch (CPU), timm, safetensors
+    .venv/bin/python tools/parity/export_fixtures.py [case ...]   # default: every case
+
+Per case: `crates/occ-model/tests/fixtures/<case>/weights.npz` (the module's `state_dict()`, keys
+relative to the official part prefix, float32; `num_batches_tracked` kept as int64) and `io.npz`
+(inputs and eval-mode outputs). BatchNorm affine parameters are randomised and running statistics
+moved away from 0/1 by a few training-mode forwards before switching to eval. Seed 0 per case.
+"""
+
+import math
+import os
+import sys
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import reference as R  # noqa: E402
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
+FIXTURES = os.path.join(ROOT, 'crates', 'occ-model', 'tests', 'fixtures')
+
+
+def seed(s=0):
+    torch.manual_seed(s)
+    np.random.seed(s)
+
+
+def prepare_bn(model, warm_inputs):
+    """Random BN affine params, then training-mode forwards (momentum 0.5) to move the stats."""
+    bns = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    saved = []
+    with torch.no_grad():
+        for m in bns:
+            m.weight.uniform_(0.5, 1.5)
+            m.bias.normal_(0.0, 0.2)
+            saved.append(m.momentum)
+            m.momentum = 0.5
+    model.train()
+    with torch.no_grad():
+        for args in warm_inputs:
+            model(*args)
+    for m, mom in zip(bns, saved):
+        m.momentum = mom
+    model.eval()
+    for m in bns:
+        assert not torch.allclose(m.running_var, torch.ones_like(m.running_var))
+
+
+def to_np(t):
+    return t.detach().cpu().contiguous().numpy()
+
+
+def keep_f64(a):
+    """Geometry stays float64 (the Rust side lifts in f64); everything else is float32."""
+    return a if a.dtype == np.float64 else a.astype(np.float32)
+
+
+def save(case, state, io, note=''):
+    d = os.path.join(FIXTURES, case)
+    os.makedirs(d, exist_ok=True)
+    w = {}
+    for k, v in state.items():
+        a = to_np(v)
+        w[k] = a.astype(np.int64) if k.endswith('num_batches_tracked') else a.astype(np.float32)
+    np.savez_compressed(os.path.join(d, 'weights.npz'), **w)
+    np.savez_compressed(os.path.join(d, 'io.npz'),
+                        **{k: keep_f64(to_np(v)) for k, v in io.items()})
+    size = sum(os.path.getsize(os.path.join(d, f)) for f in ('weights.npz', 'io.npz'))
+    with open(os.path.join(d, 'README.md'), 'w') as f:
+        f.write(f'`{case}`: torch {torch.__version__}, seed 0, '
+                f'`.venv/bin/python tools/parity/export_fixtures.py {case}`. {note}\n')
+    print(f'{case}: {len(w)} tensors, {size / 1024:.0f} KiB')
+
+
+def rand(*shape, scale=1.0, offset=0.0):
+    return torch.randn(*shape) * scale + offset
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def case_efficientnet():
+    """Stem + every block kind (no-expand, expand, k3/k5 stride-2 TF-SAME on odd sizes, SE,
+    residual) at width 0.1, depth 0.5; every layer output compared."""
+    seed()
+    m = R.EfficientNet(0.1, 0.5, out_indices=tuple(range(7)))
+    prepare_bn(m, [(rand(2, 3, 45, 70, offset=0.3),) for _ in range(3)])
+    x = rand(2, 3, 45, 70)
+    with torch.no_grad():
+        outs = m(x)
+    io = {'input': x, **{f'out{i}': o for i, o in enumerate(outs)}}
+    save('efficientnet', m.state_dict(), io, 'mmcls EfficientNet width 0.1 depth 0.5, every layer output, input 2x3x45x70.')
+
+
+def case_efficientnet_full_depth():
+    """The b3 block structure (depth 1.4: 26 blocks) at width 0.1 and a reduced 64x96 input."""
+    seed()
+    m = R.EfficientNet(0.1, 1.4)
+    prepare_bn(m, [(rand(1, 3, 64, 96, offset=0.3),) for _ in range(3)])
+    x = rand(1, 3, 64, 96)
+    with torch.no_grad():
+        outs = m(x)
+    io = {'input': x, **{f'out{i}': o for i, o in enumerate(outs)}}
+    save('efficientnet_full_depth', m.state_dict(), io,
+         'mmcls EfficientNet width 0.1 depth 1.4 (b3 depth), out_indices (2,3,4,6), input 1x3x64x96.')
+
+
+def check_reference_against_timm():
+    """Second reference: timm `tf_efficientnet_b3` with the same weights (positional mapping)."""
+    try:
+        import timm
+    except ImportError:
+        print('timm not installed: cross-check skipped')
+        return
+    seed()
+    ours = R.EfficientNet(1.2, 1.4, out_indices=(6,))
+    t = timm.create_model('tf_efficientnet_b3', pretrained=False)
+    prepare_bn(ours, [(rand(1, 3, 64, 96),)])
+    src = [(k, v) for k, v in ours.state_dict().items()]
+    dst = [(k, v) for k, v in t.state_dict().items() if not k.startswith('classifier')]
+    assert len(src) == len(dst), (len(src), len(dst))
+    new = {}
+    for (ks, vs), (kd, vd) in zip(src, dst):
+        assert vs.shape == vd.shape, (ks, kd, vs.shape, vd.shape)
+        new[kd] = vs
+    t.load_state_dict(new, strict=False)
+    t.eval()
+    x = rand(1, 3, 64, 96)
+    with torch.no_grad():
+        a = ours(x)[0]
+        b = t.forward_features(x)
+    err = ((a - b).abs().max() / b.abs().max()).item()
+    print(f'timm tf_efficientnet_b3 vs reference EfficientNet-b3: max rel err {err:.2e}')
+    assert err < 1e-5
+
+
+def case_second_fpn():
+    seed()
+    ins, outs = [8, 12, 20, 40], [4, 6, 8, 14]
+    m = R.SECONDFPN(ins, outs, [0.25, 0.5, 1, 2])
+    shapes = [(2, 8, 16, 24), (2, 12, 8, 12), (2, 20, 4, 6), (2, 40, 2, 3)]
+    prepare_bn(m, [([rand(*s, offset=0.5) for s in shapes],) for _ in range(3)])
+    xs = [rand(*s) for s in shapes]
+    with torch.no_grad():
+        y = m(xs)
+    save('second_fpn', m.state_dict(), {**{f'in{i}': x for i, x in enumerate(xs)}, 'out': y},
+         'SECONDFPN in [8,12,20,40] out [4,6,8,14] strides [1/4,1/2,1,2].')
+
+
+def case_decoder_layer():
+    seed()
+    c, heads, ffn = 32, 4, 64
+    m = R.DetrTransformerDecoderLayer(c, heads, ffn).eval()
+    with torch.no_grad():
+        for norm in m.norms:
+            norm.weight.uniform_(0.5, 1.5)
+            norm.bias.normal_(0, 0.2)
+        for a in m.attentions:
+            a.attn.in_proj_bias.normal_(0, 0.2)
+            a.attn.out_proj.bias.normal_(0, 0.2)
+    n, l, s = 3, 12, 10
+    q, kv = rand(l, n, c), rand(s, n, c)
+    qp, kp = rand(l, n, c), rand(s, n, c)
+    with torch.no_grad():
+        y = m(q, kv, kv, qp, kp)
+    bf = lambda t: t.permute(1, 0, 2)  # noqa: E731  saved batch-first for the Rust layer
+    save('decoder_layer', m.state_dict(),
+         {'query': bf(q), 'key_value': bf(kv), 'query_pos': bf(qp), 'key_pos': bf(kp), 'out': bf(y)},
+         'DetrTransformerDecoderLayer embed 32, 4 heads, ffn 64; io saved batch-first [n, l, c].')
+
+
+def forecasting_case(name, schedule):
+    seed()
+    c, n = 16, 2
+    m = R.ForecastingModule(embed_dims=c, num_heads=2, mlp_ratio=2, num_cams=n,
+                            scale_dims=(2, 4, 4, 6), num_context=4, num_future_frames=3,
+                            schedule=schedule).eval()
+    with torch.no_grad():
+        for p in m.scale_factor:
+            p.uniform_(0.5, 1.5)
+        for mod in m.modules():
+            if isinstance(mod, nn.LayerNorm):
+                mod.weight.uniform_(0.5, 1.5)
+                mod.bias.normal_(0, 0.2)
+    b, h, w = 1, 2, 3
+    past, curr = rand(b, 3 * n, c, h, w), rand(b, n, c, h, w)
+    with torch.no_grad():
+        per_layer = m(past, curr)
+    io = {'past': past, 'current': curr, **{f'layer{i}': y for i, y in enumerate(per_layer)}}
+    save(name, m.state_dict(), io, f'ForecastingModule embed 16, 2 heads, 2 cams, schedule {list(schedule)}.')
+
+
+def case_forecasting_cyclic():
+    forecasting_case('forecasting_cyclic', [0, 1, 2, 3, 0])
+
+
+def case_forecasting_blocked():
+    forecasting_case('forecasting_blocked', [0, 0, 1, 1, 2, 2, 3, 3])
+
+
+def case_head():
+    seed()
+    m = R.OccHead(8, 6, 12, 18).eval()
+    x = rand(2, 8, 4, 6, 5)
+    with torch.no_grad():
+        # scale so the Softplus threshold (20) branch is also hit
+        m.predicter[0].bias[:3] += 25.0
+        y = m(x)
+    save('head', m.state_dict(), {'input': x, 'out': y},
+         'final_conv Conv3d 8->6 (+bias, ReLU), predicter 6->12->18 (Softplus).')
+
+
+def case_resnet3d_fpn3d():
+    seed()
+    pre = R.CustomResNet3D(8, [1], [8], [1])
+    enc = R.CustomResNet3D(16, [1, 2, 2], [8, 12, 16], [1, 2, 2])
+    neck = R.LSSFPN3D(36, 8)
+    full = nn.ModuleDict({'pre_process_net': pre, 'img_bev_encoder_backbone': enc,
+                          'img_bev_encoder_neck': neck})
+
+    class Both(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.m = full
+
+        def forward(self, a, b):
+            self.m['pre_process_net'](a)
+            return self.m['img_bev_encoder_neck'](self.m['img_bev_encoder_backbone'](b))
+
+    both = Both()
+    prepare_bn(both, [(rand(2, 8, 4, 8, 12, offset=0.3), rand(2, 16, 4, 8, 12, offset=0.3))
+                      for _ in range(3)])
+    a, b = rand(2, 8, 4, 8, 12), rand(2, 16, 4, 8, 12)
+    with torch.no_grad():
+        pre_out = pre(a)[0]
+        stages = enc(b)
+        y = neck(stages)
+        # odd sizes: LSSFPN3D's x2 / x4 upsampling misses the finest size and falls back to a
+        # second trilinear resize (never hit by the official 16x200x200 grid)
+        b_odd = rand(1, 16, 5, 7, 9)
+        y_odd = neck(enc(b_odd))
+    save('resnet3d_fpn3d', full.state_dict(),
+         {'pre_in': a, 'pre_out': pre_out, 'enc_in': b, 'stage0': stages[0], 'stage1': stages[1],
+          'stage2': stages[2], 'out': y, 'odd_enc_in': b_odd, 'odd_out': y_odd},
+         'pre_process_net 8->8, encoder 16->[8,12,16] blocks [1,2,2] strides [1,2,2], LSSFPN3D 36->8.')
+
+
+# --------------------------------------------------------------------------------------------
+# geometry helpers
+
+
+def yaw_pitch(yaw, pitch):
+    """Camera (x right, y down, z forward) -> ego (x fwd, y left, z up), yawed and pitched."""
+    base = torch.tensor([[0., 0., 1.], [-1., 0., 0.], [0., -1., 0.]], dtype=torch.float64)
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    rz = torch.tensor([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]], dtype=torch.float64)
+    ry = torch.tensor([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]], dtype=torch.float64)
+    return rz @ ry @ base
+
+
+def camera(yaw, pitch, pos, f, c, scale, crop, rot_deg=0.0):
+    s2e = torch.eye(4, dtype=torch.float64)
+    s2e[:3, :3] = yaw_pitch(yaw, pitch)
+    s2e[:3, 3] = torch.tensor(pos, dtype=torch.float64)
+    k = torch.tensor([[f, 0, c[0]], [0, f, c[1]], [0, 0, 1]], dtype=torch.float64)
+    th = math.radians(rot_deg)
+    a = torch.tensor([[math.cos(th), math.sin(th)], [-math.sin(th), math.cos(th)]], dtype=torch.float64)
+    post_rot = torch.eye(3, dtype=torch.float64)
+    post_rot[:2, :2] = a @ (torch.eye(2, dtype=torch.float64) * scale)
+    post_tran = torch.zeros(3, dtype=torch.float64)
+    post_tran[:2] = a @ (-torch.tensor(crop, dtype=torch.float64))
+    return k, post_rot, post_tran, s2e
+
+
+def case_voxel_pool():
+    seed()
+    image_hw, feat_hw, dbound = (64, 128), (8, 16), (1.0, 9.0, 1.0)
+    lower = torch.tensor([-6.0, -6.0, -1.5])
+    interval = torch.tensor([0.75, 0.75, 0.75])
+    grid_size = (16, 16, 4)
+    frustum = R.make_frustum(image_hw, feat_hw, dbound)
+    rigs = [
+        [camera(0.05, 0.1, (0.3, 0.1, 0.6), 70.0, (66.0, 40.0), 0.95, (1.0, 4.0), 2.0),
+         camera(math.pi - 0.1, 0.05, (-0.4, 0.0, 0.5), 60.0, (65.0, 35.0), 1.0, (0.0, 0.0))],
+        [camera(0.6, 0.15, (0.2, 0.3, 0.7), 65.0, (64.0, 38.0), 0.9, (2.0, 1.0), -3.0),
+         camera(-2.2, 0.0, (0.0, -0.2, 0.4), 75.0, (63.0, 33.0), 1.05, (3.0, 2.0))],
+    ]
+    bdas = [torch.eye(3, dtype=torch.float64), torch.diag(torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64))]
+    B, N = 2, 2
+
+    def stack(i, dt):
+        return torch.stack([torch.stack([cam[i] for cam in rig]) for rig in rigs]).to(dt)
+
+    def coor(dt):
+        return R.get_lidar_coor(frustum.to(dt), stack(3, dt), stack(0, dt), stack(1, dt), stack(2, dt),
+                                torch.stack(bdas).to(dt))
+
+    c32, c64 = coor(torch.float32), coor(torch.float64)
+    i32 = ((c32 - lower) / interval).long()
+    i64 = ((c64 - lower.double()) / interval.double()).long()
+    assert torch.equal(i32, i64), 'fp32/fp64 geometry disagree on a voxel index: change the rig'
+    ratio = (c64 - lower.double()) / interval.double()
+    quirk = ((ratio > -1) & (ratio < 0)).any(-1) & (i64 >= 0).all(-1) & \
+        (i64 < torch.tensor(grid_size)).all(-1)
+    n_quirk = int(quirk.sum())
+    assert n_quirk > 0, 'no point exercises the trunc-toward-zero rule'
+    D, H, W = frustum.shape[:3]
+    C = 5
+    depth = torch.softmax(rand(B, N, D, H, W), dim=2)
+    ctx = rand(B, N, C, H, W)
+    out, kept = R.voxel_pooling_v2(c32, depth, ctx.permute(0, 1, 3, 4, 2), lower, interval, grid_size)
+    out_quirk, _ = R.voxel_pooling_v2(c32[:1], depth, ctx.permute(0, 1, 3, 4, 2), lower, interval, grid_size)
+    assert out_quirk[1].abs().max() == 0
+    io = {'depth': depth.reshape(B * N, D, H, W), 'context': ctx.reshape(B * N, C, H, W),
+          'out': out, 'out_geometry_batch1': out_quirk,
+          'intrins': stack(0, torch.float64), 'post_rot': stack(1, torch.float64),
+          'post_tran': stack(2, torch.float64), 'sensor2keyego': stack(3, torch.float64),
+          'bda': torch.stack(bdas)}
+    save('voxel_pool', {}, io,
+         f'BEVPool-v2 (plain torch scatter-add), 2 samples x 2 cams, frustum 8x8x16 on 64x128, '
+         f'grid 16x16x4 @0.75 m; {kept} points kept, {n_quirk} only by the trunc rule.')
+    print(f'voxel_pool: {kept} kept, {n_quirk} trunc-rule points')
+
+
+def case_depth_net():
+    seed()
+    cin, mid, ctxc, dch = 16, 16, 8, 8
+    m = R.DepthNet(cin, mid, ctxc, dch, aspp_mid=8, dilations=(1, 1, 2, 3))
+    image_hw, dbound = (32, 64), (1.0, 9.0, 1.0)
+    cv_frustum = R.make_frustum(image_hw, (8, 16), dbound)
+    B, N = 1, 2
+    cams = [camera(0.0, 0.05, (0.0, 0.0, 0.5), 60.0, (62.0, 30.0), 0.5, (0.0, 0.0)),
+            camera(1.2, 0.0, (0.1, 0.2, 0.5), 55.0, (66.0, 34.0), 0.5, (1.0, 0.5), 3.0)]
+    k2s = []
+    for i in range(N):
+        t = torch.eye(4, dtype=torch.float64)
+        # camera 1 turns by ~83 deg between the frames: part of its frustum ends up behind the older
+        # camera (p_z < 1e-3 -> grid (-2, -2)), exercising the invalid-warp path
+        a = 0.03 if i == 0 else 1.45
+        t[:3, :3] = torch.tensor([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]],
+                                 dtype=torch.float64)
+        t[:3, 3] = torch.tensor([0.15, -0.02, -0.4 + 0.1 * i], dtype=torch.float64)
+        k2s.append(t)
+
+    def st(i):
+        return torch.stack([c[i] for c in cams]).unsqueeze(0).float()
+
+    metas_base = {'post_trans': st(2), 'post_rots': st(1), 'intrins': st(0),
+                  'k2s_sensor': torch.stack(k2s).unsqueeze(0).float(), 'frustum': cv_frustum}
+
+    def inputs(offset=0.0):
+        x = rand(B * N, cin, 2, 4, offset=offset)
+        mlp = rand(B * N, 27, scale=0.5, offset=offset)
+        prev = rand(B * N, 8, 8, 16).abs()
+        curr = rand(B * N, 8, 8, 16).abs()
+        return x, mlp, {**metas_base, 'cv_feat_list': [prev, curr]}
+
+    # BN1d over the 27 camera values needs > 1 value per channel in train mode (B*N = 2 is fine)
+    prepare_bn(m, [inputs(0.3) for _ in range(3)])
+    x, mlp, metas = inputs()
+    with torch.no_grad():
+        out, cv = m(x, mlp, metas)
+        out0, _ = m(x, mlp, {**metas, 'cv_feat_list': [None, None]})
+    invalid_frac = float((cv == cv.max(dim=1, keepdim=True)[0]).float().mean())
+    grid = R.DepthNet.gen_grid(metas, B, N, *cv_frustum.shape[:3], *image_hw)
+    behind = float((grid[1] == -2).all(-1).float().mean())
+    assert 0.05 < behind < 0.95, behind
+    print(f'depth_net: camera 1 share of warps behind the older camera {behind:.2f}')
+    io = {'x': x, 'mlp_input': mlp, 'prev': metas['cv_feat_list'][0], 'curr': metas['cv_feat_list'][1],
+          'cost_volume': cv, 'depth': out[:, :dch].softmax(1), 'context': out[:, dch:],
+          'depth_zero_cv': out0[:, :dch].softmax(1), 'context_zero_cv': out0[:, dch:],
+          'intrins': st(0)[0].double(), 'post_rot': st(1)[0].double(), 'post_tran': st(2)[0].double(),
+          'curr2adj': torch.stack(k2s)}
+    save('depth_net', m.state_dict(), io,
+         'BEVStereo DepthNet in 16 mid 16 ctx 8 depth 8, ASPP mid 8 dilations (1,1,2,3); stereo cost '
+         'volume 2 groups of 4 ch on an 8x16 map (image 32x64); plus the zero-cost-volume path.')
+    print(f'depth_net: cost volume share of max entries {invalid_frac:.2f}')
+
+
+GAIN_CTX, GAIN_3D, GAIN_HEAD = 4.0, 2.5, 3.0
+
+
+def case_forecastocc_tiny():
+    """The composed detector at tiny widths (backbone 0.1/0.3, neck [2,2,4,8], 4 cyclic decoder
+    layers, 3D encoder [8,8,16]; 32x64 images, 8x8x4 grid at 2 m), both lifting modes."""
+    seed()
+    n_cams, image_hw, dbound = 2, (32, 64), (1.0, 9.0, 1.0)
+    backbone = R.EfficientNet(0.1, 0.3)
+    bb_out = [8, 8, 16, 128]
+    neck_out = [2, 2, 4, 8]
+    c = sum(neck_out)
+    neck = R.SECONDFPN(bb_out, neck_out, [0.25, 0.5, 1, 2])
+    fc = R.ForecastingModule(embed_dims=c, num_heads=2, mlp_ratio=2, num_cams=n_cams,
+                             scale_dims=neck_out, schedule=[0, 1, 2, 3])
+    dn = R.DepthNet(c, 16, 8, 8, aspp_mid=8, dilations=(1, 1, 2, 3))
+    pre = R.CustomResNet3D(8, [1], [8], [1])
+    enc = R.CustomResNet3D(16, [1, 1, 1], [8, 8, 16], [1, 2, 2])
+    fpn = R.LSSFPN3D(32, 8)
+    lower, interval, grid = torch.tensor([-8.0, -8.0, -1.0]), torch.tensor([2.0, 2.0, 2.0]), (8, 8, 4)
+    m = R.ForecastOccRef(backbone, neck, fc, dn, pre, enc, fpn, 8, 8, 16, 18, image_hw, dbound,
+                         lower, interval, grid)
+    # geometry: two cameras (front, back), the ego moving +0.5 m along x per frame
+    cams = [camera(0.013, 0.083, (0.317, 0.021, 0.613), 40.3, (66.2, 34.1), 0.5, (1.0, 1.0)),
+            camera(math.pi + 0.107, 0.051, (-0.413, 0.109, 0.527), 36.1, (62.3, 30.2), 0.5, (0.0, 2.0), 2.0)]
+    F_ = 4
+    s2k = torch.zeros(F_, n_cams, 4, 4, dtype=torch.float64)
+    for f in range(F_):
+        for i, cam in enumerate(cams):
+            ego = torch.eye(4, dtype=torch.float64)
+            ego[0, 3] = -0.513 * f
+            yaw = 0.02 * f
+            ego[:2, :2] = torch.tensor([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]],
+                                       dtype=torch.float64)
+            s2k[f, i] = ego @ cam[3]
+    curr2adj = torch.zeros(F_, n_cams, 4, 4, dtype=torch.float64)
+    for f in range(F_):
+        for i in range(n_cams):
+            curr2adj[f, i] = torch.linalg.inv(s2k[f + 1, i]) @ s2k[f, i] if f + 1 < F_ else torch.eye(4)
+    intr = torch.stack([cam[0] for cam in cams])[None].repeat(F_, 1, 1, 1)
+    prot = torch.stack([cam[1] for cam in cams])[None].repeat(F_, 1, 1, 1)
+    ptran = torch.stack([cam[2] for cam in cams])[None].repeat(F_, 1, 1)
+    bda = torch.eye(3, dtype=torch.float64)
+    g32 = [t.float() for t in (intr, prot, ptran, s2k, curr2adj, bda)]
+
+    # fp32 vs fp64 lift must agree on every voxel index (the Rust side lifts in f64)
+    frustum = R.make_frustum(image_hw, (2, 4), dbound)
+    for f in (0, 1):
+        a = R.get_lidar_coor(frustum, g32[3][f:f + 1], g32[0][f:f + 1], g32[1][f:f + 1], g32[2][f:f + 1], g32[5][None])
+        b = R.get_lidar_coor(frustum.double(), s2k[f:f + 1], intr[f:f + 1], prot[f:f + 1], ptran[f:f + 1], bda[None])
+        ia = ((a - lower) / interval).long()
+        ib = ((b - lower.double()) / interval.double()).long()
+        assert torch.equal(ia, ib), f'frame {f}: fp32/fp64 voxel index mismatch'
+
+    def imgs(offset=0.0):
+        return rand(1, F_, n_cams, 3, *image_hw, offset=offset)
+
+    # BN: random affine parameters and running statistics (a whole-model train-mode pass is not
+    # needed: the per-module cases cover the stats update path)
+    with torch.no_grad():
+        for mod in m.modules():
+            if isinstance(mod, nn.modules.batchnorm._BatchNorm):
+                mod.weight.uniform_(0.5, 1.5)
+                mod.bias.normal_(0.0, 0.2)
+                mod.running_mean.normal_(0.0, 0.1)
+                mod.running_var.uniform_(0.5, 2.0)
+            if isinstance(mod, nn.LayerNorm):
+                mod.weight.uniform_(0.5, 1.5)
+                mod.bias.normal_(0.0, 0.2)
+        for p in fc.scale_factor:
+            p.uniform_(0.5, 1.5)
+        # default inits shrink the signal through the 3D part (logits nearly constant over the
+        # grid, horizons nearly equal): amplify so that lifting / fusion errors are far above the
+        # tolerance
+        dn.context_conv.weight.mul_(GAIN_CTX)
+        for mod in list(pre.modules()) + list(enc.modules()) + list(fpn.modules()):
+            if isinstance(mod, nn.Conv3d):
+                mod.weight.mul_(GAIN_3D)
+        m.final_conv.conv.weight.mul_(GAIN_3D)
+        for lin in (m.predicter[0], m.predicter[2]):
+            lin.weight.mul_(GAIN_HEAD)
+    m.eval()
+    x = imgs()
+    with torch.no_grad():
+        logits_c, depth, per_layer = m(x, *g32, lift_all=False)
+        logits_d, depth_d, _ = m(x, *g32, lift_all=True)
+    spread = float(logits_c.reshape(4, -1, 18).std(1).mean())
+    hdiff = float((logits_d[1] - logits_d[2]).abs().mean())
+    print(f'forecastocc_tiny: logit std over voxels {spread:.3f}, mean |+1 s - +2 s| (default) {hdiff:.3f}')
+    assert spread > 0.2 and hdiff > 0.01, (spread, hdiff)
+    assert torch.equal(logits_c[2], logits_c[3]), 'official-compat: +2 s and +3 s must be identical'
+    assert not torch.equal(logits_d[2], logits_d[3])
+    assert torch.allclose(depth, depth_d)
+    io = {'images': x, 'intrins': intr, 'post_rot': prot, 'post_tran': ptran, 'sensor2keyego': s2k,
+          'curr2adj': curr2adj, 'bda': bda, 'logits_compat': logits_c, 'logits_default': logits_d,
+          'depth': depth, 'forecast_last': per_layer[-1]}
+    save('forecastocc_tiny', m.state_dict(), io,
+         'Composed ForecastOcc at tiny widths (1 sample, 2 cams, 4 frames, 32x64 images, grid 8x8x4 @2 m); '
+         'logits [current, +1 s, +2 s, +3 s] in official-compat and default lifting.')
+
+
+def case_official_keys():
+    """Key names and shapes of the full-size official detector's state dict (no values): the
+    reference modules at the official widths must give spec §12's 1317 keys / 60,289,723
+    learnable parameters; the Rust side checks that every key lands on `official_nuscenes()`."""
+    m = R.ForecastOccRef(R.EfficientNet(1.2, 1.4), R.SECONDFPN([32, 48, 136, 1536], [16, 24, 64, 152],
+                                                               [0.25, 0.5, 1, 2]),
+                         R.ForecastingModule(), R.DepthNet(256, 256, 64, 88),
+                         R.CustomResNet3D(64, [1], [64], [1]),
+                         R.CustomResNet3D(128, [1, 2, 4], [64, 128, 256], [1, 2, 2]),
+                         R.LSSFPN3D(448, 64), 64, 32, 64, 18, (256, 704), (1.0, 45.0, 0.5),
+                         None, None, None)
+    sd = m.state_dict()
+    learnable = sum(p.numel() for p in m.parameters())
+    assert len(sd) == 1317, len(sd)
+    assert learnable == 60_289_723, learnable
+    d = os.path.join(FIXTURES, 'official_keys')
+    os.makedirs(d, exist_ok=True)
+    with open(os.path.join(d, 'keys.txt'), 'w') as f:
+        for k, v in sd.items():
+            f.write(f"{k} {','.join(str(x) for x in v.shape)}\n")
+    with open(os.path.join(d, 'README.md'), 'w') as f:
+        f.write(f'`official_keys`: torch {torch.__version__}, '
+                '`.venv/bin/python tools/parity/export_fixtures.py official_keys`. '
+                'One line per state-dict entry of the full-size reference detector: '
+                '`key dim,dim,...` (0-d: empty). 1317 keys, 60,289,723 learnable parameters.\n')
+    print(f'official_keys: {len(sd)} keys, {learnable} learnable')
+
+
+CASES = {
+    'efficientnet': case_efficientnet,
+    'efficientnet_full_depth': case_efficientnet_full_depth,
+    'second_fpn': case_second_fpn,
+    'decoder_layer': case_decoder_layer,
+    'head': case_head,
+    'resnet3d_fpn3d': case_resnet3d_fpn3d,
+    'voxel_pool': case_voxel_pool,
+    'depth_net': case_depth_net,
+    'forecasting_cyclic': case_forecasting_cyclic,
+    'forecasting_blocked': case_forecasting_blocked,
+    'forecastocc_tiny': case_forecastocc_tiny,
+    'official_keys': case_official_keys,
+}
+
+if __name__ == '__main__':
+    torch.set_num_threads(2)
+    names = sys.argv[1:] or list(CASES)
+    for name in names:
+        if name == 'timm':
+            check_reference_against_timm()
+        else:
+            CASES[name]()
