@@ -48,6 +48,24 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
+/// Encodes `image` as PNG and writes it to `path` atomically.
+///
+/// # Errors
+/// Encoding or I/O errors, naming the file.
+pub fn write_png(path: &Path, image: &image::RgbImage) -> Result<()> {
+    let mut bytes = Vec::new();
+    image
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .map_err(|source| OccDataError::Image {
+            path: path.to_owned(),
+            source,
+        })?;
+    write_atomic(path, &bytes)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -104,15 +104,5 @@ pub fn kitti_frame_figure(layout: &KittiLayout, sequence: u32, frame: u32) -> Re
 /// # Errors
 /// Encoding or I/O errors naming the file.
 pub fn save_png(image: &RgbImage, path: &Path) -> Result<()> {
-    let mut bytes = Vec::new();
-    image
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .map_err(|source| OccDataError::Image {
-            path: path.to_owned(),
-            source,
-        })?;
-    occ_data::atomic::write_atomic(path, &bytes)
+    occ_data::atomic::write_png(path, image)
 }

@@ -164,6 +164,13 @@ pub fn forecastocc_scores(c: &Confusion) -> Scores {
         })
         .collect();
     let miou = class_iou[..free].iter().sum::<f64>() / free as f64;
+    occupied_vs_free(c, class_iou, miou)
+}
+
+/// Geometric scores of an 18-class confusion: occupied (0..=16, semantic confusions among them
+/// still count as TP) vs free (17).
+fn occupied_vs_free(c: &Confusion, class_iou: Vec<f64>, miou: f64) -> Scores {
+    let free = usize::from(OCC3D_FREE);
     let tp = c.block_sum(0..free, 0..free);
     let fp = c.block_sum(free..free + 1, 0..free);
     let fn_ = c.block_sum(0..free, free..free + 1);
@@ -221,16 +228,7 @@ pub fn occ3d_scores(c: &Confusion) -> Scores {
     } else {
         defined.iter().sum::<f64>() / defined.len() as f64
     };
-    let tp = c.block_sum(0..free, 0..free);
-    let fp = c.block_sum(free..free + 1, 0..free);
-    let fn_ = c.block_sum(0..free, free..free + 1);
-    Scores {
-        class_iou,
-        miou,
-        iou: ratio(tp, tp + fp + fn_),
-        precision: ratio(tp, tp + fp),
-        recall: ratio(tp, tp + fn_),
-    }
+    occupied_vs_free(c, class_iou, miou)
 }
 
 /// Accumulates one SemanticKITTI SSC frame. `gt` and `pred` are SSC classes (`0..20`, GT may be

@@ -517,17 +517,7 @@ pub(crate) fn write_jpeg(path: &Path, image: &RgbImage, quality: u8) -> Result<(
 
 /// Encodes a PNG and writes it atomically.
 pub(crate) fn write_png(path: &Path, image: &RgbImage) -> Result<()> {
-    let mut bytes = Vec::new();
-    image
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .map_err(|source| OccDataError::Image {
-            path: path.to_owned(),
-            source,
-        })?;
-    write_atomic(path, &bytes)
+    occ_data::atomic::write_png(path, image)
 }
 
 #[cfg(test)]
