@@ -59,7 +59,7 @@ fn nuscenes_set_is_deterministic_loads_cleanly_and_has_windows() {
     }
     assert_eq!(summary.files, ta.len(), "summary counts every file");
     // 13 tables, 2 x 8 x (6 JPEG + 1 LiDAR + 1 labels), and the map PNG(s).
-    assert!(ta.len() >= 13 + 2 * 8 * 8 + 1);
+    assert!(ta.len() > 13 + 2 * 8 * 8);
     let other = tempfile::tempdir().expect("tempdir");
     write_nuscenes(&small_nuscenes(6), other.path(), &hidden).expect("write other");
     let tc = tree(other.path());
