@@ -511,6 +511,73 @@ def case_official_keys():
     print(f'official_keys: {len(sd)} keys, {learnable} learnable')
 
 
+def case_import():
+    """`.pth` containers for crates/occ-model/tests/import_pth.rs, built from the committed
+    `second_fpn` and `head` npz weights (so the import must reproduce those exactly): an mmcv
+    checkpoint (`meta` with numpy / tuple / nested dict values, a small `optimizer`), an EMA hook
+    file, a bare state dict with a DataParallel `module.` prefix, and two broken containers (one
+    key removed, one extra key)."""
+    from collections import OrderedDict
+
+    def npz(case):
+        z = np.load(os.path.join(FIXTURES, case, 'weights.npz'))
+        return OrderedDict((k, torch.from_numpy(z[k].copy())) for k in z.files)
+
+    neck, head = npz('second_fpn'), npz('head')
+    full = OrderedDict([(f'img_neck.{k}', v) for k, v in neck.items()] + list(head.items()))
+    meta = {'epoch': 24, 'iter': 84480, 'mmcv_version': '1.5.0', 'CLASSES': ('others', 'barrier'),
+            'hook_msgs': {'last_ckpt': 'work_dirs/epoch_24.pth'}, 'lr': np.float64(2e-4),
+            'grid': np.arange(3, dtype=np.float32)}
+    optimizer = {'state': {0: {'step': torch.tensor(3.0), 'exp_avg': torch.zeros(4),
+                               'exp_avg_sq': torch.zeros(4)}},
+                 'param_groups': [{'lr': 2e-4, 'weight_decay': 1e-2, 'params': [0]}]}
+    d = os.path.join(FIXTURES, 'import')
+    os.makedirs(d, exist_ok=True)
+    files = {
+        'mmcv_neck_head.pth': {'meta': meta, 'state_dict': full, 'optimizer': optimizer},
+        'ema_head.pth': {'epoch': 24, 'state_dict': head, 'updates': 10584},
+        'bare_module_head.pth': OrderedDict((f'module.{k}', v) for k, v in head.items()),
+        'missing_key_head.pth': {'meta': meta, 'state_dict': OrderedDict(
+            (k, v) for k, v in head.items() if k != 'predicter.2.bias')},
+        'extra_key_head.pth': {'meta': meta, 'state_dict': OrderedDict(
+            list(head.items()) + [('predicter.4.weight', torch.ones(18, 18))])},
+    }
+    for name, obj in files.items():
+        torch.save(obj, os.path.join(d, name))
+    # timm tf_efficientnet_b3 key names next to the mmcls key each maps to (the positional
+    # pairing that `check_reference_against_timm` verifies numerically), for the Rust remap table
+    try:
+        import timm
+        t = timm.create_model('tf_efficientnet_b3', pretrained=False)
+        ours = R.EfficientNet(1.2, 1.4, out_indices=(6,)).state_dict()
+        src = list(t.state_dict().items())
+        kept = [(k, v) for k, v in src if not k.startswith('classifier')]
+        assert len(kept) == len(ours)
+        with open(os.path.join(d, 'timm_tf_efficientnet_b3_keys.txt'), 'w') as f:
+            for (k, v), (km, vm) in zip(kept, ours.items()):
+                assert v.shape == vm.shape, (k, km)
+                f.write(f"{k} {km} {','.join(str(x) for x in v.shape)}\n")
+            for k, v in src:
+                if k.startswith('classifier'):
+                    f.write(f"{k} - {','.join(str(x) for x in v.shape)}\n")
+        files['timm_tf_efficientnet_b3_keys.txt'] = None
+    except ImportError:
+        print('timm not installed: timm key list not written')
+    sizes = {n: os.path.getsize(os.path.join(d, n)) for n in files}
+    with open(os.path.join(d, 'README.md'), 'w') as f:
+        f.write(f'`import`: torch {torch.__version__}, '
+                '`.venv/bin/python tools/parity/export_fixtures.py import` (after the `second_fpn` '
+                'and `head` cases). PyTorch containers of those cases\' npz weights: '
+                '`mmcv_neck_head.pth` (`meta`/`state_dict`/`optimizer`, keys `img_neck.*`, '
+                '`final_conv.*`, `predicter.*`), `ema_head.pth` (`epoch`/`state_dict`/`updates`), '
+                '`bare_module_head.pth` (bare state dict, `module.` prefix), '
+                '`missing_key_head.pth` (no `predicter.2.bias`), `extra_key_head.pth` '
+                '(extra `predicter.4.weight`); `timm_tf_efficientnet_b3_keys.txt`: one line per '
+                'timm `tf_efficientnet_b3` state-dict key, `timm_key mmcls_key shape` (mmcls key '
+                '`-` for the dropped classifier).\n')
+    print('import: ' + ', '.join(f'{n} {s / 1024:.1f} KiB' for n, s in sizes.items()))
+
+
 CASES = {
     'efficientnet': case_efficientnet,
     'efficientnet_full_depth': case_efficientnet_full_depth,
@@ -524,6 +591,7 @@ CASES = {
     'forecasting_blocked': case_forecasting_blocked,
     'forecastocc_tiny': case_forecastocc_tiny,
     'official_keys': case_official_keys,
+    'import': case_import,
 }
 
 if __name__ == '__main__':

@@ -1,12 +1,17 @@
 //! `forecastocc demo`: the embedded default end to end on the synthetic world.
 //!
-//! Today the demo covers the data half of the pipeline: it writes a synthetic nuScenes +
-//! Occ3D set and a small SemanticKITTI set in the real formats, checks them with the same
-//! inspector users run on real data, and writes a report folder (pictures of samples: camera
-//! images beside top-down occupancy, the dataset summaries, an `index.html`). Training and
-//! evaluation of ForecastOcc and the baselines join it as they land.
+//! 1. Writes a synthetic nuScenes + Occ3D set and a small SemanticKITTI set in the real formats
+//!    and checks them with the same inspector users run on real data.
+//! 2. Trains, within `--budget` seconds on the train split (tiny preset): the current-occupancy
+//!    stage, then ForecastOcc initialised from it, and the Naive baseline from the same stage 1
+//!    (official-spec.md §10; split of the budget in `occ_train::demo`).
+//! 3. Predicts the val windows with ForecastOcc, Naive, copy-current (the ForecastOcc model's
+//!    current-frame prediction repeated) and the copy-current-GT reference, scores all of them
+//!    with the official ForecastOcc and the Occ3D conventions (occ-eval), and writes a report
+//!    folder: the metrics table, per-class IoU, loss curves, per-horizon side-by-side pictures
+//!    (GT and every method) and an `index.html`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context as _;
@@ -33,6 +38,13 @@ pub struct DemoArgs {
     /// Regenerate the datasets even if `data/` already holds them.
     #[arg(long)]
     pub fresh: bool,
+    /// Training time budget in seconds for the three runs together (stage 1, ForecastOcc,
+    /// Naive). Runs resume from their checkpoints when the demo is run again.
+    #[arg(long, default_value_t = 600.0)]
+    pub budget: f64,
+    /// Only write and check the data; skip training and evaluation.
+    #[arg(long)]
+    pub data_only: bool,
 }
 
 /// Samples shown per nuScenes split in the report.
@@ -57,7 +69,12 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     )));
 
     for (format, root, scenes, keyframes) in [
-        (SynthFormat::Nuscenes, &nuscenes_root, args.scenes, args.keyframes),
+        (
+            SynthFormat::Nuscenes,
+            &nuscenes_root,
+            args.scenes,
+            args.keyframes,
+        ),
         (SynthFormat::Kitti, &kitti_root, 2, 8),
     ] {
         if args.fresh || !root.is_dir() {
@@ -92,7 +109,10 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     report.push(Block::Pre(summary.to_string()));
     let nusc = crate::open_nuscenes(&nuscenes_root)?
         .with_context(|| format!("no v1.0-* tables under {}", nuscenes_root.display()))?;
-    for split in [occ_data::nuscenes::Split::Train, occ_data::nuscenes::Split::Val] {
+    for split in [
+        occ_data::nuscenes::Split::Train,
+        occ_data::nuscenes::Split::Val,
+    ] {
         let windows = occ_data::window::build_windows(&nusc, split)?;
         let step = (windows.len() / FIGURES_PER_SPLIT).max(1);
         for window in windows.iter().step_by(step).take(FIGURES_PER_SPLIT) {
@@ -123,7 +143,183 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
         caption: "sequence 08, frame 10: image_2 and the SSC labels (invalid voxels hidden)".into(),
     });
 
-    report.push(Block::Text(format!("Made in {:.1} s.", start.elapsed().as_secs_f64())));
-    report.write(&report_dir).with_context(|| format!("writing {}", report_dir.display()))?;
+    if !args.data_only {
+        train_and_evaluate(args, &nuscenes_root, &report_dir, &mut report)?;
+    }
+
+    report.push(Block::Text(format!(
+        "Made in {:.1} s.",
+        start.elapsed().as_secs_f64()
+    )));
+    report
+        .write(&report_dir)
+        .with_context(|| format!("writing {}", report_dir.display()))?;
     Ok(report_dir.join("index.html"))
+}
+
+/// Steps 2 and 3: train, predict, evaluate, and add the results to the report.
+fn train_and_evaluate(
+    args: &DemoArgs,
+    nuscenes_root: &Path,
+    report_dir: &Path,
+    report: &mut Report,
+) -> anyhow::Result<()> {
+    use occ_data::nuscenes::Split;
+    use occ_eval::evaluate::{Convention, EvalResult, Metric};
+
+    let runs_root = args.out.join("runs");
+    let preds_root = args.out.join("predictions");
+    println!(
+        "training for about {:.0} s (stage 1, ForecastOcc, Naive)",
+        args.budget
+    );
+    let progress = occ_train::trainer::BarProgress::default();
+    let training =
+        occ_train::demo_training(nuscenes_root, &runs_root, args.budget, args.seed, &progress)
+            .with_context(|| format!("training into {}", runs_root.display()))?;
+
+    report.push(Block::Heading("Training (tiny preset, CPU)".into()));
+    let mut rows = Vec::new();
+    for run in training.runs() {
+        rows.push(vec![
+            run.kind.label().to_owned(),
+            run.steps.to_string(),
+            run.first_loss.map_or("–".into(), |v| format!("{v:.3}")),
+            run.final_loss.map_or("–".into(), |v| format!("{v:.3}")),
+            run.mean_step_s.map_or("–".into(), |v| format!("{v:.3}")),
+            format!("{:.0}", run.budget_s),
+        ]);
+        let plot = run.run_dir.join("loss.png");
+        if plot.is_file() {
+            let name = format!("loss_{}.png", run.kind.dir_name());
+            std::fs::create_dir_all(report_dir)
+                .with_context(|| format!("creating {}", report_dir.display()))?;
+            std::fs::copy(&plot, report_dir.join(&name))
+                .with_context(|| format!("copying {}", plot.display()))?;
+            report.push(Block::Image {
+                path: name,
+                caption: format!("{} loss", run.kind.label()),
+            });
+        }
+    }
+    report.push(Block::Table {
+        header: [
+            "run",
+            "steps",
+            "first loss",
+            "final loss",
+            "s/step",
+            "budget s",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows,
+    });
+
+    // Predictions of every method on the val windows.
+    let hidden = indicatif::ProgressBar::hidden();
+    let bar = crate::commands::progress_bar("predict");
+    let forecast_ckpt = &training.forecastocc.checkpoint;
+    let naive_ckpt = &training.naive.checkpoint;
+    let mut methods: Vec<(String, PathBuf, Option<f64>)> = Vec::new();
+    for (name, ckpt, copy) in [
+        ("ForecastOcc", forecast_ckpt, false),
+        ("Naive", naive_ckpt, false),
+        ("copy-current", forecast_ckpt, true),
+    ] {
+        let dir = preds_root.join(name.to_lowercase());
+        let summary = if copy {
+            occ_train::predict_copy_current(ckpt, nuscenes_root, Split::Val, &dir, &bar)
+        } else {
+            occ_train::predict(ckpt, nuscenes_root, Split::Val, &dir, &bar)
+        }
+        .with_context(|| format!("predicting with {}", ckpt.display()))?;
+        methods.push((name.to_owned(), dir, Some(summary.forward_fps)));
+    }
+    let gt_dir = preds_root.join("copy-current-gt");
+    occ_eval::baselines::copy_current_gt(nuscenes_root, &gt_dir, Split::Val, &hidden)?;
+    methods.push((
+        occ_eval::baselines::COPY_CURRENT_GT_NAME.to_owned(),
+        gt_dir,
+        None,
+    ));
+    bar.finish_and_clear();
+
+    let mut results: Vec<(String, EvalResult, Option<f64>)> = Vec::new();
+    for (name, dir, fps) in &methods {
+        let result =
+            occ_eval::evaluate::evaluate_nuscenes(nuscenes_root, dir, Split::Val, Convention::Both)
+                .with_context(|| format!("evaluating {}", dir.display()))?;
+        result.write_json(dir.join("metrics.json"))?;
+        results.push((name.clone(), result, *fps));
+    }
+    let table: Vec<(&str, &EvalResult, Option<f64>)> = results
+        .iter()
+        .map(|(n, r, f)| (n.as_str(), r, *f))
+        .collect();
+    let official = occ_eval::evaluate::table_markdown_metric(&table, Metric::Official);
+    let occ3d = occ_eval::evaluate::table_markdown_metric(&table, Metric::Occ3d);
+    let per_class: Vec<(&str, &EvalResult)> = table.iter().map(|(n, r, _)| (*n, *r)).collect();
+    let classes = occ_eval::evaluate::class_table_markdown(&per_class, Metric::Official);
+    let markdown = format!("{official}\n{occ3d}\n{classes}");
+    occ_data::atomic::write_atomic(&report_dir.join("metrics.md"), markdown.as_bytes())?;
+    println!("{official}\n{occ3d}");
+    report.push(Block::Heading(
+        "Forecasting results (synthetic val split)".into(),
+    ));
+    report.push(Block::Text(
+        "FPS is the model forward alone on this CPU (tiny preset). The copy-current-GT row \
+         repeats the current frame's ground truth: an oracle-input reference, not a method."
+            .into(),
+    ));
+    report.push(Block::Pre(markdown));
+
+    // Side-by-side pictures of one val window: GT and each method per horizon.
+    let nusc = crate::open_nuscenes(nuscenes_root)?
+        .with_context(|| format!("no v1.0-* tables under {}", nuscenes_root.display()))?;
+    let windows = occ_data::window::build_windows(&nusc, Split::Val)?;
+    for window in windows.iter().step_by((windows.len() / 2).max(1)).take(2) {
+        let name = format!("forecast_{}.png", &window.current[..8]);
+        let figure = forecast_figure(nuscenes_root, window, &methods)?;
+        occ_eval::figures::save_png(&figure, &report_dir.join(&name))?;
+        report.push(Block::Image {
+            path: name,
+            caption: format!(
+                "{} sample {}: rows = ground truth and each method, columns = +1 s, +2 s, +3 s \
+                 (top-down, forward is up)",
+                window.scene_name, window.current
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Rows: GT then each method; columns: the three horizons (top-down class maps).
+fn forecast_figure(
+    nuscenes_root: &Path,
+    window: &occ_data::window::Window,
+    methods: &[(String, PathBuf, Option<f64>)],
+) -> anyhow::Result<image::RgbImage> {
+    use occ_eval::predictions::{ForecastGrid, HORIZON_LABELS, read_forecast};
+    use occ_eval::viz::{OCC3D_CLASSES, grid_layout, titled, top_down};
+    let grid = occ_core::VoxelGridSpec::OCC3D;
+    let mut tiles = Vec::new();
+    for (h, path) in window.gt_paths(nuscenes_root).iter().skip(1).enumerate() {
+        let gt = occ_data::occ3d::read_semantics(path)?;
+        tiles.push(titled(
+            &format!("GT {}", HORIZON_LABELS[h]),
+            &top_down(&gt, None, &grid, &OCC3D_CLASSES, 1),
+        ));
+    }
+    for (name, dir, _) in methods {
+        let forecast = read_forecast(dir, &window.current, ForecastGrid::Occ3d)?;
+        for (h, pred) in forecast.iter().enumerate() {
+            let title = format!("{name} {}", HORIZON_LABELS[h]);
+            tiles.push(titled(
+                &title,
+                &top_down(pred, None, &grid, &OCC3D_CLASSES, 1),
+            ));
+        }
+    }
+    Ok(grid_layout(&tiles, 3, 4))
 }

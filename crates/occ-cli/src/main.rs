@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 mod commands;
 mod demo;
 mod eval_cmd;
+mod import_cmd;
 
 /// Camera-only 3D semantic occupancy forecasting (ForecastOcc) in Rust.
 ///
@@ -43,6 +44,14 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Write reference predictions that need no model (copy-current GT, future GT).
     Baseline(eval_cmd::BaselineArgs),
+    /// Import PyTorch weights (official `forecastocc.pth`, an EMA file, or timm
+    /// `tf_efficientnet_b3` ImageNet weights) into a burnpack record, strictly.
+    ///
+    /// Every official key must land on a model tensor and every tensor must be filled (only
+    /// `num_batches_tracked` is ignored); otherwise the complete lists of missing, unused and
+    /// mis-shaped tensors are printed and nothing is written. Prints keys applied, parameters
+    /// and per-prefix counts.
+    Import(import_cmd::ImportArgs),
     /// Write a synthetic dataset in the real formats (nuScenes v1.0 + Occ3D, or SemanticKITTI).
     ///
     /// The world is procedural: roads, sidewalks, buildings, vegetation, parked and moving
@@ -120,6 +129,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Synth(synth) => commands::synth(&synth),
         Command::Eval(args) => eval_cmd::eval(&args),
         Command::Baseline(args) => eval_cmd::baseline(&args),
+        Command::Import(args) => import_cmd::import(&args),
         Command::Inspect { dir, json, strict } => inspect(&dir, json, strict),
         Command::ModelSummary { preset } => {
             print!("{}", occ_model::summary::model_summary(&preset)?);

@@ -351,33 +351,69 @@ pub fn window_geometry(
     }
 }
 
-/// Resamples Occ3D labels (`[200][200][16]`, [`VoxelGridSpec::OCC3D`]) onto `grid`: each
-/// target voxel takes the class of the Occ3D voxel containing its centre, free (17) outside.
-/// The identity when `grid` is the Occ3D grid.
+/// For each axis of the Occ3D grid ([`VoxelGridSpec::OCC3D`]), the index of the `grid` voxel
+/// that contains each Occ3D voxel's **centre** (`None` outside `grid`). Voxels are half-open
+/// `[lo, lo + size)`; 1e-9 voxel of slack sends a centre exactly on a face to the upper voxel
+/// even when rounding lands just below it. This one containment relation is used in both
+/// directions: [`resample_labels`] (Occ3D labels -> model grid) and
+/// [`crate::predict::model_to_occ3d`] (model predictions -> Occ3D grid).
+pub fn occ3d_to_grid_axes(grid: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
+    let occ = VoxelGridSpec::OCC3D;
+    std::array::from_fn(|a| {
+        (0..OCC3D_SHAPE[a])
+            .map(|i| {
+                let centre = occ.lower_m[a] + (i as f64 + 0.5) * occ.voxel_size_m;
+                let k = ((centre - grid.lower_m[a]) / grid.voxel_size_m + 1e-9).floor();
+                (k >= 0.0 && (k as usize) < grid.dims[a]).then_some(k as usize)
+            })
+            .collect()
+    })
+}
+
+/// Resamples Occ3D labels (`[200][200][16]`, [`VoxelGridSpec::OCC3D`]) onto `grid` by
+/// **majority of the occupied**: each target voxel pools the Occ3D voxels whose centres it
+/// contains ([`occ3d_to_grid_axes`]) and takes their most frequent non-free class (ties: the
+/// lower class id), free (17) if all of them are free or it contains none. This is the
+/// SemanticKITTI rule for its coarser label scales (majority vote ignoring empty) and keeps thin
+/// layers such as the road surface, which sampling one point per coarse voxel would miss (the
+/// tiny preset's 1 m voxels hold 2.5 x 2.5 x 2.5 Occ3D voxels). The identity when `grid` is the
+/// Occ3D grid.
 pub fn resample_labels(occ3d: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
-    let src = VoxelGridSpec::OCC3D;
-    if *grid == src {
+    if *grid == VoxelGridSpec::OCC3D {
         return occ3d.to_vec();
     }
-    let [sx, sy, sz] = OCC3D_SHAPE;
-    let [gx, gy, gz] = grid.dims;
-    let idx = |axis: usize, i: usize, n: usize| -> Option<usize> {
-        let p = grid.lower_m[axis] + (i as f64 + 0.5) * grid.voxel_size_m;
-        let k = ((p - src.lower_m[axis]) / src.voxel_size_m).floor();
-        (k >= 0.0 && (k as usize) < n).then_some(k as usize)
-    };
-    let mut out = vec![occ_core::classes::OCC3D_FREE; gx * gy * gz];
-    for x in 0..gx {
-        let Some(ix) = idx(0, x, sx) else { continue };
-        for y in 0..gy {
-            let Some(iy) = idx(1, y, sy) else { continue };
-            for z in 0..gz {
-                let Some(iz) = idx(2, z, sz) else { continue };
-                out[(x * gy + y) * gz + z] = occ3d[(ix * sy + iy) * sz + iz];
+    const CLASSES: usize = occ_core::classes::OCC3D_NUM_CLASSES;
+    let free = occ_core::classes::OCC3D_FREE;
+    let [_, sy, sz] = OCC3D_SHAPE;
+    let [_, gy, gz] = grid.dims;
+    let [mx, my, mz] = occ3d_to_grid_axes(grid);
+    let mut counts = vec![[0u16; CLASSES]; grid.num_voxels()];
+    for (i, kx) in mx.iter().enumerate() {
+        let Some(kx) = kx else { continue };
+        for (j, ky) in my.iter().enumerate() {
+            let Some(ky) = ky else { continue };
+            for (k, kz) in mz.iter().enumerate() {
+                let Some(kz) = kz else { continue };
+                let c = occ3d[(i * sy + j) * sz + k];
+                if c != free && usize::from(c) < CLASSES {
+                    let n = &mut counts[(kx * gy + ky) * gz + kz][usize::from(c)];
+                    *n = n.saturating_add(1);
+                }
             }
         }
     }
-    out
+    counts
+        .iter()
+        .map(|n| {
+            let (best, &count) = n
+                .iter()
+                .enumerate()
+                .rev()
+                .max_by_key(|&(_, c)| *c)
+                .unwrap_or((usize::from(free), &0));
+            if count == 0 { free } else { best as u8 }
+        })
+        .collect()
 }
 
 /// Samples from occ-data windows: camera inputs ([`load_window_inputs`]), Occ3D semantics of
@@ -667,6 +703,35 @@ mod tests {
         let mut l = Loader::new(Arc::new(Slow), cfg, 0, 0, 0);
         assert!(l.next_batch().is_some());
         drop(l);
+    }
+
+    #[test]
+    fn labels_pool_the_majority_of_the_occupied() {
+        let grid = VoxelGridSpec {
+            lower_m: [-8.0, -8.0, -1.0],
+            voxel_size_m: 1.0,
+            dims: [16, 16, 4],
+        };
+        let mut occ = vec![17u8; OCC3D_SHAPE.iter().product()];
+        // model voxel (8, 8, 0) = x, y in [0, 1), z in [-1, 0): Occ3D centres i, j = 100, 101
+        // (0.2, 0.6; 102's centre 1.0 is on the face and goes up), k = 0, 1 (-0.8, -0.4)
+        let at = |i: usize, j: usize, k: usize| (i * 200 + j) * 16 + k;
+        occ[at(100, 100, 0)] = 11;
+        occ[at(101, 100, 0)] = 11;
+        occ[at(100, 101, 1)] = 4;
+        // a thin ground layer (k = 0 only) fills the whole bottom level of its model voxel
+        let out = resample_labels(&occ, &grid);
+        let m = |x: usize, y: usize, z: usize| (x * 16 + y) * 4 + z;
+        assert_eq!(out[m(8, 8, 0)], 11);
+        // ties go to the lower class id
+        occ[at(101, 101, 1)] = 4;
+        assert_eq!(resample_labels(&occ, &grid)[m(8, 8, 0)], 4);
+        // (102, *, *) has centre x = 1.0 -> model x = 9
+        let mut one = vec![17u8; OCC3D_SHAPE.iter().product()];
+        one[at(102, 100, 0)] = 13;
+        let out = resample_labels(&one, &grid);
+        assert_eq!(out[m(9, 8, 0)], 13);
+        assert_eq!(out.iter().filter(|&&c| c != 17).count(), 1);
     }
 
     #[test]

@@ -9,7 +9,10 @@
 //!   them, and resume from the latest one;
 //! - [`data`]: batches, the [`data::BatchSource`] trait, a prefetching loader with worker threads
 //!   and the source over occ-data windows;
-//! - [`trainer`]: the custom loop for the two official stages and the public [`train`] entry.
+//! - [`trainer`]: the custom loop for the two official stages and the public [`train`] entry;
+//! - [`predict`]: inference of a checkpoint over a split into the `eval` prediction layout
+//!   (forecasts, or the copy-current baseline), with timings;
+//! - [`demo`]: the demo's three training runs (stage 1, ForecastOcc, Naive) in a time budget.
 //!
 //! burn-notes.md §3 explains why the optimizer, clipping and EMA are our own: burn's clipping
 //! is per parameter, it has no EMA, and its optimizer records are keyed by `ParamId`, which a
@@ -17,13 +20,21 @@
 
 pub mod checkpoint;
 pub mod data;
+pub mod demo;
 pub mod ema;
 pub mod error;
 pub mod losses;
 pub mod optim;
 pub mod plot;
+pub mod predict;
 pub mod state;
 pub mod trainer;
 
 pub use error::{OccTrainError, Result};
-pub use trainer::{Stage, TrainConfig, TrainProgress, TrainSummary, train};
+pub use demo::{DemoRun, DemoTraining, demo_training};
+pub use predict::{
+    PredictMethod, PredictOptions, PredictSummary, predict, predict_copy_current, predict_with,
+};
+pub use trainer::{
+    ForecasterChoice, Stage, TrainConfig, TrainProgress, TrainSummary, load_trained, train,
+};

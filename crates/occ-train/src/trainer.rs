@@ -1091,12 +1091,34 @@ fn truncate_metrics(path: &Path, keep_until: u64) -> Result<()> {
 /// Loads a trained model from a checkpoint (EMA weights if `use_ema` and present).
 ///
 /// # Errors
-/// Unreadable checkpoint, missing side JSON, or a checkpoint that does not fit the preset.
+/// As [`load_trained`].
 pub fn load_trained_model(
     checkpoint: &Path,
     use_ema: bool,
     device: &Device,
 ) -> Result<(ForecastOcc, TrainConfig)> {
+    let t = load_trained(checkpoint, use_ema, device)?;
+    Ok((t.model, t.config))
+}
+
+/// A model loaded by [`load_trained`].
+pub struct TrainedModel {
+    /// The model (on the requested device).
+    pub model: ForecastOcc,
+    /// The training config stored beside the checkpoint (rebuilds the model config).
+    pub config: TrainConfig,
+    /// The loop state of the checkpoint.
+    pub state: LoopState,
+    /// Whether the EMA weights were loaded.
+    pub used_ema: bool,
+}
+
+/// Loads a trained model from a checkpoint and the `config` of its side JSON: the EMA weights
+/// if `use_ema` and the checkpoint has them, else the raw weights.
+///
+/// # Errors
+/// Unreadable checkpoint, missing side JSON, or a checkpoint that does not fit its config.
+pub fn load_trained(checkpoint: &Path, use_ema: bool, device: &Device) -> Result<TrainedModel> {
     let side_path = checkpoint.with_extension("json");
     let text = std::fs::read_to_string(&side_path).map_err(|e| OccTrainError::io(&side_path, e))?;
     let side: serde_json::Value = serde_json::from_str(&text).map_err(|e| OccTrainError::Json {
@@ -1112,18 +1134,28 @@ pub fn load_trained_model(
         })?;
     let ckpt = load_checkpoint(checkpoint)?;
     let model = config.model_config()?.init(device);
-    let src = match (use_ema, &ckpt.ema) {
-        (true, Some(e)) => e,
-        _ => &ckpt.model,
+    let (src, used_ema) = match (use_ema, &ckpt.ema) {
+        (true, Some(e)) => (e, true),
+        _ => (&ckpt.model, false),
     };
     let (model, report) = load_host(model, src, device, |_| true);
-    if !report.unused.is_empty() || !report.mismatched.is_empty() {
+    let total = float_entries(&model).len();
+    if report.applied != total || !report.unused.is_empty() || !report.mismatched.is_empty() {
         return Err(OccTrainError::checkpoint(
             checkpoint,
-            "does not fit its preset",
+            format!(
+                "does not fit its config: {} of {total} entries applied, mismatched {:?}, \
+                 unknown {:?}",
+                report.applied, report.mismatched, report.unused
+            ),
         ));
     }
-    Ok((model, config))
+    Ok(TrainedModel {
+        model,
+        config,
+        state: ckpt.state,
+        used_ema,
+    })
 }
 
 #[cfg(test)]

@@ -15,12 +15,18 @@
 //! 4. fails with the complete lists of missing, unused and mis-shaped tensors. Only
 //!    `num_batches_tracked` entries may stay unused (burn's BatchNorm has no such buffer).
 //!
+//! [`pth`] reads `torch.save` files (mmcv / EMA containers, bare state dicts) into a
+//! [`TensorMap`] and writes the imported model as a burnpack record; [`timm`] maps timm's
+//! `tf_efficientnet_b3` ImageNet weights onto the backbone.
+//!
 //! Spec: official-spec.md §12 (key layout); STYLE.md §2.8 / sketch S3 (strictness).
 
 pub mod backbone;
 pub mod forecast;
 pub mod head;
 pub mod neck;
+pub mod pth;
+pub mod timm;
 pub mod view;
 pub mod voxel;
 

@@ -1,0 +1,314 @@
+//! `forecastocc train` and `forecastocc predict`: thin drivers over `occ_train::train` and
+//! `occ_train::predict` (issue 4, "Training" and "Evaluation"; recipe: official-spec.md §10;
+//! prediction layout: `occ_eval::predictions`).
+
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use clap::{Args, ValueEnum};
+use occ_data::nuscenes::Split;
+use occ_train::losses::FsaVariant;
+use occ_train::trainer::BarProgress;
+use occ_train::{ForecasterChoice, PredictMethod, PredictOptions, Stage, TrainConfig};
+
+use crate::commands::progress_bar;
+
+/// Training stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum StageArg {
+    /// Stage 1: the current-occupancy model (encoder, view transformer, 3D encoder, head; CE +
+    /// depth on the current frame). Train this first.
+    Current,
+    /// Stage 2: ForecastOcc (alignment x30 + CE on current and +1/+2/+3 s + depth x0.05);
+    /// pass the stage-1 checkpoint with --init-from.
+    Forecast,
+}
+
+/// Forecaster override.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ForecasterArg {
+    /// The ForecastingModule (the preset's).
+    Transformer,
+    /// The paper's Naive convolutional baseline.
+    Naive,
+}
+
+/// Alignment-loss variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FsaArg {
+    /// Released code: smooth-L1 (beta 1) + per-camera cosine.
+    Official,
+    /// Paper: Huber (delta 2) on the norm of the difference + cosine.
+    Paper,
+}
+
+/// A nuScenes split.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PredictSplit {
+    /// train (mini_train for v1.0-mini).
+    Train,
+    /// val (every non-train scene; scene-0103 and scene-0916 of the synthetic mini set).
+    Val,
+}
+
+/// Arguments of `forecastocc train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Model file (TOML, like configs/tiny.toml); its text is stored in the run's config so
+    /// checkpoints rebuild the model without it. Default: --preset.
+    #[arg(long, value_name = "FILE.toml", conflicts_with = "preset")]
+    pub config: Option<PathBuf>,
+    /// Model preset: tiny (CPU), official_nuscenes, official_compat, paper_nuscenes,
+    /// kitti_mono, kitti_mono_tiny.
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Start from a training config JSON (a run's config.json); the flags below override it.
+    #[arg(long, value_name = "FILE.json")]
+    pub train_config: Option<PathBuf>,
+    /// Dataset root (the folder holding `v1.0-*` and Occ3D `gts/`); trains on the train split.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Run folder: checkpoints/, metrics.jsonl, loss.png, config.json.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Training stage (default: forecast).
+    #[arg(long, value_enum)]
+    pub stage: Option<StageArg>,
+    /// Stage-1 checkpoint to initialise stage 2 from (every weight but the forecaster).
+    #[arg(long, value_name = "CKPT")]
+    pub init_from: Option<PathBuf>,
+    /// Initialise from the EMA weights of --init-from instead of the raw ones.
+    #[arg(long)]
+    pub init_from_ema: bool,
+    /// Stop after this many seconds of training (across resumes; checked between steps).
+    #[arg(long, value_name = "SECS")]
+    pub budget: Option<f64>,
+    /// Continue from the run folder's latest checkpoint (model, optimizer, EMA, step, data
+    /// order); starts fresh when there is none.
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop after this many optimizer steps (all epochs counted).
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Epochs (official 12).
+    #[arg(long)]
+    pub epochs: Option<u64>,
+    /// Base learning rate (official 1e-5).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Learning-rate multiplier of the forecaster (official 100).
+    #[arg(long)]
+    pub forecast_lr_mult: Option<f64>,
+    /// Linear warmup iterations (official 200).
+    #[arg(long)]
+    pub warmup: Option<u64>,
+    /// Replace the preset's forecaster (naive = the paper's Naive baseline).
+    #[arg(long, value_enum)]
+    pub forecaster: Option<ForecasterArg>,
+    /// Alignment-loss variant.
+    #[arg(long, value_enum)]
+    pub fsa: Option<FsaArg>,
+    /// Official camera indices fed to the model, comma separated (0 CAM_FRONT_LEFT, 1
+    /// CAM_FRONT, 2 CAM_FRONT_RIGHT, 3 CAM_BACK_LEFT, 4 CAM_BACK, 5 CAM_BACK_RIGHT). Default:
+    /// the first as many as the preset has.
+    #[arg(long, value_delimiter = ',')]
+    pub cams: Option<Vec<usize>>,
+    /// Samples per batch (official 1 per GPU).
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Data-loader worker threads.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Checkpoint every N steps (0 = at epoch ends and at the end only).
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
+    /// Run seed (model init, data order, augmentation, dropout).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// No random image augmentation.
+    #[arg(long)]
+    pub no_augment: bool,
+    /// No LiDAR depth supervision.
+    #[arg(long)]
+    pub no_depth: bool,
+    /// No EMA of the weights.
+    #[arg(long)]
+    pub no_ema: bool,
+}
+
+/// Arguments of `forecastocc predict`.
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// Checkpoint (`RUN/checkpoints/step-*.ckpt`, with its `.json` beside it).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Dataset root (the folder holding `v1.0-*`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Split whose official forecasting windows are predicted.
+    #[arg(long, value_enum, default_value_t = PredictSplit::Val)]
+    pub split: PredictSplit,
+    /// Only the window whose current keyframe is this sample token.
+    #[arg(long, value_name = "TOKEN")]
+    pub sample: Option<String>,
+    /// Output folder: `<sample_token>.npz` with `semantics`, uint8 (3, 200, 200, 16) for
+    /// +1/+2/+3 s in Occ3D [x][y][z] order (what `forecastocc eval` reads), plus
+    /// `predict.json` (timings).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write the copy-current baseline instead: the model's current-frame prediction repeated
+    /// for all three horizons.
+    #[arg(long)]
+    pub copy_current: bool,
+    /// Use the raw weights instead of the EMA weights.
+    #[arg(long)]
+    pub no_ema: bool,
+    /// Data-loader worker threads.
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+}
+
+/// The training config of `args`: `--train-config` (or the defaults), then every flag given.
+///
+/// # Errors
+/// An unreadable `--train-config` or `--config` file.
+pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
+    let mut cfg = match &args.train_config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            serde_json::from_str::<TrainConfig>(&text)
+                .with_context(|| format!("parsing the training config {}", path.display()))?
+        }
+        None => TrainConfig::default(),
+    };
+    if let Some(path) = &args.config {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        occ_model::ForecastOccConfig::from_toml_str(&text)
+            .with_context(|| format!("model file {}", path.display()))?;
+        cfg.model_toml = Some(text);
+    }
+    if let Some(p) = &args.preset {
+        cfg.preset = p.clone();
+        cfg.model_toml = None;
+    }
+    if let Some(s) = args.stage {
+        cfg.stage = match s {
+            StageArg::Current => Stage::Current,
+            StageArg::Forecast => Stage::Forecast,
+        };
+    }
+    if let Some(p) = &args.init_from {
+        cfg.init_from = Some(p.clone());
+    }
+    cfg.init_from_ema |= args.init_from_ema;
+    if args.budget.is_some() {
+        cfg.time_budget_s = args.budget;
+    }
+    cfg.resume |= args.resume;
+    if args.max_steps.is_some() {
+        cfg.max_steps = args.max_steps;
+    }
+    macro_rules! set {
+        ($($field:ident = $arg:expr),* $(,)?) => {$(if let Some(v) = $arg { cfg.$field = v; })*};
+    }
+    set!(
+        epochs = args.epochs,
+        lr = args.lr,
+        forecast_lr_mult = args.forecast_lr_mult,
+        warmup_iters = args.warmup,
+        batch_size = args.batch_size,
+        workers = args.workers,
+        checkpoint_every = args.checkpoint_every,
+        seed = args.seed,
+    );
+    if let Some(f) = args.forecaster {
+        cfg.forecaster = Some(match f {
+            ForecasterArg::Transformer => ForecasterChoice::Transformer,
+            ForecasterArg::Naive => ForecasterChoice::Naive,
+        });
+    }
+    if let Some(f) = args.fsa {
+        cfg.fsa_variant = match f {
+            FsaArg::Official => FsaVariant::Official,
+            FsaArg::Paper => FsaVariant::Paper,
+        };
+    }
+    if let Some(c) = &args.cams {
+        cfg.data.cams = Some(c.clone());
+    }
+    cfg.data.augment &= !args.no_augment;
+    cfg.data.depth &= !args.no_depth;
+    cfg.ema &= !args.no_ema;
+    Ok(cfg)
+}
+
+/// Runs `forecastocc train`.
+///
+/// # Errors
+/// Config, data, training and checkpoint errors.
+pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
+    let cfg = train_config(args)?;
+    let summary = occ_train::train(&cfg, &args.data, &args.run, &BarProgress::default())
+        .with_context(|| format!("training into {}", args.run.display()))?;
+    let fmt = |l: Option<f32>| l.map_or_else(|| "-".into(), |v| format!("{v:.4}"));
+    println!(
+        "{} steps ({} this run, {:?}), loss {} -> {}, {:.3} s/step",
+        summary.steps,
+        summary.steps_this_run,
+        summary.stop,
+        fmt(summary.first_loss),
+        fmt(summary.final_loss),
+        summary.mean_step_s
+    );
+    if let Some(c) = &summary.checkpoint {
+        println!("checkpoint: {}", c.display());
+    }
+    println!("loss curves: {}", args.run.join("loss.png").display());
+    Ok(())
+}
+
+/// Runs `forecastocc predict`.
+///
+/// # Errors
+/// Checkpoint, data and I/O errors.
+pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
+    let split = match args.split {
+        PredictSplit::Train => Split::Train,
+        PredictSplit::Val => Split::Val,
+    };
+    let opts = PredictOptions {
+        method: if args.copy_current {
+            PredictMethod::CopyCurrent
+        } else {
+            PredictMethod::Forecast
+        },
+        use_ema: !args.no_ema,
+        sample: args.sample.clone(),
+        workers: args.workers,
+    };
+    let bar = progress_bar("predict");
+    let summary = occ_train::predict_with(
+        &args.checkpoint,
+        &args.data,
+        split,
+        &args.out,
+        &opts,
+        &bar,
+    )
+    .with_context(|| format!("predicting with {}", args.checkpoint.display()))?;
+    bar.finish_and_clear();
+    let json = serde_json::to_vec_pretty(&summary)?;
+    occ_data::atomic::write_atomic(&args.out.join("predict.json"), &json)?;
+    println!(
+        "{} predictions ({}, {} weights) in {}: model {:.2} FPS, end to end {:.2} FPS",
+        summary.files,
+        summary.method.as_str(),
+        if summary.used_ema { "EMA" } else { "raw" },
+        args.out.display(),
+        summary.forward_fps,
+        summary.end_to_end_fps
+    );
+    Ok(())
+}

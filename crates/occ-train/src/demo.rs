@@ -1,0 +1,290 @@
+//! The demo's training (issue 4, "The demo"): on a synthetic nuScenes + Occ3D set, within one
+//! wall-clock budget,
+//!
+//! 1. **stage 1** — the current-occupancy model of the tiny preset ([`Stage::Current`]);
+//! 2. **ForecastOcc** — stage 2 initialised from stage 1 (forecaster from scratch);
+//! 3. **Naive** — stage 2 with the paper's Naive forecaster, from the same stage-1 checkpoint,
+//!
+//! with [`DEMO_FRACTIONS`] of the budget each (less [`DEMO_RESERVE`] for model building, data
+//! start-up and checkpoint writes). Each run stops on its `time_budget_s` (checked between
+//! steps, so it ends at most one step late) and resumes from its folder's checkpoints, so a
+//! re-run with the same budget returns at once and a larger budget continues the runs.
+//!
+//! Hyper-parameters ([`demo_config`]): the official recipe (AdamW, clipping at 5, warmup, EMA
+//! with its ramp, alignment + CE + depth losses) with a learning rate sized for a from-scratch
+//! tiny model and a few hundred steps: stage 1 at 1e-3, stage 2 at 2e-4 with the forecaster at
+//! 10x (the official 1e-5 x 100 assumes 12 epochs of the full dataset), 20 warmup steps, no
+//! step decay. Cameras: CAM_FRONT and CAM_BACK (the tiny preset has two; the grid is centred
+//! on the ego, so front + back see most of it).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::trainer::{
+    DataConfig, ForecasterChoice, Stage, TrainConfig, TrainProgress, TrainSummary, train,
+};
+use crate::{OccTrainError, Result};
+
+/// Budget fractions of stage 1, ForecastOcc and Naive.
+pub const DEMO_FRACTIONS: [f64; 3] = [0.35, 0.40, 0.25];
+
+/// Fraction of the budget kept back for everything but training steps.
+pub const DEMO_RESERVE: f64 = 0.05;
+
+/// Official camera indices the demo feeds the tiny model: CAM_FRONT, CAM_BACK.
+pub const DEMO_CAMS: [usize; 2] = [1, 4];
+
+/// The three demo runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DemoRunKind {
+    /// Stage 1: current occupancy.
+    Stage1,
+    /// Stage 2: ForecastOcc.
+    ForecastOcc,
+    /// Stage 2: the Naive baseline.
+    Naive,
+}
+
+impl DemoRunKind {
+    /// All runs in training order.
+    pub const ALL: [Self; 3] = [Self::Stage1, Self::ForecastOcc, Self::Naive];
+
+    /// Folder name under the run root (also the progress label).
+    pub fn dir_name(self) -> &'static str {
+        match self {
+            Self::Stage1 => "stage1",
+            Self::ForecastOcc => "forecastocc",
+            Self::Naive => "naive",
+        }
+    }
+
+    /// Display name.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Stage1 => "stage 1 (current occupancy)",
+            Self::ForecastOcc => "ForecastOcc",
+            Self::Naive => "Naive",
+        }
+    }
+
+    fn index(self) -> usize {
+        match self {
+            Self::Stage1 => 0,
+            Self::ForecastOcc => 1,
+            Self::Naive => 2,
+        }
+    }
+}
+
+/// Seconds of training for `kind` out of a total demo budget.
+pub fn demo_budget(kind: DemoRunKind, budget_secs: f64) -> f64 {
+    budget_secs * (1.0 - DEMO_RESERVE) * DEMO_FRACTIONS[kind.index()]
+}
+
+/// The training config of one demo run (without `init_from`, which [`demo_training`] sets for
+/// the stage-2 runs); `resume` is on, so an existing run folder is continued.
+pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainConfig {
+    let stage = match kind {
+        DemoRunKind::Stage1 => Stage::Current,
+        DemoRunKind::ForecastOcc | DemoRunKind::Naive => Stage::Forecast,
+    };
+    TrainConfig {
+        preset: "tiny".into(),
+        forecaster: (kind == DemoRunKind::Naive).then_some(ForecasterChoice::Naive),
+        stage,
+        epochs: 10_000,
+        max_steps: None,
+        time_budget_s: Some(time_budget_s),
+        lr: if stage == Stage::Current { 1e-3 } else { 2e-4 },
+        forecast_lr_mult: 10.0,
+        warmup_iters: 20,
+        lr_step_epochs: Vec::new(),
+        checkpoint_every: 50,
+        keep_checkpoints: 2,
+        workers: 2,
+        prefetch: 4,
+        seed,
+        resume: true,
+        data: DataConfig {
+            cams: Some(DEMO_CAMS.to_vec()),
+            ..DataConfig::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+/// One finished demo run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DemoRun {
+    /// Which run.
+    pub kind: DemoRunKind,
+    /// Its folder (checkpoints, `metrics.jsonl`, `loss.png`, `config.json`).
+    pub run_dir: PathBuf,
+    /// The final checkpoint.
+    pub checkpoint: PathBuf,
+    /// Its training budget (seconds).
+    pub budget_s: f64,
+    /// Steps in total (across resumes).
+    pub steps: u64,
+    /// First total loss of the run (from `metrics.jsonl`, across resumes).
+    pub first_loss: Option<f32>,
+    /// Mean of the last 10 total losses (from `metrics.jsonl`).
+    pub final_loss: Option<f32>,
+    /// Mean seconds per step over `metrics.jsonl`.
+    pub mean_step_s: Option<f64>,
+    /// What the last `train` call returned (0 steps when the folder was already done).
+    pub summary: TrainSummary,
+}
+
+/// What [`demo_training`] returns.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DemoTraining {
+    /// Stage 1.
+    pub stage1: DemoRun,
+    /// ForecastOcc (stage 2).
+    pub forecastocc: DemoRun,
+    /// Naive (stage 2).
+    pub naive: DemoRun,
+    /// Wall-clock seconds of this call.
+    pub total_s: f64,
+}
+
+impl DemoTraining {
+    /// The runs in training order.
+    pub fn runs(&self) -> [&DemoRun; 3] {
+        [&self.stage1, &self.forecastocc, &self.naive]
+    }
+
+    /// Checkpoints of stage 1, ForecastOcc and Naive.
+    pub fn checkpoints(&self) -> [&Path; 3] {
+        self.runs().map(|r| r.checkpoint.as_path())
+    }
+}
+
+/// Trains the three demo runs on the nuScenes + Occ3D set at `data_root` (train split) into
+/// `run_root/{stage1, forecastocc, naive}` within about `budget_secs` of wall clock (see the
+/// module docs); resumes runs whose folders hold checkpoints.
+///
+/// # Errors
+/// Data, training and checkpoint errors of [`train`].
+pub fn demo_training(
+    data_root: &Path,
+    run_root: &Path,
+    budget_secs: f64,
+    seed: u64,
+    progress: &dyn TrainProgress,
+) -> Result<DemoTraining> {
+    if !(budget_secs.is_finite() && budget_secs > 0.0) {
+        return Err(OccTrainError::Config(format!(
+            "demo budget must be positive seconds (got {budget_secs})"
+        )));
+    }
+    let started = Instant::now();
+    let run = |kind: DemoRunKind, init_from: Option<&Path>| -> Result<DemoRun> {
+        let budget_s = demo_budget(kind, budget_secs);
+        let config = TrainConfig {
+            init_from: init_from.map(Path::to_path_buf),
+            ..demo_config(kind, seed, budget_s)
+        };
+        let run_dir = run_root.join(kind.dir_name());
+        progress.phase(kind.dir_name());
+        let summary = train(&config, data_root, &run_dir, progress)?;
+        let checkpoint = summary.checkpoint.clone().ok_or_else(|| {
+            OccTrainError::Config(format!("{} wrote no checkpoint", kind.label()))
+        })?;
+        let stats = metrics_stats(&run_dir.join("metrics.jsonl"));
+        Ok(DemoRun {
+            kind,
+            run_dir,
+            checkpoint,
+            budget_s,
+            steps: summary.steps,
+            first_loss: stats.first_loss,
+            final_loss: stats.final_loss,
+            mean_step_s: stats.mean_step_s,
+            summary,
+        })
+    };
+    let stage1 = run(DemoRunKind::Stage1, None)?;
+    let forecastocc = run(DemoRunKind::ForecastOcc, Some(&stage1.checkpoint))?;
+    let naive = run(DemoRunKind::Naive, Some(&stage1.checkpoint))?;
+    Ok(DemoTraining {
+        stage1,
+        forecastocc,
+        naive,
+        total_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Loss statistics of a `metrics.jsonl`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MetricsStats {
+    /// Lines read.
+    pub steps: usize,
+    /// First total loss.
+    pub first_loss: Option<f32>,
+    /// Mean of the last (up to) 10 total losses.
+    pub final_loss: Option<f32>,
+    /// Mean `step_s`.
+    pub mean_step_s: Option<f64>,
+}
+
+/// Reads the statistics of a `metrics.jsonl` (missing file or bad lines are skipped).
+pub fn metrics_stats(path: &Path) -> MetricsStats {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return MetricsStats::default();
+    };
+    let mut losses = Vec::new();
+    let mut step_s = Vec::new();
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+            continue;
+        };
+        if let Some(l) = v.get("loss").and_then(serde_json::Value::as_f64) {
+            losses.push(l as f32);
+        }
+        if let Some(s) = v.get("step_s").and_then(serde_json::Value::as_f64) {
+            step_s.push(s);
+        }
+    }
+    let tail = &losses[losses.len().saturating_sub(10)..];
+    MetricsStats {
+        steps: losses.len(),
+        first_loss: losses.first().copied(),
+        final_loss: (!tail.is_empty()).then(|| tail.iter().sum::<f32>() / tail.len() as f32),
+        mean_step_s: (!step_s.is_empty()).then(|| step_s.iter().sum::<f64>() / step_s.len() as f64),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn budget_split_and_configs() {
+        let total: f64 = DemoRunKind::ALL
+            .iter()
+            .map(|&k| demo_budget(k, 600.0))
+            .sum();
+        assert!((total - 570.0).abs() < 1e-9, "{total}");
+        let s1 = demo_config(DemoRunKind::Stage1, 3, 100.0);
+        assert_eq!(s1.stage, Stage::Current);
+        assert_eq!(s1.time_budget_s, Some(100.0));
+        assert!(s1.resume);
+        let naive = demo_config(DemoRunKind::Naive, 3, 100.0);
+        assert_eq!(naive.stage, Stage::Forecast);
+        let cfg = naive.model_config().expect("naive tiny");
+        assert!(matches!(
+            cfg.forecast_head,
+            occ_model::forecast::ForecasterConfig::Naive(_)
+        ));
+        let fo = demo_config(DemoRunKind::ForecastOcc, 3, 100.0)
+            .model_config()
+            .expect("tiny");
+        assert!(matches!(
+            fo.forecast_head,
+            occ_model::forecast::ForecasterConfig::Transformer(_)
+        ));
+    }
+}

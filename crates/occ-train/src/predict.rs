@@ -1,0 +1,424 @@
+//! Inference: a trained checkpoint's forecasts for every official window of a split, written in
+//! the prediction layout that `eval` reads (issue 4; occ-eval [`occ_eval::predictions`]):
+//! `DIR/<sample_token>.npz`, key `semantics`, uint8 `(3, 200, 200, 16)` = +1 s, +2 s, +3 s in
+//! Occ3D `[x][y][z]` order, written atomically.
+//!
+//! Per window: the four context frames with the deterministic test transform (no
+//! augmentation), the model on a non-autodiff device (BatchNorm on running statistics, dropout
+//! off), EMA weights by default, arg-max per horizon on the model grid, then
+//! [`model_to_occ3d`] onto the Occ3D grid.
+//!
+//! Two methods share the code ([`PredictMethod`]):
+//! - [`PredictMethod::Forecast`]: the model's +1/+2/+3 s forecasts ([`ForwardMode::Inference`]);
+//! - [`PredictMethod::CopyCurrent`]: the issue's *copy-current* baseline, the model's own
+//!   current-frame prediction (the stage-1 forward, [`forward_current`], which is the current
+//!   slot of [`ForwardMode::Train`] without the forecaster) repeated for all three horizons.
+//!
+//! Timing: `forward_s` is the model alone (input upload, forward, arg-max, download); the end to
+//! end time also counts loading (JPEG decode, resize, normalisation; one prefetching worker),
+//! the grid mapping and the compressed writes.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::prelude::*;
+use indicatif::ProgressBar;
+use occ_core::VoxelGridSpec;
+use occ_core::classes::OCC3D_FREE;
+use occ_data::nuscenes::Split;
+use occ_data::occ3d::OCC3D_SHAPE;
+use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, write_forecast};
+use occ_model::{ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode};
+
+use crate::data::{
+    Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, occ3d_to_grid_axes,
+};
+use crate::trainer::{forward_current, load_trained};
+use crate::{OccTrainError, Result};
+
+/// What [`predict_with`] writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PredictMethod {
+    /// The model's forecasts for +1/+2/+3 s.
+    Forecast,
+    /// The model's current-frame prediction repeated for the three horizons.
+    CopyCurrent,
+}
+
+impl PredictMethod {
+    /// Lower-case name (`forecast`, `copy_current`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PredictMethod::Forecast => "forecast",
+            PredictMethod::CopyCurrent => "copy_current",
+        }
+    }
+}
+
+/// Options of [`predict_with`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PredictOptions {
+    /// Forecasts or copy-current.
+    pub method: PredictMethod,
+    /// Use the checkpoint's EMA weights when it has them (default); else the raw weights.
+    pub use_ema: bool,
+    /// Only the window whose current keyframe is this sample token.
+    pub sample: Option<String>,
+    /// Loader threads (0 = load on the calling thread).
+    pub workers: usize,
+}
+
+impl Default for PredictOptions {
+    fn default() -> Self {
+        Self {
+            method: PredictMethod::Forecast,
+            use_ema: true,
+            sample: None,
+            workers: 1,
+        }
+    }
+}
+
+/// What [`predict_with`] did, with timings.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PredictSummary {
+    /// The checkpoint.
+    pub checkpoint: PathBuf,
+    /// The prediction folder.
+    pub out_dir: PathBuf,
+    /// Method.
+    pub method: PredictMethod,
+    /// Whether EMA weights were used.
+    pub used_ema: bool,
+    /// Split name.
+    pub split: String,
+    /// Files written (one per window).
+    pub files: usize,
+    /// The model grid the arg-max was taken on.
+    pub model_grid: VoxelGridSpec,
+    /// Seconds in the model (upload, forward, arg-max, download), all windows.
+    pub forward_s: f64,
+    /// Windows per second of the model alone.
+    pub forward_fps: f64,
+    /// Seconds waiting for the loader.
+    pub load_wait_s: f64,
+    /// Seconds mapping to Occ3D and writing files.
+    pub write_s: f64,
+    /// Wall-clock seconds of the whole call (model load, data, model, writes).
+    pub total_s: f64,
+    /// Windows per second end to end (`files / total_s`).
+    pub end_to_end_fps: f64,
+}
+
+/// [`predict_with`] with the default options: the forecasts, EMA weights, every window.
+///
+/// # Errors
+/// As [`predict_with`].
+pub fn predict(
+    checkpoint: &Path,
+    data_root: &Path,
+    split: Split,
+    out_dir: &Path,
+    progress: &ProgressBar,
+) -> Result<PredictSummary> {
+    predict_with(
+        checkpoint,
+        data_root,
+        split,
+        out_dir,
+        &PredictOptions::default(),
+        progress,
+    )
+}
+
+/// The copy-current baseline of a checkpoint (EMA weights, every window) into `out_dir`.
+///
+/// # Errors
+/// As [`predict_with`].
+pub fn predict_copy_current(
+    checkpoint: &Path,
+    data_root: &Path,
+    split: Split,
+    out_dir: &Path,
+    progress: &ProgressBar,
+) -> Result<PredictSummary> {
+    let opts = PredictOptions {
+        method: PredictMethod::CopyCurrent,
+        ..PredictOptions::default()
+    };
+    predict_with(checkpoint, data_root, split, out_dir, &opts, progress)
+}
+
+/// Runs the checkpoint's model on every official window of `split` of the nuScenes + Occ3D set
+/// at `data_root` (cameras and data settings from the checkpoint's training config) and writes
+/// `out_dir/<sample_token>.npz` per window (see the module docs).
+///
+/// # Errors
+/// An unreadable or unfitting checkpoint, a model with other than 3 horizons or more than 18
+/// classes, a split without windows (or without `opts.sample`), unreadable inputs, I/O.
+pub fn predict_with(
+    checkpoint: &Path,
+    data_root: &Path,
+    split: Split,
+    out_dir: &Path,
+    opts: &PredictOptions,
+    progress: &ProgressBar,
+) -> Result<PredictSummary> {
+    let started = Instant::now();
+    let device = Device::flex();
+    let loaded = load_trained(checkpoint, opts.use_ema, &device)?;
+    let (model, train_cfg, used_ema) = (loaded.model, loaded.config, loaded.used_ema);
+    let model_cfg = train_cfg.model_config()?;
+    if model_cfg.num_horizons() != NUM_HORIZONS {
+        return Err(OccTrainError::Config(format!(
+            "the model forecasts {} horizons, the prediction layout holds {NUM_HORIZONS}",
+            model_cfg.num_horizons()
+        )));
+    }
+    let mut source = WindowSource::open(
+        &model_cfg,
+        &train_cfg.data,
+        data_root,
+        split,
+        SourceMode::INFERENCE,
+    )?;
+    if let Some(token) = &opts.sample {
+        source.windows.retain(|w| &w.current == token);
+        if source.windows.is_empty() {
+            return Err(OccTrainError::Config(format!(
+                "sample {token} is not the current keyframe of a `{split}` window"
+            )));
+        }
+    }
+    if source.windows.is_empty() {
+        return Err(OccTrainError::Config(format!(
+            "split `{split}` has no forecasting window under {}",
+            data_root.display()
+        )));
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| OccTrainError::io(out_dir, e))?;
+    let keys: Vec<String> = source.windows.iter().map(|w| w.current.clone()).collect();
+    let grid = model_cfg.img_view_transformer.grid();
+    let source: Arc<dyn SampleSource> = Arc::new(source);
+    let loader_cfg = LoaderConfig {
+        batch_size: 1,
+        workers: opts.workers,
+        prefetch: 2,
+        shuffle: false,
+    };
+    let mut loader = Loader::new(source, loader_cfg, 0, 0, 0);
+    progress.set_length(keys.len() as u64);
+    let (mut forward_s, mut load_wait_s, mut write_s) = (0.0, 0.0, 0.0);
+    let mut files = 0;
+    while let Some(batch) = {
+        let t = Instant::now();
+        let b = loader.next_batch();
+        load_wait_s += t.elapsed().as_secs_f64();
+        b
+    } {
+        let batch = batch?;
+        for (&index, sample) in batch.indices.iter().zip(&batch.samples) {
+            let t = Instant::now();
+            let horizons = infer(&model, &model_cfg, sample, opts.method, &device)?;
+            forward_s += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let mapped = horizons.map(|h| model_to_occ3d(&h, &grid));
+            write_forecast(out_dir, &keys[index], &mapped, ForecastGrid::Occ3d)?;
+            write_s += t.elapsed().as_secs_f64();
+            files += 1;
+            progress.inc(1);
+        }
+    }
+    let total_s = started.elapsed().as_secs_f64();
+    Ok(PredictSummary {
+        checkpoint: checkpoint.to_path_buf(),
+        out_dir: out_dir.to_path_buf(),
+        method: opts.method,
+        used_ema,
+        split: split.as_str().to_string(),
+        files,
+        model_grid: grid,
+        forward_s,
+        forward_fps: files as f64 / forward_s.max(1e-9),
+        load_wait_s,
+        write_s,
+        total_s,
+        end_to_end_fps: files as f64 / total_s.max(1e-9),
+    })
+}
+
+/// The model input of one host sample (images and geometry only).
+fn sample_input(cfg: &ForecastOccConfig, s: &Sample, device: &Device) -> Result<ForecastOccInput> {
+    let [hi, wi] = cfg.img_view_transformer.image_size;
+    let (f, n) = (cfg.num_context(), cfg.num_cams);
+    if s.images.len() != f * n * 3 * hi * wi {
+        return Err(OccTrainError::Config(format!(
+            "sample images have {} values, the model takes {f}x{n}x3x{hi}x{wi}",
+            s.images.len()
+        )));
+    }
+    Ok(ForecastOccInput {
+        images: Tensor::<6>::from_data(
+            TensorData::new(s.images.clone(), [1, f, n, 3, hi, wi]),
+            device,
+        ),
+        future_images: None,
+        geometry: vec![s.geometry.clone()],
+    })
+}
+
+/// Arg-max classes per horizon on the model grid (`[x][y][z]`, model order) for one sample.
+fn infer(
+    model: &ForecastOcc,
+    cfg: &ForecastOccConfig,
+    sample: &Sample,
+    method: PredictMethod,
+    device: &Device,
+) -> Result<[Vec<u8>; NUM_HORIZONS]> {
+    let input = sample_input(cfg, sample, device)?;
+    let classes = match method {
+        PredictMethod::Forecast => model.forward(&input, ForwardMode::Inference).future_occupancy(),
+        PredictMethod::CopyCurrent => {
+            let (logits, _) = forward_current(model, cfg, &input);
+            let [b, x, y, z, _] = logits.dims();
+            logits.argmax(4).reshape([b, x, y, z])
+        }
+    };
+    let values: Vec<i64> = classes
+        .try_into_vec_as::<i64>()
+        .map_err(|e| OccTrainError::Config(format!("reading the prediction back: {e:?}")))?;
+    let voxels = cfg.img_view_transformer.grid().num_voxels();
+    let to_u8 = |chunk: &[i64]| -> Vec<u8> {
+        chunk
+            .iter()
+            .map(|&c| u8::try_from(c).unwrap_or(OCC3D_FREE))
+            .collect()
+    };
+    let blocks: Vec<Vec<u8>> = values.chunks(voxels).map(to_u8).collect();
+    Ok(match method {
+        PredictMethod::Forecast => {
+            let [a, b, c]: [Vec<u8>; NUM_HORIZONS] = blocks.try_into().map_err(|v: Vec<_>| {
+                OccTrainError::Config(format!("expected {NUM_HORIZONS} horizons, got {}", v.len()))
+            })?;
+            [a, b, c]
+        }
+        PredictMethod::CopyCurrent => {
+            let current = blocks.into_iter().next().ok_or_else(|| {
+                OccTrainError::Config("empty current-frame prediction".into())
+            })?;
+            [current.clone(), current.clone(), current]
+        }
+    })
+}
+
+/// Maps one horizon of model-grid classes (`grid.dims`, `[x][y][z]` C order) onto the Occ3D
+/// grid ([`VoxelGridSpec::OCC3D`], 200x200x16): each Occ3D voxel takes the class of the model
+/// voxel that contains its **centre** ([`occ3d_to_grid_axes`]: voxels are half-open
+/// `[lo, lo + size)` per axis, so a centre exactly on a model voxel face goes to the upper
+/// voxel); Occ3D voxels whose centre lies outside the model grid are free (17). For a coarser model grid every model voxel thus fills
+/// the block of Occ3D voxels whose centres it contains (nearest-neighbour upsampling); the
+/// identity when `grid` is the Occ3D grid. The training labels use the same containment the
+/// other way ([`crate::data::resample_labels`]).
+///
+/// # Panics
+/// If `model.len()` is not `grid.num_voxels()` (programmer error).
+pub fn model_to_occ3d(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
+    let occ = VoxelGridSpec::OCC3D;
+    assert_eq!(
+        model.len(),
+        grid.num_voxels(),
+        "model_to_occ3d: {} values for a {:?} grid",
+        model.len(),
+        grid.dims
+    );
+    if *grid == occ {
+        return model.to_vec();
+    }
+    let [mx, my, mz] = occ3d_to_grid_axes(grid);
+    let [_, gy, gz] = grid.dims;
+    let [sx, sy, sz] = OCC3D_SHAPE;
+    let mut out = vec![OCC3D_FREE; sx * sy * sz];
+    for (i, kx) in mx.iter().enumerate() {
+        let Some(kx) = kx else { continue };
+        for (j, ky) in my.iter().enumerate() {
+            let Some(ky) = ky else { continue };
+            for (k, kz) in mz.iter().enumerate() {
+                let Some(kz) = kz else { continue };
+                out[(i * sy + j) * sz + k] = model[(kx * gy + ky) * gz + kz];
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_occ3d_voxel_takes_the_model_voxel_holding_its_centre() {
+        // a 4x4x2 model grid of 2 m voxels from (-4, -4, -1): x, y in [-4, 4), z in [-1, 3)
+        let grid = VoxelGridSpec {
+            lower_m: [-4.0, -4.0, -1.0],
+            voxel_size_m: 2.0,
+            dims: [4, 4, 2],
+        };
+        let mut model = vec![OCC3D_FREE; 4 * 4 * 2];
+        // model voxel (2, 1, 0): x in [0, 2), y in [-2, 0), z in [-1, 1)
+        model[(2 * 4 + 1) * 2] = 4;
+        let out = model_to_occ3d(&model, &grid);
+        assert_eq!(out.len(), 200 * 200 * 16);
+        // Occ3D centres -40 + 0.4 i + 0.2: x in [0, 2) -> i = 100..=104; y in [-2, 0) ->
+        // j = 95..=99; z centres -1 + 0.4 k + 0.2 in [-1, 1) -> k = 0..=4
+        let expected: Vec<usize> = (100..105)
+            .flat_map(|i| (95..100).flat_map(move |j| (0..5).map(move |k| (i * 200 + j) * 16 + k)))
+            .collect();
+        let got: Vec<usize> = (0..out.len()).filter(|&v| out[v] == 4).collect();
+        assert_eq!(got, expected);
+        // everything else is free, also outside the model grid
+        assert!(out.iter().all(|&c| c == 4 || c == OCC3D_FREE));
+        // the grid's extent: model x in [-4, 4) covers the Occ3D centres i = 90..=109 only
+        let full = vec![7u8; 4 * 4 * 2];
+        let out = model_to_occ3d(&full, &grid);
+        let covered: Vec<usize> = (0..200)
+            .filter(|&i| out[(i * 200 + 100) * 16] == 7)
+            .collect();
+        assert_eq!(covered, (90..110).collect::<Vec<_>>());
+        // z: [-1, 3) covers k = 0..=9
+        let zs: Vec<usize> = (0..16)
+            .filter(|&k| out[(100 * 200 + 100) * 16 + k] == 7)
+            .collect();
+        assert_eq!(zs, (0..10).collect::<Vec<_>>());
+        // identity on the Occ3D grid
+        let ident: Vec<u8> = (0..200 * 200 * 16).map(|v| (v % 18) as u8).collect();
+        assert_eq!(model_to_occ3d(&ident, &VoxelGridSpec::OCC3D), ident);
+    }
+
+    #[test]
+    fn tiny_grid_maps_to_the_central_block() {
+        // the tiny preset: 16x16x4 at 1 m from (-8, -8, -1)
+        let grid = ForecastOccConfig::tiny().img_view_transformer.grid();
+        let model: Vec<u8> = (0..grid.num_voxels()).map(|v| (v % 17) as u8).collect();
+        let out = model_to_occ3d(&model, &grid);
+        // Occ3D voxel (i, j, k) centre -> model voxel floor((c + 8) / 1)
+        for (i, j, k) in [(80, 80, 0), (99, 100, 3), (119, 81, 8), (85, 113, 9)] {
+            let c = |n: usize, lo: f64| -40.0 + 0.4 * n as f64 + 0.2 - lo;
+            let (kx, ky) = (c(i, -8.0).floor() as usize, c(j, -8.0).floor() as usize);
+            let kz = (-1.0 + 0.4 * k as f64 + 0.2 + 1.0 + 1e-9).floor() as usize;
+            assert_eq!(
+                out[(i * 200 + j) * 16 + k],
+                model[(kx * 16 + ky) * 4 + kz],
+                "({i}, {j}, {k})"
+            );
+        }
+        // outside the 16 m square and above 3 m: free
+        assert_eq!(out[(79 * 200 + 100) * 16], OCC3D_FREE);
+        assert_eq!(out[(120 * 200 + 100) * 16], OCC3D_FREE);
+        assert_eq!(out[(100 * 200 + 100) * 16 + 10], OCC3D_FREE);
+        let inside = out.iter().filter(|&&c| c != OCC3D_FREE).count();
+        let model_free = model.iter().filter(|&&c| c == OCC3D_FREE).count();
+        assert!(inside <= 40 * 40 * 10 && inside > 0, "{inside} {model_free}");
+    }
+}
