@@ -1,10 +1,12 @@
 """Full-size check of `forecastocc import` and the Rust model against the PyTorch reference.
 
     TORCH=1 bash tools/setup_venv.sh         # once: torch (CPU), timm
-    cargo build --release -p occ-cli -p occ-model --example fullsize_check   # (CARGO_TARGET_DIR)
+    cargo build --release -p occ-cli                                 # forecastocc
+    cargo build --release -p occ-model --example fullsize_check
     .venv/bin/python tools/parity/fullsize_check.py [--work DIR] [--compat] [--lift fp64|fp32]
+    # binaries from $CARGO_TARGET_DIR/release (default target/release) or --bin-dir
 
-Steps, one process at a time (PyTorch needs ~12 GiB, the Rust forward ~8 GiB):
+Steps, one process at a time (PyTorch peaks at ~18 GiB, the Rust forward at ~8 GiB):
 1. `reference` (a child process): the official-layout reference detector at full size
    (official_nuscenes: EfficientNet-B3, SECONDFPN, ForecastingModule 8 layers, DepthNet with the
    stereo cost volume, 3D encoder; 6 cameras, 4 frames, 256x704, grid 200x200x16, 18 classes)
