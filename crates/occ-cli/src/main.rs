@@ -11,6 +11,7 @@ mod commands;
 mod demo;
 mod eval_cmd;
 mod import_cmd;
+mod train_cmd;
 
 /// Camera-only 3D semantic occupancy forecasting (ForecastOcc) in Rust.
 ///
@@ -44,6 +45,15 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Write reference predictions that need no model (copy-current GT, future GT).
     Baseline(eval_cmd::BaselineArgs),
+    /// Train ForecastOcc: stage 1 (current occupancy) or stage 2 (forecasting, --init-from a
+    /// stage-1 checkpoint), with the official recipe (AdamW, forecaster lr x100, global-norm
+    /// clip 5, warmup, EMA). Writes checkpoints, metrics.jsonl, loss.png and config.json into
+    /// --run; --resume continues a killed run exactly.
+    Train(Box<train_cmd::TrainArgs>),
+    /// Write a checkpoint's forecasts for every official window of a split (or one --sample):
+    /// OUT/<sample_token>.npz with `semantics`, uint8 (3, 200, 200, 16) for +1/+2/+3 s, the
+    /// layout `eval` reads; --copy-current writes the copy-current baseline instead.
+    Predict(train_cmd::PredictArgs),
     /// Import PyTorch weights (official `forecastocc.pth`, an EMA file, or timm
     /// `tf_efficientnet_b3` ImageNet weights) into a burnpack record, strictly.
     ///
@@ -129,6 +139,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Synth(synth) => commands::synth(&synth),
         Command::Eval(args) => eval_cmd::eval(&args),
         Command::Baseline(args) => eval_cmd::baseline(&args),
+        Command::Train(args) => train_cmd::train(&args),
+        Command::Predict(args) => train_cmd::predict(&args),
         Command::Import(args) => import_cmd::import(&args),
         Command::Inspect { dir, json, strict } => inspect(&dir, json, strict),
         Command::ModelSummary { preset } => {

@@ -289,15 +289,9 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         workers: args.workers,
     };
     let bar = progress_bar("predict");
-    let summary = occ_train::predict_with(
-        &args.checkpoint,
-        &args.data,
-        split,
-        &args.out,
-        &opts,
-        &bar,
-    )
-    .with_context(|| format!("predicting with {}", args.checkpoint.display()))?;
+    let summary =
+        occ_train::predict_with(&args.checkpoint, &args.data, split, &args.out, &opts, &bar)
+            .with_context(|| format!("predicting with {}", args.checkpoint.display()))?;
     bar.finish_and_clear();
     let json = serde_json::to_vec_pretty(&summary)?;
     occ_data::atomic::write_atomic(&args.out.join("predict.json"), &json)?;

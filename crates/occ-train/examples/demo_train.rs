@@ -24,8 +24,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("{}", serde_json::to_string_pretty(&runs)?);
     let hidden = ProgressBar::hidden();
     let pred = root.join("pred");
-    let fo = predict(&runs.forecastocc.checkpoint, &data, Split::Val, &pred.join("forecastocc"), &hidden)?;
-    let nv = predict(&runs.naive.checkpoint, &data, Split::Val, &pred.join("naive"), &hidden)?;
+    let fo = predict(
+        &runs.forecastocc.checkpoint,
+        &data,
+        Split::Val,
+        &pred.join("forecastocc"),
+        &hidden,
+    )?;
+    let nv = predict(
+        &runs.naive.checkpoint,
+        &data,
+        Split::Val,
+        &pred.join("naive"),
+        &hidden,
+    )?;
     let cc = predict_copy_current(
         &runs.forecastocc.checkpoint,
         &data,

@@ -63,6 +63,9 @@ pub enum OccTrainError {
         #[source]
         source: image::ImageError,
     },
+    /// Inference could not run as asked (unknown sample, empty split, unfitting model).
+    #[error("predict: {0}")]
+    Predict(String),
     /// The loss became NaN or infinite.
     #[error("non-finite loss {value} at step {step}")]
     NonFinite {

@@ -30,8 +30,8 @@ pub mod predict;
 pub mod state;
 pub mod trainer;
 
-pub use error::{OccTrainError, Result};
 pub use demo::{DemoRun, DemoTraining, demo_training};
+pub use error::{OccTrainError, Result};
 pub use predict::{
     PredictMethod, PredictOptions, PredictSummary, predict, predict_copy_current, predict_with,
 };

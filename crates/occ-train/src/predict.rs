@@ -172,7 +172,7 @@ pub fn predict_with(
     let (model, train_cfg, used_ema) = (loaded.model, loaded.config, loaded.used_ema);
     let model_cfg = train_cfg.model_config()?;
     if model_cfg.num_horizons() != NUM_HORIZONS {
-        return Err(OccTrainError::Config(format!(
+        return Err(OccTrainError::Predict(format!(
             "the model forecasts {} horizons, the prediction layout holds {NUM_HORIZONS}",
             model_cfg.num_horizons()
         )));
@@ -187,13 +187,13 @@ pub fn predict_with(
     if let Some(token) = &opts.sample {
         source.windows.retain(|w| &w.current == token);
         if source.windows.is_empty() {
-            return Err(OccTrainError::Config(format!(
+            return Err(OccTrainError::Predict(format!(
                 "sample {token} is not the current keyframe of a `{split}` window"
             )));
         }
     }
     if source.windows.is_empty() {
-        return Err(OccTrainError::Config(format!(
+        return Err(OccTrainError::Predict(format!(
             "split `{split}` has no forecasting window under {}",
             data_root.display()
         )));
@@ -254,7 +254,7 @@ fn sample_input(cfg: &ForecastOccConfig, s: &Sample, device: &Device) -> Result<
     let [hi, wi] = cfg.img_view_transformer.image_size;
     let (f, n) = (cfg.num_context(), cfg.num_cams);
     if s.images.len() != f * n * 3 * hi * wi {
-        return Err(OccTrainError::Config(format!(
+        return Err(OccTrainError::Predict(format!(
             "sample images have {} values, the model takes {f}x{n}x3x{hi}x{wi}",
             s.images.len()
         )));
@@ -279,7 +279,9 @@ fn infer(
 ) -> Result<[Vec<u8>; NUM_HORIZONS]> {
     let input = sample_input(cfg, sample, device)?;
     let classes = match method {
-        PredictMethod::Forecast => model.forward(&input, ForwardMode::Inference).future_occupancy(),
+        PredictMethod::Forecast => model
+            .forward(&input, ForwardMode::Inference)
+            .future_occupancy(),
         PredictMethod::CopyCurrent => {
             let (logits, _) = forward_current(model, cfg, &input);
             let [b, x, y, z, _] = logits.dims();
@@ -288,7 +290,7 @@ fn infer(
     };
     let values: Vec<i64> = classes
         .try_into_vec_as::<i64>()
-        .map_err(|e| OccTrainError::Config(format!("reading the prediction back: {e:?}")))?;
+        .map_err(|e| OccTrainError::Predict(format!("reading the prediction back: {e:?}")))?;
     let voxels = cfg.img_view_transformer.grid().num_voxels();
     let to_u8 = |chunk: &[i64]| -> Vec<u8> {
         chunk
@@ -300,14 +302,15 @@ fn infer(
     Ok(match method {
         PredictMethod::Forecast => {
             let [a, b, c]: [Vec<u8>; NUM_HORIZONS] = blocks.try_into().map_err(|v: Vec<_>| {
-                OccTrainError::Config(format!("expected {NUM_HORIZONS} horizons, got {}", v.len()))
+                OccTrainError::Predict(format!("expected {NUM_HORIZONS} horizons, got {}", v.len()))
             })?;
             [a, b, c]
         }
         PredictMethod::CopyCurrent => {
-            let current = blocks.into_iter().next().ok_or_else(|| {
-                OccTrainError::Config("empty current-frame prediction".into())
-            })?;
+            let current = blocks
+                .into_iter()
+                .next()
+                .ok_or_else(|| OccTrainError::Predict("empty current-frame prediction".into()))?;
             [current.clone(), current.clone(), current]
         }
     })
@@ -419,6 +422,9 @@ mod tests {
         assert_eq!(out[(100 * 200 + 100) * 16 + 10], OCC3D_FREE);
         let inside = out.iter().filter(|&&c| c != OCC3D_FREE).count();
         let model_free = model.iter().filter(|&&c| c == OCC3D_FREE).count();
-        assert!(inside <= 40 * 40 * 10 && inside > 0, "{inside} {model_free}");
+        assert!(
+            inside <= 40 * 40 * 10 && inside > 0,
+            "{inside} {model_free}"
+        );
     }
 }
