@@ -15,7 +15,7 @@ use std::time::Instant;
 use burn::prelude::*;
 use occ_data::npz::{Dtype, NpyArray, read_npz, write_npy};
 use occ_model::import::pth::load_bpk;
-use occ_model::{CameraGeometry, ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry};
+use occ_model::{ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry};
 
 fn vm_hwm_kib() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -70,43 +70,27 @@ fn main() {
     let shape = images.shape().to_vec();
     assert_eq!(shape.len(), 6, "images [1, F, N, 3, H, W]");
     let (f, n) = (shape[1], shape[2]);
-    let intrins = mats::<3>(get("intrins"));
-    let post_rot = mats::<3>(get("post_rot"));
     let post_tran: Vec<[f64; 3]> = f64s(get("post_tran"))
         .chunks_exact(3)
         .map(|c| [c[0], c[1], c[2]])
         .collect();
-    let s2k = mats::<4>(get("sensor2keyego"));
-    let curr2adj = mats::<4>(get("curr2adj"));
-    let cams = (0..f)
-        .map(|fr| {
-            (0..n)
-                .map(|c| {
-                    let i = fr * n + c;
-                    CameraGeometry {
-                        intrins: intrins[i],
-                        post_rot: post_rot[i],
-                        post_tran: post_tran[i],
-                        sensor2keyego: s2k[i],
-                    }
-                })
-                .collect()
-        })
-        .collect();
-    let curr2adj = (0..f)
-        .map(|fr| (0..n).map(|c| curr2adj[fr * n + c]).collect())
-        .collect();
+    let geometry = SampleGeometry::from_frame_major(
+        n,
+        &mats::<3>(get("intrins")),
+        &mats::<3>(get("post_rot")),
+        &post_tran,
+        &mats::<4>(get("sensor2keyego")),
+        &mats::<4>(get("curr2adj")),
+        mats::<3>(get("bda"))[0],
+    );
+    assert_eq!(geometry.cams.len(), f, "geometry frames match the images");
     let input = ForecastOccInput {
         images: Tensor::from_data(
             TensorData::new(images.to_f32_vec().expect("f32 images"), shape),
             &d,
         ),
         future_images: None,
-        geometry: vec![SampleGeometry {
-            cams,
-            curr2adj,
-            bda: mats::<3>(get("bda"))[0],
-        }],
+        geometry: vec![geometry],
     };
     let t = Instant::now();
     let (out, times) = model.forward_timed(&input, ForwardMode::Inference);

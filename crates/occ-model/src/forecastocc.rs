@@ -37,6 +37,64 @@ pub struct SampleGeometry {
     pub bda: [[f64; 3]; 3],
 }
 
+impl SampleGeometry {
+    /// Builds the geometry of one sample from flat, **frame-major** per-image lists (entry
+    /// `frame * num_cams + cam`, the official layout of official-spec.md §1.3).
+    ///
+    /// # Panics
+    /// If the lists do not all hold `num_frames * num_cams` entries (a programmer error).
+    pub fn from_frame_major(
+        num_cams: usize,
+        intrins: &[[[f64; 3]; 3]],
+        post_rot: &[[[f64; 3]; 3]],
+        post_tran: &[[f64; 3]],
+        sensor2keyego: &[[[f64; 4]; 4]],
+        curr2adj: &[[[f64; 4]; 4]],
+        bda: [[f64; 3]; 3],
+    ) -> Self {
+        assert!(
+            num_cams > 0,
+            "SampleGeometry::from_frame_major: num_cams must be positive"
+        );
+        let len = intrins.len();
+        assert!(
+            len.is_multiple_of(num_cams)
+                && [
+                    post_rot.len(),
+                    post_tran.len(),
+                    sensor2keyego.len(),
+                    curr2adj.len()
+                ]
+                .iter()
+                .all(|&l| l == len),
+            "SampleGeometry::from_frame_major: per-image lists of unequal length or not a \
+             multiple of num_cams ({num_cams})"
+        );
+        let num_frames = len / num_cams;
+        let cams = (0..num_frames)
+            .map(|fr| {
+                (0..num_cams)
+                    .map(|c| {
+                        let i = fr * num_cams + c;
+                        CameraGeometry {
+                            intrins: intrins[i],
+                            post_rot: post_rot[i],
+                            post_tran: post_tran[i],
+                            sensor2keyego: sensor2keyego[i],
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let curr2adj = curr2adj.chunks(num_cams).map(<[_]>::to_vec).collect();
+        Self {
+            cams,
+            curr2adj,
+            bda,
+        }
+    }
+}
+
 /// Model input.
 #[derive(Debug, Clone)]
 pub struct ForecastOccInput {

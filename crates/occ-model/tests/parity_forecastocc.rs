@@ -17,7 +17,7 @@ use occ_model::forecast::{ForecastConfig, ForecasterConfig};
 use occ_model::head::OccHeadConfig;
 use occ_model::import::load_official;
 use occ_model::neck::second_fpn::SecondFpnConfig;
-use occ_model::view::{CameraGeometry, DepthNetConfig, ViewTransformerConfig};
+use occ_model::view::{DepthNetConfig, ViewTransformerConfig};
 use occ_model::voxel::fpn3d::LssFpn3dConfig;
 use occ_model::voxel::resnet3d::CustomResNet3dConfig;
 use occ_model::{ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry};
@@ -66,38 +66,19 @@ fn config() -> ForecastOccConfig {
 }
 
 fn input(io: &Io, d: &Device) -> ForecastOccInput {
-    let (f, n) = (4, 2);
-    let intrins = io.mat3s("intrins");
-    let post_rot = io.mat3s("post_rot");
-    let post_tran = io.vec3s("post_tran");
-    let s2k = io.mat4s("sensor2keyego");
-    let curr2adj = io.mat4s("curr2adj");
-    let cams = (0..f)
-        .map(|fr| {
-            (0..n)
-                .map(|c| {
-                    let i = fr * n + c;
-                    CameraGeometry {
-                        intrins: intrins[i],
-                        post_rot: post_rot[i],
-                        post_tran: post_tran[i],
-                        sensor2keyego: s2k[i],
-                    }
-                })
-                .collect()
-        })
-        .collect();
-    let curr2adj = (0..f)
-        .map(|fr| (0..n).map(|c| curr2adj[fr * n + c]).collect())
-        .collect();
+    let geometry = SampleGeometry::from_frame_major(
+        2,
+        &io.mat3s("intrins"),
+        &io.mat3s("post_rot"),
+        &io.vec3s("post_tran"),
+        &io.mat4s("sensor2keyego"),
+        &io.mat4s("curr2adj"),
+        io.mat3s("bda")[0],
+    );
     ForecastOccInput {
         images: io.tensor("images", d),
         future_images: None,
-        geometry: vec![SampleGeometry {
-            cams,
-            curr2adj,
-            bda: io.mat3s("bda")[0],
-        }],
+        geometry: vec![geometry],
     }
 }
 
