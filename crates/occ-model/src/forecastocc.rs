@@ -21,7 +21,7 @@ use crate::config::ForecastOccConfig;
 use crate::forecast::Forecaster;
 use crate::head::occ_head_forward;
 use crate::neck::second_fpn::SecondFpn;
-use crate::view::{CameraGeometry, DepthNetOutput, MLP_INPUT_DIM, ViewTransformer, mlp_input};
+use crate::view::{CameraGeometry, MLP_INPUT_DIM, ViewTransformer, mlp_input};
 use crate::voxel::fpn3d::LssFpn3d;
 use crate::voxel::resnet3d::CustomResNet3d;
 
@@ -123,14 +123,43 @@ pub struct StageTimes {
     pub image_encoder_s: f64,
     /// Forecaster.
     pub forecaster_s: f64,
-    /// Cost volumes + DepthNet (observed frames and forecasts).
+    /// Stereo cost volumes of the two observed frames.
+    pub stereo_s: f64,
+    /// DepthNet (observed frames and forecasts).
     pub depth_net_s: f64,
     /// Pooling-index construction + voxel pooling.
     pub pooling_s: f64,
-    /// `pre_process_net` + 3D encoder + 3D FPN.
-    pub encoder_3d_s: f64,
+    /// `pre_process_net` on every lifted volume.
+    pub pre_process_s: f64,
+    /// 3D encoder backbone (`img_bev_encoder_backbone`).
+    pub encoder_3d_backbone_s: f64,
+    /// 3D FPN (`img_bev_encoder_neck`).
+    pub encoder_3d_neck_s: f64,
     /// `final_conv` + `predicter`.
     pub head_s: f64,
+}
+
+impl StageTimes {
+    /// `(stage name, seconds)` in forward order; the names are the ones `flops::estimate` and
+    /// `tools/bench_pytorch.py` use.
+    pub fn stages(&self) -> [(&'static str, f64); 9] {
+        [
+            ("image_encoder", self.image_encoder_s),
+            ("forecaster", self.forecaster_s),
+            ("stereo", self.stereo_s),
+            ("depth_net", self.depth_net_s),
+            ("pooling", self.pooling_s),
+            ("pre_process", self.pre_process_s),
+            ("encoder_3d_backbone", self.encoder_3d_backbone_s),
+            ("encoder_3d_neck", self.encoder_3d_neck_s),
+            ("head", self.head_s),
+        ]
+    }
+
+    /// Sum over the stages.
+    pub fn total_s(&self) -> f64 {
+        self.stages().iter().map(|(_, t)| t).sum()
+    }
 }
 
 /// Model output.
@@ -204,6 +233,15 @@ pub struct EncodedImages {
     pub stereo: Tensor<4>,
     /// Neck features `[m, c, h / 16, w / 16]`.
     pub neck: Tensor<4>,
+}
+
+/// Encoded context frames of a batch, frame-major as the model input.
+#[derive(Debug, Clone)]
+pub struct EncodedFrames {
+    /// Neck features `[b, f, n, c, h, w]`, frames `[t, t-1, ...]`.
+    pub neck: Tensor<6>,
+    /// Stereo features `[b, f, n, c_s, h_s, w_s]`.
+    pub stereo: Tensor<6>,
 }
 
 impl ForecastOccConfig {
@@ -336,18 +374,17 @@ impl ForecastOcc {
         )
     }
 
-    /// Depth of one observed frame (`frame` 0 or 1) with its stereo cost volume (no-grad inputs).
-    fn depth_observed(
+    /// Stereo cost volume of one observed frame (`frame` 0 or 1) against the frame before it
+    /// (no-grad inputs); `None` when the config has no stereo branch.
+    fn observed_cost_volume(
         &self,
         frame: usize,
-        neck: Tensor<4>,
         stereo_curr: Tensor<4>,
         stereo_prev: Tensor<4>,
         geometry: &[SampleGeometry],
-    ) -> DepthNetOutput {
+    ) -> Option<Tensor<4>> {
         let vt = &self.img_view_transformer;
-        let device = neck.device();
-        let cv = vt.config.depth_net.stereo.then(|| {
+        vt.config.depth_net.stereo.then(|| {
             let cams: Vec<CameraGeometry> = geometry
                 .iter()
                 .flat_map(|g| g.cams[frame].iter().copied())
@@ -357,8 +394,7 @@ impl ForecastOcc {
                 .flat_map(|g| g.curr2adj[frame].iter().copied())
                 .collect();
             vt.cost_volume(stereo_curr.detach(), stereo_prev.detach(), &cams, &k2s)
-        });
-        vt.depth(neck, self.mlp_inputs(geometry, frame, &device), cv)
+        })
     }
 
     /// The forward pass.
@@ -386,12 +422,7 @@ impl ForecastOcc {
         mode: ForwardMode,
         times: &mut StageTimes,
     ) -> ForecastOccOutput {
-        let mut clock = Instant::now();
-        let mut lap = |slot: &mut f64| {
-            let now = Instant::now();
-            *slot += (now - clock).as_secs_f64();
-            clock = now;
-        };
+        let clock = Instant::now();
         let [b, f, n, _, hi, wi] = input.images.dims();
         assert!(
             f == self.num_context,
@@ -403,20 +434,60 @@ impl ForecastOcc {
             "ForecastOcc: expected {} cameras (got {n})",
             self.num_cams
         );
-        assert!(
-            input.geometry.len() == b,
-            "ForecastOcc: one SampleGeometry per sample"
-        );
-        let nh = self.num_horizons;
-        let device = input.images.device();
-        let vt = &self.img_view_transformer;
-
-        // 1. image encoder on every context frame; frames >= 1 carry no gradient (§1.6)
+        // 1. image encoder on every context frame
         let enc = self.encode_images(input.images.clone().reshape([b * f * n, 3, hi, wi]));
         let [_, c, h, w] = enc.neck.dims();
         let [_, cs, hs, ws] = enc.stereo.dims();
         let neck = enc.neck.reshape([b, f, n, c, h, w]);
         let stereo = enc.stereo.reshape([b, f, n, cs, hs, ws]);
+        times.image_encoder_s += clock.elapsed().as_secs_f64();
+        self.forward_features(
+            EncodedFrames { neck, stereo },
+            input.future_images.as_ref(),
+            &input.geometry,
+            mode,
+            times,
+        )
+    }
+
+    /// The forward pass from already encoded context frames (see [`crate::streaming`], which
+    /// keeps the encodings of the last frames so that a new frame costs one image encoding).
+    ///
+    /// # Shapes
+    /// - `frames.neck`: `[b, f, n, c, h, w]`, `frames.stereo`: `[b, f, n, c_s, h_s, w_s]`,
+    ///   frames `[t, t-1, ..., t-f+1]` as in [`ForecastOccInput::images`]
+    /// - `future_images`: as [`ForecastOccInput::future_images`]
+    pub fn forward_features(
+        &self,
+        frames: EncodedFrames,
+        future_images: Option<&Tensor<6>>,
+        geometry: &[SampleGeometry],
+        mode: ForwardMode,
+        times: &mut StageTimes,
+    ) -> ForecastOccOutput {
+        let mut clock = Instant::now();
+        let mut lap = |slot: &mut f64| {
+            let now = Instant::now();
+            *slot += (now - clock).as_secs_f64();
+            clock = now;
+        };
+        let EncodedFrames { neck, stereo } = frames;
+        let [b, f, n, c, h, w] = neck.dims();
+        let [_, _, _, cs, hs, ws] = stereo.dims();
+        assert!(
+            f == self.num_context && n == self.num_cams,
+            "ForecastOcc: expected {} frames of {} cameras (got {f} x {n})",
+            self.num_context,
+            self.num_cams
+        );
+        assert!(
+            geometry.len() == b,
+            "ForecastOcc: one SampleGeometry per sample"
+        );
+        let nh = self.num_horizons;
+        let device = neck.device();
+        let vt = &self.img_view_transformer;
+        // frames >= 1 carry no gradient (§1.6)
         let frame_neck = |k: usize| {
             let x = neck.clone().narrow(1, k, 1).reshape([b, n, c, h, w]);
             if k == 0 { x } else { x.detach() }
@@ -428,7 +499,6 @@ impl ForecastOcc {
                 .reshape([b * n, cs, hs, ws])
                 .detach()
         };
-        lap(&mut times.image_encoder_s);
 
         // 2. forecast from [t-3, ..., t-1] + t
         let past = Tensor::cat((1..f).rev().map(frame_neck).collect(), 1); // [b, (f-1) n, c, h, w]
@@ -437,8 +507,8 @@ impl ForecastOcc {
         lap(&mut times.forecaster_s);
 
         // 3. alignment targets
-        let future_targets = input.future_images.as_ref().map(|fi| {
-            let [_, nhf, _, _, _, _] = fi.dims();
+        let future_targets = future_images.map(|fi| {
+            let [_, nhf, _, _, hi, wi] = fi.dims();
             let x = fi.clone().swap_dims(0, 1).reshape([nhf * b * n, 3, hi, wi]);
             self.encode_images(x)
                 .neck
@@ -450,13 +520,9 @@ impl ForecastOcc {
         // 4. pooling indices: per frame geometry, computed once and reused (BEVPool-v2)
         let frustum_dims = vt.frustum().dims();
         let rig = |k: usize| -> Vec<&[CameraGeometry]> {
-            input
-                .geometry
-                .iter()
-                .map(|g| g.cams[k].as_slice())
-                .collect()
+            geometry.iter().map(|g| g.cams[k].as_slice()).collect()
         };
-        let bdas: Vec<[[f64; 3]; 3]> = input.geometry.iter().map(|g| g.bda).collect();
+        let bdas: Vec<[[f64; 3]; 3]> = geometry.iter().map(|g| g.bda).collect();
         let index_cur_host = vt.pool_index(&rig(0), &bdas);
         let index_prev = vt.pool_index(&rig(1), &bdas).to_device(&device);
         let index_cur = index_cur_host.to_device(&device);
@@ -464,19 +530,18 @@ impl ForecastOcc {
         lap(&mut times.pooling_s);
 
         // 5. previous BEV (no grad) and current BEV
-        let prev_out = self.depth_observed(
-            1,
+        let cv_prev = self.observed_cost_volume(1, frame_stereo(1), frame_stereo(2), geometry);
+        let cv_cur = self.observed_cost_volume(0, frame_stereo(0), frame_stereo(1), geometry);
+        lap(&mut times.stereo_s);
+        let prev_out = vt.depth(
             frame_neck(1).reshape([b * n, c, h, w]),
-            frame_stereo(1),
-            frame_stereo(2),
-            &input.geometry,
+            self.mlp_inputs(geometry, 1, &device),
+            cv_prev,
         );
-        let cur_out = self.depth_observed(
-            0,
+        let cur_out = vt.depth(
             current.reshape([b * n, c, h, w]),
-            frame_stereo(0),
-            frame_stereo(1),
-            &input.geometry,
+            self.mlp_inputs(geometry, 0, &device),
+            cv_cur,
         );
         lap(&mut times.depth_net_s);
         let vol_prev = vt.pool(&prev_out, &index_prev, b).detach();
@@ -484,13 +549,11 @@ impl ForecastOcc {
         lap(&mut times.pooling_s);
         let bev_prev = self.pre_process(vol_prev).detach();
         let bev_cur = self.pre_process(vol_cur);
-        lap(&mut times.encoder_3d_s);
+        lap(&mut times.pre_process_s);
 
         // 6. lift the forecasts with the current geometry and a zero cost volume (§1.7)
         let futures = forecast.futures.clone().reshape([nh * b * n, c, h, w]);
-        let mlp_cur = self
-            .mlp_inputs(&input.geometry, 0, &device)
-            .repeat_dim(0, nh);
+        let mlp_cur = self.mlp_inputs(geometry, 0, &device).repeat_dim(0, nh);
         let depth_bins = vt.config.depth_net.depth_channels;
         let zero_cv = vt
             .config
@@ -507,12 +570,14 @@ impl ForecastOcc {
             let vol = vt.pool(&fut_out, &idx, nh * b);
             lap(&mut times.pooling_s);
             let pre = self.pre_process(vol);
+            lap(&mut times.pre_process_s);
             (0..nh).map(|k| pre.clone().narrow(0, k * b, b)).collect()
         } else if dedupe {
             // +1 s lifted, later horizons share one zero volume: compute both once
             let vol = vt.pool(&fut_out, &index_cur, 2 * b);
             lap(&mut times.pooling_s);
             let pre = self.pre_process(vol);
+            lap(&mut times.pre_process_s);
             let first = pre.clone().narrow(0, 0, b);
             let zero = pre.narrow(0, b, b);
             std::iter::once(first)
@@ -523,6 +588,7 @@ impl ForecastOcc {
             let vol = vt.pool(&fut_out, &index_cur, nh * b);
             lap(&mut times.pooling_s);
             let pre = self.pre_process(vol);
+            lap(&mut times.pre_process_s);
             (0..nh).map(|k| pre.clone().narrow(0, k * b, b)).collect()
         };
 
@@ -540,8 +606,9 @@ impl ForecastOcc {
             .img_bev_encoder_backbone
             .forward(Tensor::cat(slots, 0))
             .stages;
+        lap(&mut times.encoder_3d_backbone_s);
         let v = self.img_bev_encoder_neck.forward(stages);
-        lap(&mut times.encoder_3d_s);
+        lap(&mut times.encoder_3d_neck_s);
         let logits = occ_head_forward(&self.final_conv, &self.predicter, v);
         lap(&mut times.head_s);
         let off = if with_current { b } else { 0 };

@@ -17,10 +17,12 @@ pub mod forecast;
 pub mod forecastocc;
 pub mod head;
 pub mod import;
+pub mod kernels;
 pub mod neck {
     //! Image necks (official-spec.md §2.2).
     pub mod second_fpn;
 }
+pub mod streaming;
 pub mod summary;
 pub mod view;
 pub mod voxel {
@@ -33,8 +35,9 @@ pub use common::{ParamCount, count_params};
 pub use config::{ForecastOccConfig, PRESET_NAMES};
 pub use config_file::ConfigError;
 pub use forecastocc::{
-    ForecastOcc, ForecastOccInput, ForecastOccOutput, ForwardMode, SampleGeometry, StageTimes,
-    synthetic_input,
+    EncodedFrames, EncodedImages, ForecastOcc, ForecastOccInput, ForecastOccOutput, ForwardMode,
+    SampleGeometry, StageTimes, synthetic_input,
 };
+pub use streaming::{StreamError, StreamingForecaster};
 pub use summary::{ModelSummaryError, model_summary};
 pub use view::CameraGeometry;

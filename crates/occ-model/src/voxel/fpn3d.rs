@@ -1,13 +1,14 @@
 //! BEVDet `LSSFPN3D`: trilinear (align_corners=True) upsampling of stage `k` by `2^k` (official
 //! `up1` x2, `up2` x4) and, where that misses the finest size (odd grids), a second trilinear
-//! resize to it; concatenation, 1x1x1 Conv3d (no bias) + BN3d + ReLU. Trilinear is two separable
+//! resize to it; concatenation, 1x1x1 Conv3d (no bias) + BN3d + ReLU (computed without the
+//! concatenation, see [`LssFpn3d::forward`]). Trilinear is two separable
 //! bilinear passes (burn has no 5-D interpolate; see burn-notes.md §2).
 //!
 //! Spec: official-spec.md §6.2, §12 (`img_bev_encoder_neck.conv.{conv,bn}`).
 
 use burn::prelude::*;
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::module::{conv3d, interpolate};
+use burn::tensor::ops::{ConvOptions, InterpolateMode, InterpolateOptions};
 
 use crate::common::{Act, ConvModule3d};
 
@@ -66,30 +67,62 @@ impl LssFpn3d {
     /// # Shapes
     /// - `stages`: `[n, c_i, z_i, y_i, x_i]`, finest first
     /// - output: `[n, out, z_0, y_0, x_0]`
+    ///
+    /// Computed as the official `conv(cat(up(stage_i)))` rearranged: the 1x1x1 convolution and
+    /// trilinear upsampling are both linear and act on different axes, so each stage's slice of
+    /// the 1x1x1 weight is applied at the stage's own resolution and only the `out`-channel
+    /// results are upsampled and summed before BN + ReLU. Same function up to float rounding
+    /// (parity_resnet3d_fpn3d), and the 448-channel full-resolution concatenation never exists.
     pub fn forward(&self, stages: Vec<Tensor<5>>) -> Tensor<5> {
         let [_, _, z, y, x] = stages[0].dims();
-        let ups: Vec<Tensor<5>> = stages
-            .into_iter()
-            .enumerate()
-            .map(|(k, s)| {
-                let [_, _, sz, sy, sx] = s.dims();
-                if [sz, sy, sx] == [z, y, x] {
-                    return s;
-                }
-                // Official: `nn.Upsample(scale_factor=2^k)` (up1 = x2, up2 = x4), then a second
-                // trilinear resize only where that misses the finest size (odd grids). One direct
-                // resize differs from the two-step one there (parity_resnet3d_fpn3d, odd sizes).
-                let f = 1usize << k;
-                let scaled = [sz * f, sy * f, sx * f];
-                let s = trilinear(s, scaled, true);
-                if scaled == [z, y, x] {
-                    s
-                } else {
-                    trilinear(s, [z, y, x], true)
-                }
-            })
-            .collect();
-        self.conv.forward(Tensor::cat(ups, 1))
+        let conv = &self.conv.conv;
+        let weight = conv.weight.val(); // [out, sum c_i, 1, 1, 1]
+        let [out_c, total, _, _, _] = weight.dims();
+        let mut offset = 0;
+        let mut acc: Option<Tensor<5>> = None;
+        for (k, s) in stages.into_iter().enumerate() {
+            let ci = s.dims()[1];
+            let w = weight.clone().narrow(1, offset, ci);
+            offset += ci;
+            let part = conv3d(s, w, None, ConvOptions::new([1; 3], [0; 3], [1; 3], 1));
+            let part = upsample_stage(part, k, [z, y, x]);
+            acc = Some(match acc {
+                Some(a) => a + part,
+                None => part,
+            });
+        }
+        assert_eq!(
+            offset, total,
+            "LssFpn3d: stage channels must sum to the conv input"
+        );
+        let mut v = acc.expect("LssFpn3d: at least one stage");
+        if let Some(b) = &conv.bias {
+            v = v + b.val().reshape([1, out_c, 1, 1, 1]);
+        }
+        let v = match &self.conv.bn {
+            Some(bn) => bn.forward(v),
+            None => v,
+        };
+        self.conv.act.apply(v)
+    }
+}
+
+/// Brings stage `k` to the finest size `[z, y, x]`: official `nn.Upsample(scale_factor=2^k)`
+/// (up1 = x2, up2 = x4), then a second trilinear resize only where that misses the finest size
+/// (odd grids). One direct resize differs from the two-step one there (parity_resnet3d_fpn3d,
+/// odd sizes).
+fn upsample_stage(s: Tensor<5>, k: usize, size: [usize; 3]) -> Tensor<5> {
+    let [_, _, sz, sy, sx] = s.dims();
+    if [sz, sy, sx] == size {
+        return s;
+    }
+    let f = 1usize << k;
+    let scaled = [sz * f, sy * f, sx * f];
+    let s = trilinear(s, scaled, true);
+    if scaled == size {
+        s
+    } else {
+        trilinear(s, size, true)
     }
 }
 

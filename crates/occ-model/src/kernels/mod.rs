@@ -1,0 +1,81 @@
+//! Inference kernels for the CPU (flex) backend: the 3D convolutions of `pre_process_net`, the
+//! 3D encoder and the head as an implicit GEMM over channels-last volumes, with BatchNorm folded
+//! into the convolution, instead of burn-flex's im2col `conv3d`.
+//!
+//! - [`volume::ClVolume`]: a `[z, y, x, c]` volume with a one-voxel zero border and zero margins,
+//!   so that every shifted read of a 3x3x3 stencil stays inside the buffer.
+//! - [`conv3d::FoldedConv3d`]: `ConvModule3d` (conv + BN, eval mode) folded into one weight
+//!   matrix `[k^3 * c_in, c_out]` and a bias. Stride 1 convolutions sum `k^2` GEMMs whose left
+//!   operand is a strided view of the input itself (`k * c_in` consecutive values of the
+//!   flattened padded volume: the `k` taps along x are adjacent rows), so no im2col buffer
+//!   exists; strided convolutions gather their taps per tile of output rows (an im2col tile of a
+//!   few hundred KiB). Bias, residual and ReLU are applied per tile while it is in cache.
+//! - [`resnet3d`]: `CustomResNet3D` (BasicBlock3D and Bottleneck3D) run end to end in that layout,
+//!   converting to burn's `[n, c, z, y, x]` only at the stage outputs.
+//!
+//! The path is taken only at inference (a non-autodiff flex device) and only for modules it can
+//! express exactly (cubic odd kernels 1 or 3, padding `k / 2`, dilation 1, one group, ReLU or no
+//! activation); anything else falls back to the stock burn ops. The arithmetic is the same
+//! convolution with a different summation order and BN folded into the weights, so outputs
+//! differ from the stock path by float rounding only; parity tests (tests/parity_*.rs) run
+//! through this path, and `kernels::tests` compare it with the stock ops for every shape class.
+//!
+//! Switch: [`set_enabled`] (process-wide, e.g. `forecastocc bench --kernels stock`), the
+//! environment variable `FORECASTOCC_KERNELS=stock`, and [`with_kernels`] (this thread only, for
+//! tests). Spec: official-spec.md §6.1 (BasicBlock3D, BN eps 1e-5 in eval mode), §11 (paper
+//! Bottleneck3D), burn-notes.md §1.1 (why: flex conv3d is 2.1-2.3x slower than PyTorch).
+
+use std::cell::Cell;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU8, Ordering};
+
+use burn::prelude::*;
+
+pub mod conv3d;
+mod gemm;
+pub mod resnet3d;
+pub mod volume;
+
+/// 0 = not decided yet (read the environment), 1 = on, 2 = off.
+static GLOBAL: AtomicU8 = AtomicU8::new(0);
+static ENV_DEFAULT: OnceLock<bool> = OnceLock::new();
+
+thread_local! {
+    static OVERRIDE: Cell<Option<bool>> = const { Cell::new(None) };
+}
+
+/// Turns the CPU kernels on or off for the whole process.
+pub fn set_enabled(on: bool) {
+    GLOBAL.store(if on { 1 } else { 2 }, Ordering::Relaxed);
+}
+
+/// Runs `f` with the kernels switched on or off on this thread only.
+pub fn with_kernels<R>(on: bool, f: impl FnOnce() -> R) -> R {
+    let prev = OVERRIDE.with(|o| o.replace(Some(on)));
+    let out = f();
+    OVERRIDE.with(|o| o.set(prev));
+    out
+}
+
+/// Whether the kernels are switched on (ignoring the device).
+pub fn switched_on() -> bool {
+    if let Some(on) = OVERRIDE.with(|o| o.get()) {
+        return on;
+    }
+    match GLOBAL.load(Ordering::Relaxed) {
+        1 => true,
+        2 => false,
+        _ => *ENV_DEFAULT.get_or_init(|| {
+            std::env::var("FORECASTOCC_KERNELS").map_or(true, |v| v.trim() != "stock")
+        }),
+    }
+}
+
+/// True when tensors on `device` should take the CPU kernels: the switch is on and the device is
+/// a flex device without autodiff (inference).
+pub fn enabled(device: &Device) -> bool {
+    switched_on() && !device.is_autodiff() && *device == Device::flex()
+}
+
+#[cfg(test)]
+mod tests;
