@@ -13,6 +13,7 @@ pub mod backbone {
 pub mod common;
 pub mod config;
 pub mod config_file;
+pub mod flops;
 pub mod forecast;
 pub mod forecastocc;
 pub mod head;
