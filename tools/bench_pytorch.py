@@ -392,8 +392,10 @@ def side_by_side(rec, rust):
                      f"{fmt_g(r.get('flop'))} |")
     rt, ts = rust.get('total_s'), rec['total_s']
     ratio = '-' if rt is None else f'{rt / ts:.2f}'
+    rflops = [s.get('flop') for s in rust.get('stages', [])]
+    rflop = sum(rflops) if rflops and all(f is not None for f in rflops) else None
     lines.append(f"| **total** | **{ts:.3f}** | **{fmt_s(rt)}** | **{ratio}** | "
-                 f"{fmt_g(rec['total_flop'])} | - |")
+                 f"{fmt_g(rec['total_flop'])} | {fmt_g(rflop)} |")
     rp = rust.get('peak_rss_bytes')
     if rp:
         lines.append(f"\npeak RSS: PyTorch {rec['peak_rss_bytes'] / 2 ** 30:.2f} GiB, Rust "
@@ -414,6 +416,7 @@ def main():
                    help='count FLOPs during the timed forward instead of a separate pass')
     p.add_argument('--verify', action='store_true',
                    help='check the timed forward against ForecastOccRef.forward (on with --small)')
+    p.add_argument('--no-verify', action='store_true', help='skip that check with --small')
     p.add_argument('--json-out', default=None, help='write the results as JSON')
     p.add_argument('--rust', default=None, help='JSON of `forecastocc bench --json` to compare')
     p.add_argument('--_worker', dest='worker', default=None, help=argparse.SUPPRESS)
@@ -421,7 +424,7 @@ def main():
     p.add_argument('--flop-variants', default='official', help=argparse.SUPPRESS)
     args = p.parse_args()
     args.preset_key = 'small' if args.small else 'official_nuscenes'
-    if args.small:
+    if args.small and not args.no_verify:
         args.verify = True
     if args.flops_in_timed_run and args.no_flops:
         p.error('--no-flops and --flops-in-timed-run exclude each other')
