@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context as _, bail};
 use clap::{Parser, Subcommand};
 
+mod bench_cmd;
 mod commands;
 mod demo;
 mod eval_cmd;
@@ -36,6 +37,11 @@ enum Command {
     /// `OUT/data`, inspects them, renders sample pictures, and writes `OUT/report/index.html`.
     /// Needs no arguments; re-running reuses the data unless `--fresh`.
     Demo(demo::DemoArgs),
+    /// Time one inference forward of a model, per stage: wall time, FLOP estimate, GFLOP/s,
+    /// peak memory; --streaming adds the forecast after one new frame with the older frames'
+    /// image encodings buffered. Random weights, synthetic input, batch 1. Prints a table and
+    /// writes JSON (--json) that tools/bench_pytorch.py --rust compares with PyTorch.
+    Bench(bench_cmd::BenchArgs),
     /// Score forecast predictions (any method's) with the official metrics; print the table.
     ///
     /// Reads `PRED/<sample_token>.npz` (nuScenes) or `PRED/<SS>/<FFFFFF>.npz` (SemanticKITTI),
@@ -137,6 +143,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Synth(synth) => commands::synth(&synth),
+        Command::Bench(args) => bench_cmd::bench(&args),
         Command::Eval(args) => eval_cmd::eval(&args),
         Command::Baseline(args) => eval_cmd::baseline(&args),
         Command::Train(args) => train_cmd::train(&args),

@@ -49,6 +49,10 @@ pub struct FlopOptions {
     pub include_current_slot: bool,
     /// Encode only the newest frame's images (the older frames' features come from a cache).
     pub streaming: bool,
+    /// Count the 3D FPN as the official code runs it (1x1x1 conv on the full-resolution
+    /// concatenation of the upsampled stages) instead of the per-stage form the Rust model
+    /// runs (each stage's weight slice at the stage's own resolution, `voxel::fpn3d`).
+    pub concat_fpn: bool,
 }
 
 impl Default for FlopOptions {
@@ -58,6 +62,7 @@ impl Default for FlopOptions {
             batch: 1,
             include_current_slot: false,
             streaming: false,
+            concat_fpn: false,
         }
     }
 }
@@ -315,7 +320,16 @@ pub fn estimate(cfg: &ForecastOccConfig, opts: FlopOptions) -> FlopEstimate {
     let (encoder, stage_dims) = resnet3d_flop(&cfg.img_bev_encoder_backbone, slots, [gz, gy, gx]);
     let fine = stage_dims.first().map_or(0, |d| d[0] * d[1] * d[2]);
     let fpn = &cfg.img_bev_encoder_neck;
-    let neck_3d = conv_flop(slots, [fpn.in_channels, fpn.out_channels], 1, 1, fine);
+    let neck_3d = if opts.concat_fpn {
+        conv_flop(slots, [fpn.in_channels, fpn.out_channels], 1, 1, fine)
+    } else {
+        cfg.img_bev_encoder_backbone
+            .channels
+            .iter()
+            .zip(&stage_dims)
+            .map(|(&ci, d)| conv_flop(slots, [ci, fpn.out_channels], 1, 1, d[0] * d[1] * d[2]))
+            .sum()
+    };
     let hd = &cfg.head;
     let head = conv_flop(slots, [hd.in_channels, hd.conv_channels], 27, 1, fine)
         + linear_flop(slots * fine, hd.conv_channels, hd.hidden_channels)
@@ -596,6 +610,7 @@ mod tests {
             &cfg,
             FlopOptions {
                 include_current_slot: true,
+                concat_fpn: true,
                 ..FlopOptions::default()
             },
         );
@@ -608,7 +623,13 @@ mod tests {
                 _ => assert_eq!(ours, torch, "{name}"),
             }
         }
-        let skip = estimate(&cfg, FlopOptions::default());
+        let skip = estimate(
+            &cfg,
+            FlopOptions {
+                concat_fpn: true,
+                ..FlopOptions::default()
+            },
+        );
         for (name, torch) in TORCH_SMALL_SKIP {
             assert_eq!(skip.stage(name).unwrap(), torch, "{name}");
         }
@@ -623,6 +644,7 @@ mod tests {
             &cfg,
             FlopOptions {
                 include_current_slot: true,
+                concat_fpn: true,
                 ..FlopOptions::default()
             },
         );
@@ -641,12 +663,40 @@ mod tests {
             est.total() / t
         );
         // the Rust inference path skips one of the 4 slots
-        let inf = estimate(&cfg, FlopOptions::default());
+        let inf = estimate(
+            &cfg,
+            FlopOptions {
+                concat_fpn: true,
+                ..FlopOptions::default()
+            },
+        );
         let per_slot = est.total() - inf.total();
         let slot_share = ["encoder_3d_backbone", "encoder_3d_neck", "head"]
             .iter()
             .map(|s| est.stage(s).unwrap() / 4.0)
             .sum::<f64>();
         assert!(rel(per_slot, slot_share) < 1e-12);
+    }
+
+    #[test]
+    fn per_stage_fpn_counts_each_stage_at_its_own_resolution() {
+        // official: stages 64 @ 16x200x200, 128 @ 8x100x100, 256 @ 4x50x50 -> 64 channels,
+        // 3 inference slots; the concatenated form is 448 -> 64 at 16x200x200
+        let cfg = ForecastOccConfig::official_nuscenes();
+        let per_stage = estimate(&cfg, FlopOptions::default());
+        let concat = estimate(
+            &cfg,
+            FlopOptions {
+                concat_fpn: true,
+                ..FlopOptions::default()
+            },
+        );
+        let slot =
+            2.0 * (64.0 * 64.0 * 640_000.0 + 128.0 * 64.0 * 80_000.0 + 256.0 * 64.0 * 10_000.0);
+        assert_eq!(per_stage.stage("encoder_3d_neck").unwrap(), 3.0 * slot);
+        assert_eq!(
+            concat.stage("encoder_3d_neck").unwrap(),
+            3.0 * 2.0 * 448.0 * 64.0 * 640_000.0
+        );
     }
 }

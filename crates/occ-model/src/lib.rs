@@ -10,6 +10,7 @@ pub mod backbone {
     //! Image backbones (official-spec.md §2.1).
     pub mod efficientnet;
 }
+pub mod bench;
 pub mod common;
 pub mod config;
 pub mod config_file;

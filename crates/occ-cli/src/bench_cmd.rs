@@ -1,0 +1,89 @@
+//! `forecastocc bench`: argument parsing and output for [`occ_model::bench::run_bench`].
+
+use std::path::PathBuf;
+
+use anyhow::{Context as _, bail};
+use clap::{Args, ValueEnum};
+use occ_model::ForecastOccConfig;
+use occ_model::bench::{BenchOptions, run_bench};
+
+/// Which 3D convolution implementation the CPU uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum KernelsArg {
+    /// Channels-last implicit GEMM with BatchNorm folded (occ_model::kernels).
+    Fast,
+    /// burn-flex's stock conv3d (im2col + gemm) and separate BatchNorm.
+    Stock,
+}
+
+/// Where to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    /// The CPU (burn flex backend, rayon threads: set RAYON_NUM_THREADS to change).
+    Cpu,
+}
+
+/// Arguments of `forecastocc bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Model preset (official_nuscenes is the released model, 6 cameras x 4 frames at 256x704,
+    /// grid 200x200x16; tiny runs in a second).
+    #[arg(long, default_value = "official_nuscenes", conflicts_with = "config")]
+    pub preset: String,
+    /// TOML model file instead of a preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Also time a streaming forecast: one new frame arrives, the previous frames' image
+    /// encodings come from the ring buffer.
+    #[arg(long)]
+    pub streaming: bool,
+    /// Device (this build has the CPU backend only).
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
+    /// 3D convolution kernels on the CPU.
+    #[arg(long, value_enum, default_value_t = KernelsArg::Fast)]
+    pub kernels: KernelsArg,
+    /// Timed forwards (the fastest is reported, all totals kept in the JSON).
+    #[arg(long, default_value_t = 1)]
+    pub repeat: usize,
+    /// Write the report as JSON here (what tools/bench_pytorch.py --rust reads).
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// Runs `forecastocc bench`, prints the table and writes the JSON.
+pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
+    let (cfg, name) = match &args.config {
+        Some(path) => (
+            ForecastOccConfig::from_toml_file(path)
+                .with_context(|| format!("reading model file {}", path.display()))?,
+            path.display().to_string(),
+        ),
+        None => match ForecastOccConfig::preset(&args.preset) {
+            Some(cfg) => (cfg, args.preset.clone()),
+            None => bail!(
+                "unknown preset {:?} (known: {})",
+                args.preset,
+                occ_model::PRESET_NAMES.join(", ")
+            ),
+        },
+    };
+    if args.repeat == 0 {
+        bail!("--repeat must be at least 1");
+    }
+    let opts = BenchOptions {
+        name,
+        fast_kernels: args.kernels == KernelsArg::Fast,
+        repeat: args.repeat,
+        streaming: args.streaming,
+    };
+    let report = run_bench(&cfg, &opts, |line| eprintln!("bench: {line}"));
+    print!("{}", report.table_markdown());
+    if let Some(path) = &args.json {
+        let json = serde_json::to_vec_pretty(&report)?;
+        occ_data::atomic::write_atomic(path, &json)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
