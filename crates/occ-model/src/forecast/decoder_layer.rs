@@ -104,27 +104,33 @@ impl DetrDecoderLayer {
         let qp = query_pos.expand([n, l, c]);
         let kp = key_pos.expand([n, s, c]);
         // cross-attention: Q = q + pos, K = kv + pos, V = kv
-        let ctx = self.attentions[0]
-            .attn
-            .forward(MhaInput::new(
-                query.clone() + qp.clone(),
-                key_value.clone() + kp,
-                key_value,
-            ))
-            .context;
+        let ctx = attend(
+            &self.attentions[0].attn,
+            query.clone() + qp.clone(),
+            key_value.clone() + kp,
+            key_value,
+        );
         let q1 = self.norms[0].forward(query + ctx);
         // self-attention: Q = K = q1 + pos, V = q1
         let qk = q1.clone() + qp;
-        let ctx = self.attentions[1]
-            .attn
-            .forward(MhaInput::new(qk.clone(), qk, q1.clone()))
-            .context;
+        let ctx = attend(&self.attentions[1].attn, qk.clone(), qk, q1.clone());
         let q2 = self.norms[1].forward(q1 + ctx);
         // FFN with identity residual
         let ffn = &self.ffns[0].layers;
         let h = ffn[1].forward(relu(ffn[0].forward(q2.clone())));
         self.norms[2].forward(q2 + h)
     }
+}
+
+/// `attn(q, k, v).context`; through [`crate::kernels::attention`] at inference on the CPU.
+fn attend(attn: &MultiHeadAttention, q: Tensor<3>, k: Tensor<3>, v: Tensor<3>) -> Tensor<3> {
+    if crate::kernels::enabled(&q.device())
+        && let Some(out) =
+            crate::kernels::attention::mha_forward(attn, q.clone(), k.clone(), v.clone())
+    {
+        return out;
+    }
+    attn.forward(MhaInput::new(q, k, v)).context
 }
 
 #[cfg(test)]

@@ -76,6 +76,74 @@ pub fn gemm_rowmajor(
     }
 }
 
+/// General strided product: `dst[i * dst_rs + j] = sum_l lhs[lhs_off + i * lhs_rs + l * lhs_cs]
+/// * rhs[rhs_off + l * rhs_rs + j * rhs_cs]` (overwrites `dst`).
+///
+/// # Panics
+/// When any index the product touches lies outside its slice, or destination rows overlap.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_strided(
+    [m, n, k]: [usize; 3],
+    dst: &mut [f32],
+    dst_rs: usize,
+    lhs: &[f32],
+    [lhs_off, lhs_rs, lhs_cs]: [usize; 3],
+    rhs: &[f32],
+    [rhs_off, rhs_rs, rhs_cs]: [usize; 3],
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        n <= dst_rs || m == 1,
+        "gemm_strided: destination rows overlap"
+    );
+    assert!(
+        (m - 1) * dst_rs + n <= dst.len(),
+        "gemm_strided: destination too short"
+    );
+    if k == 0 {
+        for i in 0..m {
+            dst[i * dst_rs..i * dst_rs + n].fill(0.0);
+        }
+        return;
+    }
+    assert!(
+        lhs_off + (m - 1) * lhs_rs + (k - 1) * lhs_cs < lhs.len(),
+        "gemm_strided: left operand out of bounds"
+    );
+    assert!(
+        rhs_off + (k - 1) * rhs_rs + (n - 1) * rhs_cs < rhs.len(),
+        "gemm_strided: right operand out of bounds"
+    );
+    // SAFETY: as in `gemm_rowmajor`: the asserts bound the largest index read from each operand
+    // (all strides are non-negative, so the largest index is the one of the last row and
+    // column) and written to `dst`; `dst` is a unique borrow with disjoint rows.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            false,
+            lhs.as_ptr().add(lhs_off),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr().add(rhs_off),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -113,5 +181,20 @@ mod tests {
         let rhs = vec![0.0f32; 4];
         let mut dst = vec![0.0f32; 8];
         gemm_rowmajor(4, 2, 2, &mut dst, 2, false, &lhs, 1, 2, &rhs);
+    }
+
+    #[test]
+    fn strided_product_with_a_transposed_operand() {
+        // dst = A B^T with A [3, 4] row-major, B [2, 4] row-major (so B^T has rs 1, cs 4)
+        let a: Vec<f32> = (0..12).map(|v| v as f32 - 5.0).collect();
+        let b: Vec<f32> = (0..8).map(|v| (v as f32) * 0.25).collect();
+        let mut dst = vec![0.0f32; 6];
+        gemm_strided([3, 2, 4], &mut dst, 2, &a, [0, 4, 1], &b, [0, 1, 4]);
+        for i in 0..3 {
+            for j in 0..2 {
+                let e: f32 = (0..4).map(|l| a[i * 4 + l] * b[j * 4 + l]).sum();
+                assert!((dst[i * 2 + j] - e).abs() < 1e-5);
+            }
+        }
     }
 }

@@ -10,6 +10,7 @@
 //!   flattened padded volume: the `k` taps along x are adjacent rows), so no im2col buffer
 //!   exists; strided convolutions gather their taps per tile of output rows (an im2col tile of a
 //!   few hundred KiB). Bias, residual and ReLU are applied per tile while it is in cache.
+//! - [`attention`]: multi-head attention (scores GEMM, vectorised softmax, context GEMM per head).
 //! - [`resnet3d`]: `CustomResNet3D` (BasicBlock3D and Bottleneck3D) run end to end in that layout,
 //!   converting to burn's `[n, c, z, y, x]` only at the stage outputs.
 //!
@@ -31,6 +32,7 @@ use std::sync::atomic::{AtomicU8, Ordering};
 
 use burn::prelude::*;
 
+pub mod attention;
 pub mod conv3d;
 mod gemm;
 pub mod resnet3d;

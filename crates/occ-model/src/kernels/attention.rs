@@ -1,0 +1,166 @@
+//! Multi-head attention at inference on the CPU: burn's `MultiHeadAttention` projections (burn
+//! `Linear`), then per (sample, head) one GEMM for the scores, a row softmax with a vectorisable
+//! `exp`, and one GEMM for the context, all on strided views of the projected tensors, in
+//! parallel over (sample, head). burn-flex's module materialises per-head copies and runs the
+//! K = 16 batched matmuls and the softmax as separate tensor ops (burn-notes.md §1.1: MHA fwd
+//! 2.5x PyTorch).
+//!
+//! Same function as `MultiHeadAttention::forward` without masks (official-spec.md §3.4: the
+//! forecaster's attention has none): `softmax(q k^T / sqrt(d_k)) v`, then the output projection;
+//! the scale is applied inside the exponent (`exp((s - max s) / sqrt(d_k))`, equal up to
+//! rounding). Quiet softmax falls back to the stock module.
+
+use burn::nn::attention::MultiHeadAttention;
+use burn::prelude::*;
+use rayon::prelude::*;
+
+use super::gemm::gemm_strided;
+
+/// `e^x` for `x <= 88.7` to about 2 ulp (Cephes `expf`: `x = n ln 2 + r`, degree-5 polynomial on
+/// `|r| <= ln 2 / 2`, `2^n` from the exponent bits), branch-free so that loops vectorise.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const C1: f32 = 0.693_359_4;
+    const C2: f32 = -2.121_944_4e-4;
+    // round to nearest via the 1.5 * 2^23 trick (no SSE4.1 `round` needed)
+    const MAGIC: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.5);
+    let n = (x * LOG2E + MAGIC) - MAGIC;
+    let r = x - n * C1 - n * C2;
+    let mut p = 1.987_569_1e-4_f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 0.166_666_65;
+    p = p * r + 0.5;
+    let y = p * r * r + r + 1.0;
+    y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// In-place `softmax(row * scale)`.
+fn softmax_scaled(row: &mut [f32], scale: f32) {
+    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let shift = max * scale;
+    let mut sum = 0.0f32;
+    for v in row.iter_mut() {
+        *v = exp_f32(*v * scale - shift);
+        sum += *v;
+    }
+    let inv = 1.0 / sum;
+    for v in row.iter_mut() {
+        *v *= inv;
+    }
+}
+
+fn host(t: Tensor<3>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor data")
+}
+
+/// `mha.forward(MhaInput::new(query, key, value)).context`; `None` when the module uses quiet
+/// softmax (the caller then takes the stock path).
+///
+/// # Shapes
+/// - `query`: `[b, l, d]`, `key` / `value`: `[b, s, d]` -> `[b, l, d]`
+pub fn mha_forward(
+    mha: &MultiHeadAttention,
+    query: Tensor<3>,
+    key: Tensor<3>,
+    value: Tensor<3>,
+) -> Option<Tensor<3>> {
+    if mha.quiet_softmax {
+        return None;
+    }
+    let [b, l, d] = query.dims();
+    let [_, s, _] = key.dims();
+    let (heads, dk) = (mha.n_heads, mha.d_k);
+    assert_eq!(heads * dk, d, "mha_forward: heads x d_k must be d_model");
+    let device = query.device();
+    let q = host(mha.query.forward(query));
+    let k = host(mha.key.forward(key));
+    let v = host(mha.value.forward(value));
+    let scale = 1.0 / (dk as f32).sqrt();
+    let per_head: Vec<Vec<f32>> = (0..b * heads)
+        .into_par_iter()
+        .map(|bh| {
+            let (bi, hi) = (bh / heads, bh % heads);
+            let mut scores = vec![0.0f32; l * s];
+            // scores[i][j] = q[bi, i, hi*dk + c] * k[bi, j, hi*dk + c]
+            gemm_strided(
+                [l, s, dk],
+                &mut scores,
+                s,
+                &q,
+                [bi * l * d + hi * dk, d, 1],
+                &k,
+                [bi * s * d + hi * dk, 1, d],
+            );
+            for row in scores.chunks_mut(s) {
+                softmax_scaled(row, scale);
+            }
+            let mut ctx = vec![0.0f32; l * dk];
+            gemm_strided(
+                [l, dk, s],
+                &mut ctx,
+                dk,
+                &scores,
+                [0, s, 1],
+                &v,
+                [bi * s * d + hi * dk, d, 1],
+            );
+            ctx
+        })
+        .collect();
+    let mut ctx = vec![0.0f32; b * l * d];
+    for (bh, part) in per_head.iter().enumerate() {
+        let (bi, hi) = (bh / heads, bh % heads);
+        for (i, src) in part.chunks(dk).enumerate() {
+            let o = (bi * l + i) * d + hi * dk;
+            ctx[o..o + dk].copy_from_slice(src);
+        }
+    }
+    let ctx = Tensor::<3>::from_data(TensorData::new(ctx, [b, l, d]), &device);
+    Some(mha.output.forward(ctx))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::attention::{MhaInput, MultiHeadAttentionConfig};
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn exp_is_accurate_over_the_softmax_range() {
+        let mut worst = 0.0f64;
+        for i in 0..=20_000 {
+            let x = -87.0 + 87.0 * i as f32 / 20_000.0 + 0.5 * (i % 7) as f32 / 7.0;
+            let x = x.min(1.0);
+            let e = (x as f64).exp();
+            let rel = ((exp_f32(x) as f64 - e) / e).abs();
+            worst = worst.max(rel);
+        }
+        assert!(worst < 5e-7, "worst relative error {worst}");
+        assert_eq!(exp_f32(0.0), 1.0);
+    }
+
+    #[test]
+    fn matches_the_stock_module_for_cross_and_self_attention() {
+        let d = Device::flex();
+        let mha = MultiHeadAttentionConfig::new(32, 4).init(&d);
+        let q = Tensor::<3>::random([3, 11, 32], Distribution::Uniform(-2.0, 2.0), &d);
+        let kv = Tensor::<3>::random([3, 7, 32], Distribution::Uniform(-2.0, 2.0), &d);
+        for (key, value) in [(kv.clone(), kv.clone() * 0.5), (q.clone(), q.clone())] {
+            let stock = mha
+                .forward(MhaInput::new(q.clone(), key.clone(), value.clone()))
+                .context;
+            let fast = mha_forward(&mha, q.clone(), key, value).expect("plain softmax");
+            assert_eq!(fast.dims(), stock.dims());
+            let scale = stock.clone().abs().max().into_scalar::<f32>();
+            let err = (fast - stock).abs().max().into_scalar::<f32>();
+            assert!(err <= 1e-5 * scale, "max abs diff {err} (scale {scale})");
+        }
+    }
+}
