@@ -26,7 +26,11 @@ pub fn exp_f32(x: f32) -> f32 {
     // round to nearest via the 1.5 * 2^23 trick (no SSE4.1 `round` needed)
     const MAGIC: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.5);
-    let n = (x * LOG2E + MAGIC) - MAGIC;
+    let t = x * LOG2E + MAGIC;
+    let n = t - MAGIC;
+    // the low mantissa bits of `t` hold `n` (two's complement): integer ops only, no saturating
+    // float -> int cast (which does not vectorise)
+    let ni = t.to_bits().wrapping_sub(MAGIC.to_bits());
     let r = x - n * C1 - n * C2;
     let mut p = 1.987_569_1e-4_f32;
     p = p * r + 1.398_199_9e-3;
@@ -35,18 +39,38 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 0.166_666_65;
     p = p * r + 0.5;
     let y = p * r * r + r + 1.0;
-    y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    y * f32::from_bits(ni.wrapping_add(127) << 23)
 }
 
-/// In-place `softmax(row * scale)`.
+/// In-place `softmax(row * scale)`. Written as separate max / exp / sum / scale passes with
+/// 16 independent lanes so that each pass vectorises (a running sum inside the exp loop would
+/// serialise it).
 fn softmax_scaled(row: &mut [f32], scale: f32) {
-    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    const L: usize = 16;
+    let mut lanes = [f32::NEG_INFINITY; L];
+    let mut chunks = row.chunks_exact(L);
+    for c in &mut chunks {
+        for i in 0..L {
+            lanes[i] = if c[i] > lanes[i] { c[i] } else { lanes[i] };
+        }
+    }
+    let max = chunks
+        .remainder()
+        .iter()
+        .chain(lanes.iter())
+        .fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
     let shift = max * scale;
-    let mut sum = 0.0f32;
     for v in row.iter_mut() {
         *v = exp_f32(*v * scale - shift);
-        sum += *v;
     }
+    let mut acc = [0.0f32; L];
+    let mut chunks = row.chunks_exact(L);
+    for c in &mut chunks {
+        for i in 0..L {
+            acc[i] += c[i];
+        }
+    }
+    let sum: f32 = acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>();
     let inv = 1.0 / sum;
     for v in row.iter_mut() {
         *v *= inv;
