@@ -60,6 +60,10 @@ enum Command {
     /// OUT/<sample_token>.npz with `semantics`, uint8 (3, 200, 200, 16) for +1/+2/+3 s, the
     /// layout `eval` reads; --copy-current writes the copy-current baseline instead.
     Predict(train_cmd::PredictArgs),
+    /// `predict` as a stream over each scene's keyframes: a ring buffer keeps the encoded images
+    /// of the last frames, so each window encodes only its newest frame (same files as
+    /// `predict`; prints how many frames the image encoder ran on).
+    Stream(train_cmd::PredictArgs),
     /// Import PyTorch weights (official `forecastocc.pth`, an EMA file, or timm
     /// `tf_efficientnet_b3` ImageNet weights) into a burnpack record, strictly.
     ///
@@ -148,6 +152,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Baseline(args) => eval_cmd::baseline(&args),
         Command::Train(args) => train_cmd::train(&args),
         Command::Predict(args) => train_cmd::predict(&args),
+        Command::Stream(mut args) => {
+            args.streaming = true;
+            train_cmd::predict(&args)
+        }
         Command::Import(args) => import_cmd::import(&args),
         Command::Inspect { dir, json, strict } => inspect(&dir, json, strict),
         Command::ModelSummary { preset } => {

@@ -166,6 +166,10 @@ pub struct PredictArgs {
     /// Data-loader worker threads.
     #[arg(long, default_value_t = 1)]
     pub workers: usize,
+    /// Streaming inference: windows in scene order reuse the encoded images of the frames they
+    /// share, so each encodes only its newest frame (what `forecastocc stream` sets).
+    #[arg(long, conflicts_with = "copy_current")]
+    pub streaming: bool,
 }
 
 /// The training config of `args`: `--train-config` (or the defaults), then every flag given.
@@ -287,8 +291,9 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         use_ema: !args.no_ema,
         sample: args.sample.clone(),
         workers: args.workers,
+        streaming: args.streaming,
     };
-    let bar = progress_bar("predict");
+    let bar = progress_bar(if args.streaming { "stream" } else { "predict" });
     let summary =
         occ_train::predict_with(&args.checkpoint, &args.data, split, &args.out, &opts, &bar)
             .with_context(|| format!("predicting with {}", args.checkpoint.display()))?;
@@ -303,6 +308,16 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         args.out.display(),
         summary.forward_fps,
         summary.end_to_end_fps
+    );
+    println!(
+        "image encoder ran on {} frames for {} windows{}",
+        summary.frames_encoded,
+        summary.files,
+        if args.streaming {
+            " (streaming: frames shared by consecutive windows encoded once)"
+        } else {
+            ""
+        }
     );
     Ok(())
 }

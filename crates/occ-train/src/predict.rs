@@ -14,6 +14,11 @@
 //!   current-frame prediction (the stage-1 forward, [`forward_current`], which is the current
 //!   slot of [`ForwardMode::Train`] without the forecaster) repeated for all three horizons.
 //!
+//! Streaming ([`PredictOptions::streaming`], `forecastocc stream`): consecutive windows of a
+//! scene share three of their four context frames; the stream buffer keeps their encoded images
+//! so that each window runs the image encoder on its newest frame only. The loader still decodes
+//! all four frames' JPEGs per window.
+//!
 //! Timing: `forward_s` is the model alone (input upload, forward, arg-max, download); the end to
 //! end time also counts loading (JPEG decode, resize, normalisation; one prefetching worker),
 //! the grid mapping and the compressed writes.
@@ -29,7 +34,9 @@ use occ_core::classes::OCC3D_FREE;
 use occ_data::nuscenes::Split;
 use occ_data::occ3d::OCC3D_SHAPE;
 use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, write_forecast};
-use occ_model::{ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode};
+use occ_model::{
+    ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, StageTimes, StreamingForecaster,
+};
 
 use crate::data::{
     Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, occ3d_to_grid_axes,
@@ -68,6 +75,10 @@ pub struct PredictOptions {
     pub sample: Option<String>,
     /// Loader threads (0 = load on the calling thread).
     pub workers: usize,
+    /// Streaming inference ([`occ_model::StreamingForecaster`]): windows in scene order share
+    /// the encoded images of their common frames, so each window encodes only the frames not
+    /// yet buffered (one per window inside a scene). Forecasts only.
+    pub streaming: bool,
 }
 
 impl Default for PredictOptions {
@@ -77,6 +88,7 @@ impl Default for PredictOptions {
             use_ema: true,
             sample: None,
             workers: 1,
+            streaming: false,
         }
     }
 }
@@ -110,6 +122,9 @@ pub struct PredictSummary {
     pub total_s: f64,
     /// Windows per second end to end (`files / total_s`).
     pub end_to_end_fps: f64,
+    /// Frames whose images went through the image encoder (`windows x context frames`
+    /// without streaming).
+    pub frames_encoded: usize,
 }
 
 /// [`predict_with`] with the default options: the forecasts, EMA weights, every window.
@@ -199,7 +214,20 @@ pub fn predict_with(
         )));
     }
     std::fs::create_dir_all(out_dir).map_err(|e| OccTrainError::io(out_dir, e))?;
+    if opts.streaming && opts.method != PredictMethod::Forecast {
+        return Err(OccTrainError::Predict(
+            "streaming applies to the forecasts, not to copy-current".into(),
+        ));
+    }
     let keys: Vec<String> = source.windows.iter().map(|w| w.current.clone()).collect();
+    let f = model_cfg.num_context();
+    let contexts: Vec<Vec<String>> = source
+        .windows
+        .iter()
+        .map(|w| w.frames()[..f].iter().map(|s| s.to_string()).collect())
+        .collect();
+    let mut stream = opts.streaming.then(|| StreamingForecaster::new(&model));
+    let mut frames_encoded = 0;
     let grid = model_cfg.img_view_transformer.grid();
     let source: Arc<dyn SampleSource> = Arc::new(source);
     let loader_cfg = LoaderConfig {
@@ -221,7 +249,18 @@ pub fn predict_with(
         let batch = batch?;
         for (&index, sample) in batch.indices.iter().zip(&batch.samples) {
             let t = Instant::now();
-            let horizons = infer(&model, &model_cfg, sample, opts.method, &device)?;
+            let horizons = match stream.as_mut() {
+                Some(st) => {
+                    let (h, encoded) =
+                        infer_streaming(st, &model_cfg, &contexts[index], sample, &device)?;
+                    frames_encoded += encoded;
+                    h
+                }
+                None => {
+                    frames_encoded += f;
+                    infer(&model, &model_cfg, sample, opts.method, &device)?
+                }
+            };
             forward_s += t.elapsed().as_secs_f64();
             let t = Instant::now();
             let mapped = horizons.map(|h| model_to_occ3d(&h, &grid));
@@ -246,6 +285,7 @@ pub fn predict_with(
         write_s,
         total_s,
         end_to_end_fps: files as f64 / total_s.max(1e-9),
+        frames_encoded,
     })
 }
 
@@ -278,7 +318,7 @@ fn infer(
     device: &Device,
 ) -> Result<[Vec<u8>; NUM_HORIZONS]> {
     let input = sample_input(cfg, sample, device)?;
-    let classes = match method {
+    let classes: Tensor<4, Int> = match method {
         PredictMethod::Forecast => model
             .forward(&input, ForwardMode::Inference)
             .future_occupancy(),
@@ -288,6 +328,61 @@ fn infer(
             logits.argmax(4).reshape([b, x, y, z])
         }
     };
+    horizons_from_classes(classes, cfg, method)
+}
+
+/// [`infer`] through the stream buffer: pushes the window's frames that are not buffered yet
+/// (oldest first) and forecasts from the buffer. Returns the horizons and the frames encoded.
+fn infer_streaming(
+    stream: &mut StreamingForecaster<'_>,
+    cfg: &ForecastOccConfig,
+    context: &[String],
+    sample: &Sample,
+    device: &Device,
+) -> Result<([Vec<u8>; NUM_HORIZONS], usize)> {
+    let [hi, wi] = cfg.img_view_transformer.image_size;
+    let n = cfg.num_cams;
+    let per_frame = n * 3 * hi * wi;
+    if sample.images.len() != context.len() * per_frame {
+        return Err(OccTrainError::Predict(format!(
+            "sample images have {} values, the model takes {}x{n}x3x{hi}x{wi}",
+            sample.images.len(),
+            context.len()
+        )));
+    }
+    let mut encoded = 0;
+    for k in (0..context.len()).rev() {
+        if stream.contains(&context[k]) {
+            continue;
+        }
+        let images = Tensor::<4>::from_data(
+            TensorData::new(
+                sample.images[k * per_frame..(k + 1) * per_frame].to_vec(),
+                [n, 3, hi, wi],
+            ),
+            device,
+        );
+        stream.push(&context[k], images);
+        encoded += 1;
+    }
+    let keys: Vec<&str> = context.iter().map(String::as_str).collect();
+    let out = stream
+        .forecast(&keys, &sample.geometry, &mut StageTimes::default())
+        .map_err(|e| OccTrainError::Predict(e.to_string()))?;
+    let classes = out.future_occupancy();
+    Ok((
+        horizons_from_classes(classes, cfg, PredictMethod::Forecast)?,
+        encoded,
+    ))
+}
+
+/// Arg-max classes `[b, x, y, z]` (b = horizons for forecasts, 1 for copy-current) -> one
+/// `u8` block per horizon.
+fn horizons_from_classes(
+    classes: Tensor<4, Int>,
+    cfg: &ForecastOccConfig,
+    method: PredictMethod,
+) -> Result<[Vec<u8>; NUM_HORIZONS]> {
     let values: Vec<i64> = classes
         .try_into_vec_as::<i64>()
         .map_err(|e| OccTrainError::Predict(format!("reading the prediction back: {e:?}")))?;

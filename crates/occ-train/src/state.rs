@@ -216,8 +216,14 @@ pub fn load_flat<M: Module>(module: M, values: &HashMap<String, Tensor<1>>) -> (
             }
             let req = t.is_require_grad();
             let device = t.device();
-            let mut new: Tensor<D> =
-                Tensor::from_inner(v.clone().inner().to_device(&device).reshape(dims));
+            // `from_inner` makes an autodiff tensor: only for autodiff parameters. A model built
+            // for inference must stay off autodiff, or BatchNorm would take its training path
+            // (batch statistics, running-stat updates) in every forward.
+            let mut new: Tensor<D> = if device.is_autodiff() {
+                Tensor::from_inner(v.clone().inner().to_device(&device).reshape(dims))
+            } else {
+                v.clone().to_device(&device).reshape(dims)
+            };
             if req {
                 new = new.require_grad();
             }
@@ -292,6 +298,27 @@ pub fn load_host<M: Module>(
 mod tests {
     use super::*;
     use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
+
+    #[test]
+    fn loading_onto_an_inference_device_keeps_the_module_off_autodiff() {
+        let d = Device::flex();
+        let toy = Toy {
+            fc: LinearConfig::new(3, 2).init(&d),
+            bn: BatchNormConfig::new(2).init(&d),
+        };
+        let host = host_state(&toy);
+        let (toy, report) = load_host(toy, &host, &d, |_| true);
+        assert_eq!(report.applied, 6);
+        assert!(!toy.fc.weight.val().device().is_autodiff());
+        // BatchNorm stays in inference mode: two forwards agree and the stats do not move
+        let x = Tensor::<2>::from_data([[1.0f32, 2.0], [3.0, -4.0], [0.5, 7.0]], &d);
+        let mean0 = toy.bn.running_mean.value().into_data();
+        let a = toy.bn.forward(x.clone());
+        let b = toy.bn.forward(x);
+        assert!(!a.device().is_autodiff());
+        assert_eq!(a.into_data(), b.into_data());
+        assert_eq!(toy.bn.running_mean.value().into_data(), mean0);
+    }
 
     #[derive(Module, Debug)]
     struct Toy {

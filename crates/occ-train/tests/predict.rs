@@ -83,6 +83,35 @@ fn predict_writes_one_occ3d_file_per_val_window() {
         assert_eq!(classes[(10 * 200 + 10) * 16], OCC3D_FREE);
     }
 
+    assert_eq!(summary.frames_encoded, 4 * val.len());
+
+    // streaming: the same forecasts, each frame shared by the two windows encoded once (the
+    // first val window repeats its scene's first keyframe for the missing past frames)
+    let st = tempfile::tempdir().expect("tempdir");
+    let stream = predict_with(
+        &ckpt,
+        data.path(),
+        Split::Val,
+        st.path(),
+        &PredictOptions {
+            streaming: true,
+            ..PredictOptions::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .expect("streaming predict");
+    let mut distinct: Vec<&str> = val.iter().flat_map(|w| w.frames()[..4].to_vec()).collect();
+    distinct.sort_unstable();
+    distinct.dedup();
+    assert_eq!(stream.frames_encoded, distinct.len());
+    assert!(stream.frames_encoded < summary.frames_encoded);
+    for name in &names {
+        let (_, a) = read_semantics(&out.path().join(name));
+        let (_, b) = read_semantics(&st.path().join(name));
+        // inference is deterministic and the image encoder batch-independent: identical files
+        assert_eq!(a, b, "{name}: streamed forecasts differ");
+    }
+
     // copy-current: same layout, one sample only, three identical horizons
     let cc = tempfile::tempdir().expect("tempdir");
     let opts = PredictOptions {
