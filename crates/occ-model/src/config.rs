@@ -1,7 +1,8 @@
 //! The whole-model configuration and its named presets: `official_nuscenes` (the released code,
 //! §1.9 shapes, §12 parameter counts), `paper_nuscenes` (the paper's variant where it differs,
 //! §11), `kitti_mono` (monocular SemanticKITTI, §11 row 12) and `tiny` / `kitti_mono_tiny`
-//! (same code, CPU-sized) for tests and demos. `official_compat` is `official_nuscenes` with the
+//! (same code, CPU-sized) for tests, and `demo` (CPU-sized like `tiny`, but six cameras and a
+//! coarse grid over the whole Occ3D volume, for `forecastocc demo`). `official_compat` is `official_nuscenes` with the
 //! §1.7 quirk reproduced.
 //!
 //! Every preset also ships as a human-editable TOML model file under `configs/` at the repo root,
@@ -20,13 +21,14 @@ use crate::voxel::fpn3d::LssFpn3dConfig;
 use crate::voxel::resnet3d::CustomResNet3dConfig;
 
 /// Names accepted by [`ForecastOccConfig::preset`].
-pub const PRESET_NAMES: [&str; 6] = [
+pub const PRESET_NAMES: [&str; 7] = [
     "official_nuscenes",
     "official_compat",
     "paper_nuscenes",
     "kitti_mono",
     "tiny",
     "kitti_mono_tiny",
+    "demo",
 ];
 
 /// Configuration of [`crate::ForecastOcc`]; field names follow the official state-dict prefixes.
@@ -179,6 +181,26 @@ impl ForecastOccConfig {
         cfg
     }
 
+    /// `tiny` widths over the whole Occ3D volume (data-formats.md: x, y in [-40, 40) m, z in
+    /// [-1, 5.4) m), for the demo: all 6 cameras at 64x128, a 40x40x4 grid of 2 m voxels from
+    /// `(-40, -40, -1)` (z up to 7 m: voxels are cubes, and 3 layers would stop at 5 m), and 19
+    /// depth bins from 1 m in 3 m steps (1..=55 m, as far as the grid's corner voxel centres at
+    /// ~55 m; the official bins stop at 45 m for a grid whose corners are at 57 m).
+    pub fn demo() -> Self {
+        let mut cfg = Self::tiny();
+        cfg.num_cams = 6;
+        if let ForecasterConfig::Transformer(f) = &mut cfg.forecast_head {
+            f.num_cams = 6;
+        }
+        let view = &mut cfg.img_view_transformer;
+        view.depth_bins_m = [1.0, 58.0, 3.0];
+        view.grid_lower_m = [-40.0, -40.0, -1.0];
+        view.voxel_size_m = 2.0;
+        view.grid_dims = [40, 40, 4];
+        view.depth_net.depth_channels = view.depth_bins().len();
+        cfg
+    }
+
     /// A preset by name (see [`PRESET_NAMES`]).
     pub fn preset(name: &str) -> Option<Self> {
         match name {
@@ -188,6 +210,7 @@ impl ForecastOccConfig {
             "kitti_mono" => Some(Self::kitti_mono()),
             "tiny" => Some(Self::tiny()),
             "kitti_mono_tiny" => Some(Self::kitti_mono_tiny()),
+            "demo" => Some(Self::demo()),
             _ => None,
         }
     }
@@ -200,5 +223,63 @@ impl ForecastOccConfig {
     /// Context frames (encoded images per sample per camera).
     pub fn num_context(&self) -> usize {
         self.forecast_head.num_context()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use occ_core::VoxelGridSpec;
+
+    #[test]
+    fn demo_grid_covers_the_occ3d_volume_and_its_depth_bins_reach_it() {
+        let cfg = ForecastOccConfig::demo();
+        let grid = cfg.img_view_transformer.grid();
+        let occ = VoxelGridSpec::OCC3D;
+        for a in 0..3 {
+            let lo = grid.lower_m[a];
+            let hi = lo + grid.dims[a] as f64 * grid.voxel_size_m;
+            let occ_hi = occ.lower_m[a] + occ.dims[a] as f64 * occ.voxel_size_m;
+            assert!(lo <= occ.lower_m[a] + 1e-9, "axis {a}: {lo}");
+            assert!(hi >= occ_hi - 1e-9, "axis {a}: {hi} < {occ_hi}");
+            // no more than one voxel of slack beyond the Occ3D volume
+            assert!(hi - occ_hi < grid.voxel_size_m, "axis {a}");
+        }
+        // the farthest voxel centre (horizontal distance from the ego origin) is within half a
+        // bin of the last depth bin, and the first bin is at most 1 m away
+        let far = (0..2)
+            .map(|a| {
+                let c = grid.lower_m[a] + 0.5 * grid.voxel_size_m;
+                c * c
+            })
+            .sum::<f64>()
+            .sqrt();
+        let bins = cfg.img_view_transformer.depth_bins();
+        let values = bins.values();
+        assert!(values[0] <= 1.0);
+        assert!(
+            values[values.len() - 1] + 0.5 * bins.step_m >= far,
+            "{values:?} vs {far}"
+        );
+        assert_eq!(
+            cfg.img_view_transformer.depth_net.depth_channels,
+            values.len()
+        );
+        // all six cameras, everywhere the camera count appears
+        assert_eq!(cfg.num_cams, 6);
+        let ForecasterConfig::Transformer(f) = &cfg.forecast_head else {
+            panic!("demo has the transformer forecaster");
+        };
+        assert_eq!(f.num_cams, 6);
+        // widths as tiny: only cameras, grid and depth bins differ
+        let tiny = ForecastOccConfig::tiny();
+        assert_eq!(
+            cfg.img_bev_encoder_backbone.to_string(),
+            tiny.img_bev_encoder_backbone.to_string()
+        );
+        assert_eq!(
+            cfg.img_view_transformer.image_size,
+            tiny.img_view_transformer.image_size
+        );
     }
 }
