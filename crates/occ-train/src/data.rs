@@ -751,4 +751,60 @@ mod tests {
         assert_eq!(out.iter().filter(|&&c| c != 17).count(), 1);
         assert_eq!(resample_labels(&occ, &VoxelGridSpec::OCC3D), occ);
     }
+
+    #[test]
+    fn demo_grid_pools_every_occ3d_voxel_once() {
+        // the demo preset's 2 m voxels from (-40, -40, -1): 5 Occ3D voxels per model voxel along
+        // x and y, and along z 5, 5, 5 and the top Occ3D layer (z centre 5.2 m) in [5, 7)
+        let grid = occ_model::ForecastOccConfig::demo()
+            .img_view_transformer
+            .grid();
+        let axes = occ3d_to_grid_axes(&grid);
+        for (a, axis) in axes.iter().enumerate() {
+            assert!(
+                axis.iter().all(Option::is_some),
+                "axis {a}: an Occ3D voxel is outside"
+            );
+            let mut per = vec![0usize; grid.dims[a]];
+            for k in axis.iter().flatten() {
+                per[*k] += 1;
+            }
+            let expected: Vec<usize> = if a < 2 { vec![5; 40] } else { vec![5, 5, 5, 1] };
+            assert_eq!(per, expected, "axis {a}");
+            // monotone: neighbouring Occ3D voxels go to the same or the next model voxel
+            assert!(axis.windows(2).all(|w| w[1].unwrap() - w[0].unwrap() <= 1));
+        }
+        // a one-layer road at the bottom (k = 0) labels the bottom model layer everywhere, and a
+        // car standing on it (k = 1..=3, majority of its model voxel's occupied) wins there
+        let at = |i: usize, j: usize, k: usize| (i * 200 + j) * 16 + k;
+        let mut occ = vec![17u8; OCC3D_SHAPE.iter().product()];
+        for i in 0..200 {
+            for j in 0..200 {
+                occ[at(i, j, 0)] = 11;
+            }
+        }
+        for k in 1..=3 {
+            occ[at(0, 199, k)] = 4;
+            occ[at(1, 199, k)] = 4;
+        }
+        let out = resample_labels(&occ, &grid);
+        let m = |x: usize, y: usize, z: usize| (x * 40 + y) * 4 + z;
+        assert_eq!(out[m(0, 39, 0)], 11, "25 road voxels beat 6 car voxels");
+        for k in 1..=4 {
+            occ[at(2, 199, k)] = 4;
+            occ[at(3, 199, k)] = 4;
+            occ[at(4, 199, k)] = 4;
+            occ[at(0, 198, k)] = 4;
+            occ[at(1, 198, k)] = 4;
+        }
+        // 6 + 3 x 4 + 2 x 4 = 26 car voxels beat the 25 road voxels
+        assert_eq!(resample_labels(&occ, &grid)[m(0, 39, 0)], 4);
+        let road = out.iter().enumerate().filter(|&(_, &c)| c == 11).count();
+        assert_eq!(road, 40 * 40);
+        assert!(
+            out.iter()
+                .enumerate()
+                .all(|(v, &c)| (v % 4 == 0) == (c == 11) && (v % 4 == 0 || c == 17))
+        );
+    }
 }

@@ -427,4 +427,30 @@ mod tests {
             "{inside} {model_free}"
         );
     }
+
+    #[test]
+    fn demo_grid_covers_every_occ3d_voxel_and_round_trips_pooled_labels() {
+        // the demo preset: 40x40x4 at 2 m from (-40, -40, -1), i.e. 5 Occ3D voxels (0.4 m) per
+        // model voxel along x and y and a non-multiple along z (7 m top vs 5.4 m)
+        let grid = ForecastOccConfig::demo().img_view_transformer.grid();
+        // every Occ3D voxel takes a model voxel: nothing outside the grid stays free
+        let full: Vec<u8> = (0..grid.num_voxels()).map(|v| (v % 17) as u8).collect();
+        let out = model_to_occ3d(&full, &grid);
+        assert!(out.iter().all(|&c| c != OCC3D_FREE));
+        // the mapping is the pooling's inverse on labels that are constant per model voxel:
+        // pooling the mapped volume gives the model labels back
+        assert_eq!(crate::data::resample_labels(&out, &grid), full);
+        // spot checks of the nearest rule: Occ3D (i, j, k) -> floor((centre - lower) / 2)
+        for (i, j, k) in [(0, 0, 0), (4, 5, 4), (199, 100, 15), (102, 97, 12)] {
+            let c = |n: usize, lo: f64| -40.0 + 0.4 * n as f64 + 0.2 - lo;
+            let kx = (c(i, -40.0) / 2.0).floor() as usize;
+            let ky = (c(j, -40.0) / 2.0).floor() as usize;
+            let kz = ((-1.0 + 0.4 * k as f64 + 0.2 + 1.0) / 2.0).floor() as usize;
+            assert_eq!(
+                out[(i * 200 + j) * 16 + k],
+                full[(kx * 40 + ky) * 4 + kz],
+                "({i}, {j}, {k})"
+            );
+        }
+    }
 }
