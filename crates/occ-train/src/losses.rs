@@ -188,6 +188,24 @@ pub fn depth_targets(
     (one_hot, fg)
 }
 
+/// `max(ln x, -100)`, PyTorch `binary_cross_entropy`'s clamped log, with a finite gradient
+/// everywhere. The value is computed off the tape (`x = 0`, a saturated softmax: `p = 0`, or
+/// `1 - p = 0` when `p` rounds to 1, gives exactly -100). The gradient flows through
+/// `ln(max(x, f32::MIN_POSITIVE))`: `1 / x` for normal `x`, 0 below the smallest normal f32.
+/// (`ln(x).clamp_min(-100)` on the tape has the right value but a `0 x 1/0 = NaN` gradient at
+/// `x = 0`, which the global-norm clip spreads to every weight: the demo's stage-2 NaN.)
+fn clamped_log(x: Tensor<2>) -> Tensor<2> {
+    let exact = x
+        .clone()
+        .detach()
+        .clamp_min(0.0)
+        .log()
+        .clamp_min(BCE_LOG_CLAMP);
+    let safe = x.clamp_min(f64::from(f32::MIN_POSITIVE)).log();
+    // exact - safe is 0 for normal x, so the value there is ln x to the last bit
+    safe.clone() + (exact - safe.detach())
+}
+
 /// Depth BCE (unweighted): `sum_fg BCE(pred, one_hot) / max(1, #fg)`.
 ///
 /// # Shapes
@@ -198,8 +216,8 @@ pub fn depth_bce(pred: Tensor<4>, one_hot: Tensor<4>, fg: Tensor<3>) -> Tensor<1
     let y = one_hot.reshape([m * h * w, d]);
     let fg = fg.reshape([m * h * w, 1]);
     let num_fg = fg.clone().sum().clamp_min(1.0);
-    let logp = p.clone().log().clamp_min(BCE_LOG_CLAMP);
-    let log1mp = p.neg().add_scalar(1.0).log().clamp_min(BCE_LOG_CLAMP);
+    let logp = clamped_log(p.clone());
+    let log1mp = clamped_log(p.neg().add_scalar(1.0));
     let bce = (y.clone() * logp + y.neg().add_scalar(1.0) * log1mp).neg();
     (bce * fg).sum() / num_fg
 }
@@ -358,5 +376,115 @@ mod tests {
         let one_hot = Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 1, 1, 2]), &d);
         let fg = Tensor::<3>::from_data(TensorData::new(vec![1.0f32], [1, 1, 1]), &d);
         close(scalar(depth_bce(pred, one_hot, fg)), 200.0, 1e-3);
+    }
+
+    /// PyTorch `binary_cross_entropy` (sum over bins) on f32 probabilities, in f64:
+    /// `-(y max(ln p, -100) + (1 - y) max(ln(1 - p), -100))`, with `1 - p` rounded to f32.
+    fn torch_bce(p: f32, y: f32) -> f64 {
+        let log = |x: f32| f64::from(x).ln().max(BCE_LOG_CLAMP);
+        -(f64::from(y) * log(p) + f64::from(1.0 - y) * log(1.0 - p))
+    }
+
+    #[test]
+    fn clamped_log_is_torch_value_with_a_finite_gradient() {
+        let d = Device::flex().autodiff();
+        let xs = vec![
+            0.0f32,
+            1e-45,
+            1e-41,
+            5e-39,
+            f32::MIN_POSITIVE,
+            1e-30,
+            0.5,
+            1.0,
+        ];
+        let n = xs.len();
+        let x = Tensor::<2>::from_data(TensorData::new(xs, [1, n]), &d).require_grad();
+        // what the tensor holds (a backend may flush subnormals)
+        let held = x
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let y = clamped_log(x.clone());
+        let got = y
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap();
+        for (&xi, &yi) in held.iter().zip(&got) {
+            let want = f64::from(xi).ln().max(BCE_LOG_CLAMP);
+            assert!(
+                (f64::from(yi) - want).abs() < 1e-4,
+                "ln {xi:e}: {yi} vs {want}"
+            );
+        }
+        assert_eq!(got[0], -100.0);
+        let grads = y.sum().backward();
+        let g = x.grad(&grads).expect("x gradient").into_data();
+        let g = g.convert::<f32>().try_to_vec::<f32>().unwrap();
+        for (&xi, &gi) in held.iter().zip(&g) {
+            assert!(gi.is_finite(), "d ln / dx at {xi:e}: {gi}");
+            if xi >= f32::MIN_POSITIVE {
+                let want = 1.0 / f64::from(xi);
+                assert!((f64::from(gi) - want).abs() <= 1e-5 * want, "{xi:e}: {gi}");
+            } else {
+                assert_eq!(gi, 0.0, "{xi:e}");
+            }
+        }
+    }
+
+    #[test]
+    fn depth_bce_gradient_is_finite_on_a_saturated_softmax() {
+        // patches (w): 0 = logits [-120, 0], a softmax that rounds to exactly [0, 1] in f32,
+        // target bin 0 (ln 0 in both terms); 1 = [0, 0], target bin 1; 2 = [-95, 0] (p0 =
+        // e^-95, subnormal or flushed to 0), target bin 0. The clamp must not turn the
+        // backward into 0 x inf = NaN (the demo's stage-2 NaN) and the value must be PyTorch's.
+        let d = Device::flex().autodiff();
+        let logits = Tensor::<4>::from_data(
+            TensorData::new(vec![-120.0f32, 0.0, -95.0, 0.0, 0.0, 0.0], [1, 2, 1, 3]),
+            &d,
+        )
+        .require_grad();
+        let pred = burn::tensor::activation::softmax(logits.clone(), 1);
+        // [D][w]
+        let p = pred
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_eq!((p[0], p[3]), (0.0, 1.0), "saturated: {p:?}");
+        // [w][D]
+        let y = [1.0f32, 0.0, 0.0, 1.0, 1.0, 0.0];
+        let one_hot = Tensor::<4>::from_data(TensorData::new(y.to_vec(), [1, 1, 3, 2]), &d);
+        let fg = Tensor::<3>::from_data(TensorData::new(vec![1.0f32; 3], [1, 1, 3]), &d);
+        let loss = depth_bce(pred, one_hot, fg);
+        let value = loss
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap()[0];
+        let per_patch: Vec<f64> = (0..3)
+            .map(|w| (0..2).map(|k| torch_bce(p[k * 3 + w], y[w * 2 + k])).sum())
+            .collect();
+        // by hand: 100 + 100, 2 ln 2, -max(ln e^-95, -100) + 100 (1 - p1 rounds to 0)
+        close(per_patch[0], 200.0, 1e-9);
+        close(per_patch[1], 2.0 * 2f64.ln(), 1e-6);
+        assert!(per_patch[2] >= 195.0 - 1e-3, "{per_patch:?}");
+        close(f64::from(value), per_patch.iter().sum::<f64>() / 3.0, 1e-3);
+        let grads = loss.backward();
+        let g = logits
+            .grad(&grads)
+            .expect("logits gradient")
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+        // the unsaturated patch still learns: its gradient pushes bin 1 up
+        assert!(g[1] > 0.0 && g[4] < 0.0, "{g:?}");
     }
 }
