@@ -2,7 +2,7 @@
 //!
 //! 1. Writes a synthetic nuScenes + Occ3D set and a small SemanticKITTI set in the real formats
 //!    and checks them with the same inspector users run on real data.
-//! 2. Trains, within `--budget` seconds on the train split (tiny preset): the current-occupancy
+//! 2. Trains, within `--budget` seconds on the train split (`demo` preset): the current-occupancy
 //!    stage, then ForecastOcc initialised from it, and the Naive baseline from the same stage 1
 //!    (official-spec.md §10; split of the budget in `occ_train::demo`).
 //! 3. Predicts the val windows with ForecastOcc, Naive, copy-current (the ForecastOcc model's
@@ -178,7 +178,9 @@ fn train_and_evaluate(
         occ_train::demo_training(nuscenes_root, &runs_root, args.budget, args.seed, &progress)
             .with_context(|| format!("training into {}", runs_root.display()))?;
 
-    report.push(Block::Heading("Training (tiny preset, CPU)".into()));
+    report.push(Block::Heading(
+        "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; CPU)".into(),
+    ));
     let mut rows = Vec::new();
     for run in training.runs() {
         rows.push(vec![
@@ -268,7 +270,7 @@ fn train_and_evaluate(
         "Forecasting results (synthetic val split)".into(),
     ));
     report.push(Block::Text(
-        "FPS is the model forward alone on this CPU (tiny preset). The copy-current-GT row \
+        "FPS is the model forward alone on this CPU (demo preset). The copy-current-GT row \
          repeats the current frame's ground truth: an oracle-input reference, not a method."
             .into(),
     ));

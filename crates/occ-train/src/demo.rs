@@ -1,7 +1,9 @@
 //! The demo's training (issue 4, "The demo"): on a synthetic nuScenes + Occ3D set, within one
 //! wall-clock budget,
 //!
-//! 1. **stage 1** — the current-occupancy model of the tiny preset ([`Stage::Current`]);
+//! 1. **stage 1** — the current-occupancy model of the `demo` preset ([`DEMO_PRESET`]: `tiny`
+//!    widths, all six cameras, a 40x40x4 grid of 2 m voxels over the whole Occ3D volume;
+//!    [`Stage::Current`]);
 //! 2. **ForecastOcc** — stage 2 initialised from stage 1 (forecaster from scratch);
 //! 3. **Naive** — stage 2 with the paper's Naive forecaster, from the same stage-1 checkpoint,
 //!
@@ -14,8 +16,10 @@
 //! with its ramp, alignment + CE + depth losses) with a learning rate sized for a from-scratch
 //! tiny model and a few hundred steps: stage 1 at 1e-3, stage 2 at 2e-4 with the forecaster at
 //! 10x (the official 1e-5 x 100 assumes 12 epochs of the full dataset), 20 warmup steps, no
-//! step decay. Cameras: CAM_FRONT and CAM_BACK (the tiny preset has two; the grid is centred
-//! on the ego, so front + back see most of it).
+//! step decay. Stage 2 at 1e-3 (forecaster 1e-2) was tried in the demo's 600 s setting: its
+//! alignment loss levels off like 2e-4's (~44) and then climbs back to ~130 after ~200 steps,
+//! so the demo stays at 2e-4. Cameras: all six (the grid is the whole 80 m x 80 m Occ3D square
+//! around the ego).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -31,8 +35,8 @@ pub const DEMO_FRACTIONS: [f64; 3] = [0.35, 0.40, 0.25];
 /// Fraction of the budget kept back for everything but training steps.
 pub const DEMO_RESERVE: f64 = 0.05;
 
-/// Official camera indices the demo feeds the tiny model: CAM_FRONT, CAM_BACK.
-pub const DEMO_CAMS: [usize; 2] = [1, 4];
+/// The model preset of the demo runs.
+pub const DEMO_PRESET: &str = "demo";
 
 /// The three demo runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -90,7 +94,7 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainCon
         DemoRunKind::ForecastOcc | DemoRunKind::Naive => Stage::Forecast,
     };
     TrainConfig {
-        preset: "tiny".into(),
+        preset: DEMO_PRESET.into(),
         forecaster: (kind == DemoRunKind::Naive).then_some(ForecasterChoice::Naive),
         stage,
         epochs: 10_000,
@@ -106,10 +110,7 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainCon
         prefetch: 4,
         seed,
         resume: true,
-        data: DataConfig {
-            cams: Some(DEMO_CAMS.to_vec()),
-            ..DataConfig::default()
-        },
+        data: DataConfig::default(),
         ..TrainConfig::default()
     }
 }
