@@ -43,6 +43,7 @@ fn max_rel_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
     (a - b).abs().max().into_scalar::<f32>() / scale
 }
 
+#[allow(clippy::too_many_arguments)] // a test helper: one argument per shape parameter
 fn check_module(
     cin: usize,
     cout: usize,
