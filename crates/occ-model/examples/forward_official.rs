@@ -6,24 +6,9 @@
 
 use std::time::Instant;
 
-use burn::module::{ModuleVisitor, Param};
 use burn::prelude::*;
+use occ_model::bench::{materialize, peak_rss_bytes};
 use occ_model::{ForecastOccConfig, ForwardMode, synthetic_input};
-
-/// Forces lazily initialised parameters so that initialisation is not timed as forward.
-struct Materialize;
-
-impl ModuleVisitor for Materialize {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let _ = param.val();
-    }
-}
-
-fn vm_hwm_kib() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
-}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -36,11 +21,11 @@ fn main() {
     let device = Device::flex();
     let t = Instant::now();
     let model = cfg.init(&device);
-    model.visit(&mut Materialize);
+    materialize(&model);
     println!(
         "init {:.2} s, RSS peak {:?} KiB",
         t.elapsed().as_secs_f64(),
-        vm_hwm_kib()
+        peak_rss_bytes().map(|b| b / 1024)
     );
     let input = synthetic_input(&cfg, 1, false, &device);
     let t = Instant::now();
@@ -54,5 +39,8 @@ fn main() {
     println!("future_occupancy shape {:?}", occ.shape());
     println!("forward total {total:.2} s");
     println!("{times:#?}");
-    println!("peak RSS (VmHWM) {:?} KiB", vm_hwm_kib());
+    println!(
+        "peak RSS (VmHWM) {:?} KiB",
+        peak_rss_bytes().map(|b| b / 1024)
+    );
 }

@@ -14,14 +14,9 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use occ_data::npz::{Dtype, NpyArray, read_npz, write_npy};
+use occ_model::bench::peak_rss_bytes;
 use occ_model::import::pth::load_bpk;
 use occ_model::{ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry};
-
-fn vm_hwm_kib() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
-}
 
 fn f64s(a: &NpyArray) -> Vec<f64> {
     match a.dtype() {
@@ -104,5 +99,8 @@ fn main() {
     println!("{times:?}");
     write_npy(out_path, &NpyArray::from_f32(dims.to_vec(), &values))
         .unwrap_or_else(|e| panic!("{e}"));
-    println!("wrote {out_path}; peak RSS (VmHWM) {:?} KiB", vm_hwm_kib());
+    println!(
+        "wrote {out_path}; peak RSS (VmHWM) {:?} KiB",
+        peak_rss_bytes().map(|b| b / 1024)
+    );
 }

@@ -96,6 +96,12 @@ impl ModuleVisitor for Materialize {
     }
 }
 
+/// Initialises every lazily initialised parameter of `module`, so that initialisation is not
+/// timed as the first forward.
+pub fn materialize<M: Module>(module: &M) {
+    module.visit(&mut Materialize);
+}
+
 /// Peak resident set size of this process (Linux `VmHWM`), bytes.
 pub fn peak_rss_bytes() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -164,7 +170,7 @@ fn bench_inner(
     let device = Device::flex();
     let t = Instant::now();
     let model = cfg.init(&device);
-    model.visit(&mut Materialize);
+    materialize(&model);
     let init_s = t.elapsed().as_secs_f64();
     progress(&format!("model built in {init_s:.1} s"));
     let input = synthetic_input(cfg, 1, false, &device);

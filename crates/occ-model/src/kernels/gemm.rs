@@ -1,5 +1,5 @@
-//! A bounds-checked wrapper over `gemm::gemm` for row-major `f32` operands, the only `unsafe`
-//! in the crate. The left operand may be an overlapping strided view (row stride smaller than
+//! A bounds-checked wrapper over `gemm::gemm` for strided `f32` operands ([`gemm_strided`];
+//! [`gemm_rowmajor`] is its row-major case), the only `unsafe` in the crate. The left operand may be an overlapping strided view (row stride smaller than
 //! the row length), which is how the stride-1 convolution reads `k` adjacent taps at once.
 
 #![allow(unsafe_code)]
@@ -22,16 +22,42 @@ pub fn gemm_rowmajor(
     lhs_rs: usize,
     rhs: &[f32],
 ) {
+    gemm_strided(
+        [m, n, k],
+        dst,
+        dst_rs,
+        accumulate,
+        lhs,
+        [lhs_off, lhs_rs, 1],
+        rhs,
+        [0, n, 1],
+    );
+}
+
+/// General strided product, `dst[i * dst_rs + j] (+)=
+/// sum_l lhs[lhs_off + i * lhs_rs + l * lhs_cs] * rhs[rhs_off + l * rhs_rs + j * rhs_cs]`;
+/// accumulates into `dst` when `accumulate`, overwrites it otherwise.
+///
+/// # Panics
+/// When any index the product touches lies outside its slice, or destination rows overlap.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_strided(
+    [m, n, k]: [usize; 3],
+    dst: &mut [f32],
+    dst_rs: usize,
+    accumulate: bool,
+    lhs: &[f32],
+    [lhs_off, lhs_rs, lhs_cs]: [usize; 3],
+    rhs: &[f32],
+    [rhs_off, rhs_rs, rhs_cs]: [usize; 3],
+) {
     if m == 0 || n == 0 {
         return;
     }
-    assert!(
-        n <= dst_rs || m == 1,
-        "gemm_rowmajor: destination rows overlap"
-    );
+    assert!(n <= dst_rs || m == 1, "gemm: destination rows overlap");
     assert!(
         (m - 1) * dst_rs + n <= dst.len(),
-        "gemm_rowmajor: destination too short"
+        "gemm: destination too short"
     );
     if k == 0 {
         if !accumulate {
@@ -42,15 +68,18 @@ pub fn gemm_rowmajor(
         return;
     }
     assert!(
-        lhs_off + (m - 1) * lhs_rs + k <= lhs.len(),
-        "gemm_rowmajor: left operand out of bounds"
+        lhs_off + (m - 1) * lhs_rs + (k - 1) * lhs_cs < lhs.len(),
+        "gemm: left operand out of bounds"
     );
-    assert!(k * n <= rhs.len(), "gemm_rowmajor: right operand too short");
-    // SAFETY: the asserts above bound every element gemm reads (lhs: lhs_off + i*lhs_rs + l,
-    // rhs: l*n + j) or writes (dst: i*dst_rs + j) inside the three slices; `dst` is a unique
-    // borrow, so it aliases neither operand, and its rows are disjoint (n <= dst_rs). gemm only
-    // reads the operands, so an overlapping lhs view is fine. No parallelism is requested, so no
-    // pointer outlives this call.
+    assert!(
+        rhs_off + (k - 1) * rhs_rs + (n - 1) * rhs_cs < rhs.len(),
+        "gemm: right operand out of bounds"
+    );
+    // SAFETY: the asserts above bound the largest index read from each operand (all strides
+    // are non-negative, so it is the one of the last row and column) and written to `dst`
+    // inside the slices; `dst` is a unique borrow, so it aliases neither operand, and its rows
+    // are disjoint (n <= dst_rs). gemm only reads the operands, so an overlapping lhs view is
+    // fine. No parallelism is requested, so no pointer outlives this call.
     unsafe {
         gemm::gemm(
             m,
@@ -60,74 +89,6 @@ pub fn gemm_rowmajor(
             1,
             dst_rs as isize,
             accumulate,
-            lhs.as_ptr().add(lhs_off),
-            1,
-            lhs_rs as isize,
-            rhs.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
-/// General strided product: `dst[i * dst_rs + j] = sum_l lhs[lhs_off + i * lhs_rs + l * lhs_cs]
-/// * rhs[rhs_off + l * rhs_rs + j * rhs_cs]` (overwrites `dst`).
-///
-/// # Panics
-/// When any index the product touches lies outside its slice, or destination rows overlap.
-#[allow(clippy::too_many_arguments)]
-pub fn gemm_strided(
-    [m, n, k]: [usize; 3],
-    dst: &mut [f32],
-    dst_rs: usize,
-    lhs: &[f32],
-    [lhs_off, lhs_rs, lhs_cs]: [usize; 3],
-    rhs: &[f32],
-    [rhs_off, rhs_rs, rhs_cs]: [usize; 3],
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    assert!(
-        n <= dst_rs || m == 1,
-        "gemm_strided: destination rows overlap"
-    );
-    assert!(
-        (m - 1) * dst_rs + n <= dst.len(),
-        "gemm_strided: destination too short"
-    );
-    if k == 0 {
-        for i in 0..m {
-            dst[i * dst_rs..i * dst_rs + n].fill(0.0);
-        }
-        return;
-    }
-    assert!(
-        lhs_off + (m - 1) * lhs_rs + (k - 1) * lhs_cs < lhs.len(),
-        "gemm_strided: left operand out of bounds"
-    );
-    assert!(
-        rhs_off + (k - 1) * rhs_rs + (n - 1) * rhs_cs < rhs.len(),
-        "gemm_strided: right operand out of bounds"
-    );
-    // SAFETY: as in `gemm_rowmajor`: the asserts bound the largest index read from each operand
-    // (all strides are non-negative, so the largest index is the one of the last row and
-    // column) and written to `dst`; `dst` is a unique borrow with disjoint rows.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            dst_rs as isize,
-            false,
             lhs.as_ptr().add(lhs_off),
             lhs_cs as isize,
             lhs_rs as isize,
@@ -189,7 +150,7 @@ mod tests {
         let a: Vec<f32> = (0..12).map(|v| v as f32 - 5.0).collect();
         let b: Vec<f32> = (0..8).map(|v| (v as f32) * 0.25).collect();
         let mut dst = vec![0.0f32; 6];
-        gemm_strided([3, 2, 4], &mut dst, 2, &a, [0, 4, 1], &b, [0, 1, 4]);
+        gemm_strided([3, 2, 4], &mut dst, 2, false, &a, [0, 4, 1], &b, [0, 1, 4]);
         for i in 0..3 {
             for j in 0..2 {
                 let e: f32 = (0..4).map(|l| a[i * 4 + l] * b[j * 4 + l]).sum();

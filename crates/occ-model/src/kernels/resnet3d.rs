@@ -8,7 +8,7 @@
 use burn::prelude::*;
 
 use super::conv3d::{Epilogue, FoldedConv3d};
-use super::volume::{ClVolume, volumes_from_tensor, volumes_to_tensor};
+use super::volume::{ClVolume, volumes_from_tensor};
 use crate::voxel::resnet3d::{Block3d, CustomResNet3d, StageFeatures};
 
 enum FoldedBlock {
@@ -92,20 +92,31 @@ pub fn forward(net: &CustomResNet3d, x: Tensor<5>) -> Option<StageFeatures> {
         .map(|s| s.iter().map(FoldedBlock::fold).collect::<Option<Vec<_>>>())
         .collect::<Option<_>>()?;
     let device = x.device();
-    let mut per_stage: Vec<Vec<ClVolume>> = (0..stages.len()).map(|_| Vec::new()).collect();
-    for item in volumes_from_tensor(x) {
+    let items = volumes_from_tensor(x);
+    let n = items.len();
+    // per stage: the `[n, c, z, y, x]` output, filled item by item as each stage finishes
+    let mut outputs: Vec<Option<(Vec<f32>, [usize; 4])>> =
+        (0..stages.len()).map(|_| None).collect();
+    for (b, item) in items.into_iter().enumerate() {
         let mut cur = item;
         for (s, blocks) in stages.iter().enumerate() {
-            for b in blocks {
-                cur = b.forward(&cur);
+            for block in blocks {
+                cur = block.forward(&cur);
             }
-            per_stage[s].push(cur.clone());
+            let [d, h, w] = cur.dims;
+            let item_len = cur.channels * d * h * w;
+            let (data, _) = outputs[s]
+                .get_or_insert_with(|| (vec![0.0; n * item_len], [cur.channels, d, h, w]));
+            cur.write_czyx(&mut data[b * item_len..(b + 1) * item_len]);
         }
     }
     Some(StageFeatures {
-        stages: per_stage
-            .iter()
-            .map(|vols| volumes_to_tensor(vols, &device))
+        stages: outputs
+            .into_iter()
+            .map(|o| {
+                let (data, [c, d, h, w]) = o.expect("every stage ran");
+                Tensor::from_data(TensorData::new(data, [n, c, d, h, w]), &device)
+            })
             .collect(),
     })
 }
