@@ -39,7 +39,6 @@ needs a real forward.
 
 import argparse
 import json
-import math
 import os
 import platform
 import resource
@@ -100,33 +99,11 @@ def make_inputs(cfg, seed):
     """Random images and a nuScenes-like rig (fp32), as tools/parity/fullsize_check.py builds it,
     for `cfg['n_cams']` cameras (the first ones of the 6-camera ring)."""
     import torch
-    from export_fixtures import camera
+    from export_fixtures import nuscenes_like_rig
     torch.manual_seed(seed + 1)
-    frames, n = cfg['frames'], cfg['n_cams']
-    yaws = [0.0, -0.96, 0.96, math.pi, -1.94, 1.94]
-    cams = [camera(y + 0.01 * i, 0.02 * (i % 3 - 1), (1.5 * math.cos(y), 0.5 * math.sin(y), 1.6),
-                   1260.0 + 7.0 * i, (800.0 + 3.0 * i, 450.0 - 2.0 * i), cfg['resize'], cfg['crop'])
-            for i, y in enumerate(yaws[:n])]
-    s2k = torch.zeros(frames, n, 4, 4, dtype=torch.float64)
-    for f in range(frames):
-        ego = torch.eye(4, dtype=torch.float64)
-        yaw = 0.03 * f
-        ego[:2, :2] = torch.tensor([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]],
-                                   dtype=torch.float64)
-        ego[0, 3], ego[1, 3] = -2.1 * f, 0.15 * f
-        for i, cam in enumerate(cams):
-            s2k[f, i] = ego @ cam[3]
-    curr2adj = torch.zeros(frames, n, 4, 4, dtype=torch.float64)
-    for f in range(frames):
-        for i in range(n):
-            curr2adj[f, i] = (torch.linalg.inv(s2k[f + 1, i]) @ s2k[f, i]
-                              if f + 1 < frames else torch.eye(4, dtype=torch.float64))
-    geo = {'intrins': torch.stack([c[0] for c in cams])[None].repeat(frames, 1, 1, 1),
-           'post_rot': torch.stack([c[1] for c in cams])[None].repeat(frames, 1, 1, 1),
-           'post_tran': torch.stack([c[2] for c in cams])[None].repeat(frames, 1, 1),
-           'sensor2keyego': s2k, 'curr2adj': curr2adj, 'bda': torch.eye(3, dtype=torch.float64)}
-    geo = {k: v.float() for k, v in geo.items()}
-    imgs = torch.randn(1, frames, n, 3, *cfg['image_hw'])
+    rig = nuscenes_like_rig(cfg['frames'], cfg['n_cams'], cfg['resize'], cfg['crop'])
+    geo = {k: v.float() for k, v in rig.items()}
+    imgs = torch.randn(1, cfg['frames'], cfg['n_cams'], 3, *cfg['image_hw'])
     return imgs, geo
 
 

@@ -277,6 +277,35 @@ def camera(yaw, pitch, pos, f, c, scale, crop, rot_deg=0.0):
     return k, post_rot, post_tran, s2e
 
 
+def nuscenes_like_rig(frames, n_cams, scale, crop):
+    """The full-size checks' rig in float64: the first `n_cams` cameras of a nuScenes-like
+    6-camera ring, an ego turning slightly and moving back over `frames` frames, and the
+    `sensor2keyego` / `curr2adj` transforms built from them (tools/parity/fullsize_check.py,
+    tools/bench_pytorch.py)."""
+    yaws = [0.0, -0.96, 0.96, math.pi, -1.94, 1.94]
+    cams = [camera(y + 0.01 * i, 0.02 * (i % 3 - 1), (1.5 * math.cos(y), 0.5 * math.sin(y), 1.6),
+                   1260.0 + 7.0 * i, (800.0 + 3.0 * i, 450.0 - 2.0 * i), scale, crop)
+            for i, y in enumerate(yaws[:n_cams])]
+    s2k = torch.zeros(frames, n_cams, 4, 4, dtype=torch.float64)
+    for f in range(frames):
+        ego = torch.eye(4, dtype=torch.float64)
+        yaw = 0.03 * f
+        ego[:2, :2] = torch.tensor([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]],
+                                   dtype=torch.float64)
+        ego[0, 3], ego[1, 3] = -2.1 * f, 0.15 * f
+        for i, cam in enumerate(cams):
+            s2k[f, i] = ego @ cam[3]
+    curr2adj = torch.zeros(frames, n_cams, 4, 4, dtype=torch.float64)
+    for f in range(frames):
+        for i in range(n_cams):
+            curr2adj[f, i] = (torch.linalg.inv(s2k[f + 1, i]) @ s2k[f, i]
+                              if f + 1 < frames else torch.eye(4, dtype=torch.float64))
+    return {'intrins': torch.stack([c[0] for c in cams])[None].repeat(frames, 1, 1, 1),
+            'post_rot': torch.stack([c[1] for c in cams])[None].repeat(frames, 1, 1, 1),
+            'post_tran': torch.stack([c[2] for c in cams])[None].repeat(frames, 1, 1),
+            'sensor2keyego': s2k, 'curr2adj': curr2adj, 'bda': torch.eye(3, dtype=torch.float64)}
+
+
 def case_voxel_pool():
     seed()
     image_hw, feat_hw, dbound = (64, 128), (8, 16), (1.0, 9.0, 1.0)

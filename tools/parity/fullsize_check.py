@@ -30,7 +30,6 @@ script also reports how many frustum points land in a different voxel with the f
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
@@ -90,30 +89,8 @@ def build_reference():
 
 def geometry():
     """nuScenes-like rig: float64 arrays whose values are exactly representable in fp32."""
-    import torch
-    from export_fixtures import camera
-    yaws = [0.0, -0.96, 0.96, math.pi, -1.94, 1.94]
-    cams = [camera(y + 0.01 * i, 0.02 * (i % 3 - 1), (1.5 * math.cos(y), 0.5 * math.sin(y), 1.6),
-                   1260.0 + 7.0 * i, (800.0 + 3.0 * i, 450.0 - 2.0 * i), 0.44, (0.0, 140.0))
-            for i, y in enumerate(yaws)]
-    s2k = torch.zeros(FRAMES, N_CAMS, 4, 4, dtype=torch.float64)
-    for f in range(FRAMES):
-        ego = torch.eye(4, dtype=torch.float64)
-        yaw = 0.03 * f
-        ego[:2, :2] = torch.tensor([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]],
-                                   dtype=torch.float64)
-        ego[0, 3], ego[1, 3] = -2.1 * f, 0.15 * f
-        for i, cam in enumerate(cams):
-            s2k[f, i] = ego @ cam[3]
-    curr2adj = torch.zeros(FRAMES, N_CAMS, 4, 4, dtype=torch.float64)
-    for f in range(FRAMES):
-        for i in range(N_CAMS):
-            curr2adj[f, i] = (torch.linalg.inv(s2k[f + 1, i]) @ s2k[f, i]
-                              if f + 1 < FRAMES else torch.eye(4, dtype=torch.float64))
-    g = {'intrins': torch.stack([c[0] for c in cams])[None].repeat(FRAMES, 1, 1, 1),
-         'post_rot': torch.stack([c[1] for c in cams])[None].repeat(FRAMES, 1, 1, 1),
-         'post_tran': torch.stack([c[2] for c in cams])[None].repeat(FRAMES, 1, 1),
-         'sensor2keyego': s2k, 'curr2adj': curr2adj, 'bda': torch.eye(3, dtype=torch.float64)}
+    from export_fixtures import nuscenes_like_rig
+    g = nuscenes_like_rig(FRAMES, N_CAMS, 0.44, (0.0, 140.0))
     # round to fp32 so that the fp32 reference and the f64 Rust side see the same numbers
     return {k: v.float().double() for k, v in g.items()}
 
