@@ -291,14 +291,7 @@ pub fn predict_with(
 
 /// The model input of one host sample (images and geometry only).
 fn sample_input(cfg: &ForecastOccConfig, s: &Sample, device: &Device) -> Result<ForecastOccInput> {
-    let [hi, wi] = cfg.img_view_transformer.image_size;
-    let (f, n) = (cfg.num_context(), cfg.num_cams);
-    if s.images.len() != f * n * 3 * hi * wi {
-        return Err(OccTrainError::Predict(format!(
-            "sample images have {} values, the model takes {f}x{n}x3x{hi}x{wi}",
-            s.images.len()
-        )));
-    }
+    let [f, n, _, hi, wi] = image_dims(cfg, s)?;
     Ok(ForecastOccInput {
         images: Tensor::<6>::from_data(
             TensorData::new(s.images.clone(), [1, f, n, 3, hi, wi]),
@@ -307,6 +300,19 @@ fn sample_input(cfg: &ForecastOccConfig, s: &Sample, device: &Device) -> Result<
         future_images: None,
         geometry: vec![s.geometry.clone()],
     })
+}
+
+/// `[frames, cameras, 3, h, w]` of the model's image input, checked against the sample's images.
+fn image_dims(cfg: &ForecastOccConfig, s: &Sample) -> Result<[usize; 5]> {
+    let [hi, wi] = cfg.img_view_transformer.image_size;
+    let (f, n) = (cfg.num_context(), cfg.num_cams);
+    if s.images.len() != f * n * 3 * hi * wi {
+        return Err(OccTrainError::Predict(format!(
+            "sample images have {} values, the model takes {f}x{n}x3x{hi}x{wi}",
+            s.images.len()
+        )));
+    }
+    Ok([f, n, 3, hi, wi])
 }
 
 /// Arg-max classes per horizon on the model grid (`[x][y][z]`, model order) for one sample.
@@ -340,16 +346,9 @@ fn infer_streaming(
     sample: &Sample,
     device: &Device,
 ) -> Result<([Vec<u8>; NUM_HORIZONS], usize)> {
-    let [hi, wi] = cfg.img_view_transformer.image_size;
-    let n = cfg.num_cams;
+    let [f, n, _, hi, wi] = image_dims(cfg, sample)?;
+    assert_eq!(context.len(), f, "one frame id per context frame");
     let per_frame = n * 3 * hi * wi;
-    if sample.images.len() != context.len() * per_frame {
-        return Err(OccTrainError::Predict(format!(
-            "sample images have {} values, the model takes {}x{n}x3x{hi}x{wi}",
-            sample.images.len(),
-            context.len()
-        )));
-    }
     let mut encoded = 0;
     for k in (0..context.len()).rev() {
         if stream.contains(&context[k]) {
