@@ -282,13 +282,13 @@ fn train_and_evaluate(
     let windows = occ_data::window::build_windows(&nusc, Split::Val)?;
     for window in windows.iter().step_by((windows.len() / 2).max(1)).take(2) {
         let name = format!("forecast_{}.png", &window.current[..8]);
-        let figure = forecast_figure(nuscenes_root, window, &methods)?;
+        let figure = forecast_figure(&nusc, nuscenes_root, window, &methods)?;
         occ_eval::figures::save_png(&figure, &report_dir.join(&name))?;
         report.push(Block::Image {
             path: name,
             caption: format!(
-                "{} sample {}: rows = ground truth and each method, columns = +1 s, +2 s, +3 s \
-                 (top-down, forward is up)",
+                "{} sample {}: the six cameras at t, then rows = ground truth and each method, \
+                 columns = +1 s, +2 s, +3 s (top-down, forward is up)",
                 window.scene_name, window.current
             ),
         });
@@ -296,32 +296,28 @@ fn train_and_evaluate(
     Ok(())
 }
 
-/// Rows: GT then each method; columns: the three horizons (top-down class maps).
+/// The report's forecast figure of one window: cameras, GT and every method per horizon
+/// ([`occ_eval::figures::forecast_figure`]), read back from the methods' prediction folders.
 fn forecast_figure(
+    nusc: &occ_data::nuscenes::NuScenes,
     nuscenes_root: &Path,
     window: &occ_data::window::Window,
     methods: &[(String, PathBuf, Option<f64>)],
 ) -> anyhow::Result<image::RgbImage> {
-    use occ_eval::predictions::{ForecastGrid, HORIZON_LABELS, read_forecast};
-    use occ_eval::viz::{OCC3D_CLASSES, grid_layout, titled, top_down};
-    let grid = occ_core::VoxelGridSpec::OCC3D;
-    let mut tiles = Vec::new();
-    for (h, path) in window.gt_paths(nuscenes_root).iter().skip(1).enumerate() {
-        let gt = occ_data::occ3d::read_semantics(path)?;
-        tiles.push(titled(
-            &format!("GT {}", HORIZON_LABELS[h]),
-            &top_down(&gt, None, &grid, &OCC3D_CLASSES, 1),
-        ));
-    }
-    for (name, dir, _) in methods {
-        let forecast = read_forecast(dir, &window.current, ForecastGrid::Occ3d)?;
-        for (h, pred) in forecast.iter().enumerate() {
-            let title = format!("{name} {}", HORIZON_LABELS[h]);
-            tiles.push(titled(
-                &title,
-                &top_down(pred, None, &grid, &OCC3D_CLASSES, 1),
-            ));
-        }
-    }
-    Ok(grid_layout(&tiles, 3, 4))
+    use occ_eval::predictions::{ForecastGrid, read_forecast};
+    let forecasts = methods
+        .iter()
+        .map(|(_, dir, _)| read_forecast(dir, &window.current, ForecastGrid::Occ3d))
+        .collect::<Result<Vec<_>, _>>()?;
+    let rows: Vec<(&str, &[Vec<u8>; 3])> = methods
+        .iter()
+        .zip(&forecasts)
+        .map(|((name, _, _), f)| (name.as_str(), f))
+        .collect();
+    Ok(occ_eval::figures::forecast_figure(
+        nusc,
+        nuscenes_root,
+        window,
+        &rows,
+    )?)
 }

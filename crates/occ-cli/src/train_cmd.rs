@@ -134,6 +134,10 @@ pub struct TrainArgs {
     /// No EMA of the weights.
     #[arg(long)]
     pub no_ema: bool,
+    /// Train (true) or freeze (false) the image encoder. Default: trained in stage `current`,
+    /// frozen in stage `forecast` (the official recipe).
+    #[arg(long, value_name = "BOOL")]
+    pub train_image_encoder: Option<bool>,
 }
 
 /// Arguments of `forecastocc predict`.
@@ -152,8 +156,8 @@ pub struct PredictArgs {
     #[arg(long, value_name = "TOKEN")]
     pub sample: Option<String>,
     /// Output folder: `<sample_token>.npz` with `semantics`, uint8 (3, 200, 200, 16) for
-    /// +1/+2/+3 s in Occ3D [x][y][z] order (what `forecastocc eval` reads), plus
-    /// `predict.json` (timings).
+    /// +1/+2/+3 s in Occ3D [x][y][z] order (what `forecastocc eval` reads), `predict.json`
+    /// (timings) and `png/<sample_token>.png` pictures (see --pngs).
     #[arg(long)]
     pub out: PathBuf,
     /// Write the copy-current baseline instead: the model's current-frame prediction repeated
@@ -170,6 +174,11 @@ pub struct PredictArgs {
     /// share, so each encodes only its newest frame (what `forecastocc stream` sets).
     #[arg(long, conflicts_with = "copy_current")]
     pub streaming: bool,
+    /// Windows that also get a picture in `png/` (the six cameras at t, the ground truth when
+    /// the split has labels, and the prediction at +1/+2/+3 s, top-down), evenly spaced over
+    /// the split; 0 = none. With --sample, that window.
+    #[arg(long, default_value_t = 4, value_name = "N")]
+    pub pngs: usize,
 }
 
 /// The training config of `args`: `--train-config` (or the defaults), then every flag given.
@@ -245,6 +254,9 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     cfg.data.augment &= !args.no_augment;
     cfg.data.depth &= !args.no_depth;
     cfg.ema &= !args.no_ema;
+    if args.train_image_encoder.is_some() {
+        cfg.train_image_encoder = args.train_image_encoder;
+    }
     Ok(cfg)
 }
 
@@ -292,6 +304,7 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         sample: args.sample.clone(),
         workers: args.workers,
         streaming: args.streaming,
+        pngs: args.pngs,
     };
     let bar = progress_bar(if args.streaming { "stream" } else { "predict" });
     let summary =
@@ -319,5 +332,12 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
             ""
         }
     );
+    if let Some(first) = summary.pngs.first() {
+        println!(
+            "{} pictures in {}",
+            summary.pngs.len(),
+            first.parent().unwrap_or(&args.out).display()
+        );
+    }
     Ok(())
 }

@@ -6,6 +6,10 @@
 //! top-down over the full volume and restricted to `mask_camera` (the voxels the Occ3D metric
 //! scores), with a legend. SemanticKITTI: `image_2` above the SSC labels with invalid voxels
 //! hidden.
+//!
+//! Forecast figures ([`forecast_figure`], written by `predict` and the demo report): the
+//! current keyframe's six cameras above a table of top-down class maps, one row for the
+//! ground truth (when the future labels exist) and one per method, one column per horizon.
 
 use std::path::Path;
 
@@ -13,8 +17,11 @@ use image::RgbImage;
 use occ_core::VoxelGridSpec;
 use occ_data::kitti::{KittiLayout, VoxelFile, VoxelFrame};
 use occ_data::nuscenes::{CAMS_FORECASTOCC, NuScenes};
-use occ_data::occ3d::{Occ3dLabels, gt_path};
+use occ_data::occ3d::{Occ3dLabels, gt_path, read_semantics};
+use occ_data::window::Window;
 use occ_data::{OccDataError, Result};
+
+use crate::predictions::{HORIZON_LABELS, NUM_HORIZONS};
 
 use crate::viz::{
     KITTI_CLASSES, OCC3D_CLASSES, classes_present, fit_width, grid_layout, legend, titled, top_down,
@@ -39,13 +46,7 @@ fn open_rgb(path: &Path) -> Result<RgbImage> {
 pub fn nuscenes_sample_figure(nusc: &NuScenes, sample_token: &str) -> Result<RgbImage> {
     let sample = nusc.sample(sample_token)?;
     let scene = nusc.scene(&sample.scene_token)?;
-    let mut tiles = Vec::with_capacity(CAMS_FORECASTOCC.len());
-    for channel in CAMS_FORECASTOCC {
-        let sd = nusc.keyframe(sample_token, channel)?;
-        let img = open_rgb(&nusc.file_path(&sd.token)?)?;
-        tiles.push(titled(channel, &fit_width(&img, CAMERA_TILE_WIDTH)));
-    }
-    let cameras = grid_layout(&tiles, 3, 4);
+    let cameras = camera_grid(nusc, sample_token, CAMERA_TILE_WIDTH)?;
     let labels_path = gt_path(nusc.dataroot(), &scene.name, sample_token);
     let labels = Occ3dLabels::read(&labels_path)?;
     let grid = VoxelGridSpec::OCC3D;
@@ -69,6 +70,74 @@ pub fn nuscenes_sample_figure(nusc: &NuScenes, sample_token: &str) -> Result<Rgb
     let title = format!(
         "{} | sample {} | t = {} us",
         scene.name, sample_token, sample.timestamp
+    );
+    Ok(titled(&title, &body))
+}
+
+/// The six cameras of a keyframe in the devkit's two rows, each `tile_width` wide.
+fn camera_grid(nusc: &NuScenes, sample_token: &str, tile_width: u32) -> Result<RgbImage> {
+    let mut tiles = Vec::with_capacity(CAMS_FORECASTOCC.len());
+    for channel in CAMS_FORECASTOCC {
+        let sd = nusc.keyframe(sample_token, channel)?;
+        let img = open_rgb(&nusc.file_path(&sd.token)?)?;
+        tiles.push(titled(channel, &fit_width(&img, tile_width)));
+    }
+    Ok(grid_layout(&tiles, 3, 4))
+}
+
+/// The forecast figure of one window: the current keyframe's cameras, then rows of top-down
+/// class maps (forward is up), one column per horizon: `GT` first when all three future
+/// `labels.npz` exist under `occ_root` (the test split has none), then each of `methods`
+/// (`(name, [+1 s, +2 s, +3 s])` on the Occ3D grid, `[x][y][z]` C order), and a legend of
+/// the classes shown.
+///
+/// # Errors
+/// Unknown sample, missing or corrupt images or labels (named in the error).
+///
+/// # Panics
+/// If a method's horizon does not hold 200 x 200 x 16 values.
+pub fn forecast_figure(
+    nusc: &NuScenes,
+    occ_root: &Path,
+    window: &Window,
+    methods: &[(&str, &[Vec<u8>; NUM_HORIZONS])],
+) -> Result<RgbImage> {
+    let grid = VoxelGridSpec::OCC3D;
+    let px = 2;
+    let mut tiles = Vec::new();
+    let mut shown = vec![false; 256];
+    let mut mark = |sem: &[u8]| {
+        for (s, p) in shown.iter_mut().zip(classes_present(sem)) {
+            *s |= p;
+        }
+    };
+    let gt_paths = window.gt_paths(occ_root);
+    if gt_paths[1..].iter().all(|p| p.is_file()) {
+        for (h, path) in gt_paths[1..].iter().enumerate() {
+            let gt = read_semantics(path)?;
+            mark(&gt);
+            tiles.push(titled(
+                &format!("GT {}", HORIZON_LABELS[h]),
+                &top_down(&gt, None, &grid, &OCC3D_CLASSES, px),
+            ));
+        }
+    }
+    for (name, horizons) in methods {
+        for (h, pred) in horizons.iter().enumerate() {
+            mark(pred);
+            tiles.push(titled(
+                &format!("{name} {}", HORIZON_LABELS[h]),
+                &top_down(pred, None, &grid, &OCC3D_CLASSES, px),
+            ));
+        }
+    }
+    let maps = grid_layout(&tiles, NUM_HORIZONS, 4);
+    let key = legend(&OCC3D_CLASSES, &shown);
+    let cameras = camera_grid(nusc, &window.current, maps.width() / 3 - 8)?;
+    let body = grid_layout(&[cameras, grid_layout(&[maps, key], 2, 0)], 1, 0);
+    let title = format!(
+        "{} | sample {} | cameras at t, maps at +1/+2/+3 s (forward is up)",
+        window.scene_name, window.current
     );
     Ok(titled(&title, &body))
 }

@@ -309,3 +309,51 @@ fn kitti_ssc_oracle_and_copy_current_gt() {
         "{err}"
     );
 }
+
+#[test]
+fn forecast_figure_shows_cameras_gt_row_and_one_row_per_method() {
+    let nusc = load_nuscenes(nuscenes()).expect("load");
+    let windows = occ_data::window::build_windows(&nusc, Split::Val).expect("windows");
+    let w = &windows[0];
+    let future: [Vec<u8>; 3] =
+        std::array::from_fn(|h| read_semantics(nuscenes().join(&w.future_gt[h])).expect("gt"));
+    let free = [(); 3].map(|()| vec![OCC3D_FREE; 200 * 200 * 16]);
+    let one = occ_eval::figures::forecast_figure(&nusc, nuscenes(), w, &[("oracle", &future)])
+        .expect("figure");
+    let two = occ_eval::figures::forecast_figure(
+        &nusc,
+        nuscenes(),
+        w,
+        &[("oracle", &future), ("free", &free)],
+    )
+    .expect("figure");
+    // no labels under this root: no GT row
+    let empty = tempfile::tempdir().expect("tempdir");
+    let no_gt = occ_eval::figures::forecast_figure(&nusc, empty.path(), w, &[("oracle", &future)])
+        .expect("figure");
+    // a map row: 200 voxels x 2 px, its title bar (14 px) and the 4 px gap
+    let row = 400 + 14 + 4;
+    assert_eq!(two.height() - one.height(), row);
+    assert_eq!(one.height() - no_gt.height(), row);
+    assert!(one.width() >= 3 * 400, "{}", one.width());
+    // the oracle row equals the GT row below their titles: the GT row is drawn from the
+    // future labels. Layout: figure title (14), cameras (height c), then the maps with a 4 px
+    // border; the one-row figure's maps block is 4 + 414 + 4 high.
+    let cameras = no_gt.height() - 14 - (4 + 414 + 4);
+    let gt_y = 14 + cameras + 4 + 14;
+    let mut differing = 0;
+    for dy in 0..400 {
+        for x in 4..4 + 3 * 404 {
+            if one.get_pixel(x, gt_y + dy) != one.get_pixel(x, gt_y + row + dy) {
+                differing += 1;
+            }
+        }
+    }
+    assert_eq!(differing, 0);
+    // and the all-free row differs from it
+    let free_y = gt_y + 2 * row;
+    let free_differs = (0..400)
+        .flat_map(|dy| (4..4 + 3 * 404).map(move |x| (x, dy)))
+        .any(|(x, dy)| two.get_pixel(x, gt_y + dy) != two.get_pixel(x, free_y + dy));
+    assert!(free_differs);
+}

@@ -20,6 +20,13 @@
 //! alignment loss levels off like 2e-4's (~44) and then climbs back to ~130 after ~200 steps,
 //! so the demo stays at 2e-4. Cameras: all six (the grid is the whole 80 m x 80 m Occ3D square
 //! around the ego).
+//!
+//! The image encoder stays frozen in all three runs, also in stage 1 where `train` trains it
+//! by default ([`TrainConfig::train_image_encoder`]): the demo's encoder starts from random
+//! weights (there is no pretrained tiny EfficientNet), and in 200 s of stage 1 on the demo set
+//! training it gave 326 steps (0.61 s/step) against 555 (0.36 s/step) frozen, the same train
+//! CE at the end (0.81 vs 0.80) and a lower copy-current mIoU (1.42 vs 1.79 averaged over the
+//! horizons, official convention).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -111,6 +118,9 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainCon
         seed,
         resume: true,
         data: DataConfig::default(),
+        // stage 1 keeps the (randomly initialised) image encoder frozen: at the demo's budget
+        // the ~1.7x faster steps win (see the module docs)
+        train_image_encoder: Some(false),
         ..TrainConfig::default()
     }
 }

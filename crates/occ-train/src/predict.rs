@@ -34,6 +34,7 @@ use occ_core::classes::OCC3D_FREE;
 use occ_data::nuscenes::Split;
 use occ_data::occ3d::OCC3D_SHAPE;
 use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, write_forecast};
+use occ_model::forecast::ForecasterConfig;
 use occ_model::{
     ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, StageTimes, StreamingForecaster,
 };
@@ -79,6 +80,11 @@ pub struct PredictOptions {
     /// the encoded images of their common frames, so each window encodes only the frames not
     /// yet buffered (one per window inside a scene). Forecasts only.
     pub streaming: bool,
+    /// Windows that also get a picture, `DIR/png/<sample_token>.png`
+    /// ([`occ_eval::figures::forecast_figure`]: cameras, GT and the prediction per horizon):
+    /// this many, evenly spaced over the split (all of them when there are fewer; the one
+    /// window of [`Self::sample`]). 0 = none.
+    pub pngs: usize,
 }
 
 impl Default for PredictOptions {
@@ -89,6 +95,7 @@ impl Default for PredictOptions {
             sample: None,
             workers: 1,
             streaming: false,
+            pngs: 0,
         }
     }
 }
@@ -125,6 +132,8 @@ pub struct PredictSummary {
     /// Frames whose images went through the image encoder (`windows x context frames`
     /// without streaming).
     pub frames_encoded: usize,
+    /// Pictures written under `out_dir/png/`.
+    pub pngs: Vec<PathBuf>,
 }
 
 /// [`predict_with`] with the default options: the forecasts, EMA weights, every window.
@@ -229,7 +238,15 @@ pub fn predict_with(
     let mut stream = opts.streaming.then(|| StreamingForecaster::new(&model));
     let mut frames_encoded = 0;
     let grid = model_cfg.img_view_transformer.grid();
-    let source: Arc<dyn SampleSource> = Arc::new(source);
+    let pictured = pictured_windows(keys.len(), opts.pngs);
+    let method_name = match (opts.method, &model_cfg.forecast_head) {
+        (PredictMethod::CopyCurrent, _) => "copy-current",
+        (PredictMethod::Forecast, ForecasterConfig::Transformer(_)) => "ForecastOcc",
+        (PredictMethod::Forecast, ForecasterConfig::Naive(_)) => "Naive",
+    };
+    let mut pngs = Vec::new();
+    let windows = Arc::new(source);
+    let source: Arc<dyn SampleSource> = windows.clone();
     let loader_cfg = LoaderConfig {
         batch_size: 1,
         workers: opts.workers,
@@ -265,6 +282,17 @@ pub fn predict_with(
             let t = Instant::now();
             let mapped = horizons.map(|h| model_to_occ3d(&h, &grid));
             write_forecast(out_dir, &keys[index], &mapped, ForecastGrid::Occ3d)?;
+            if pictured.contains(&index) {
+                let figure = occ_eval::figures::forecast_figure(
+                    &windows.nusc,
+                    &windows.occ_root,
+                    &windows.windows[index],
+                    &[(method_name, &mapped)],
+                )?;
+                let path = out_dir.join("png").join(format!("{}.png", keys[index]));
+                occ_eval::figures::save_png(&figure, &path)?;
+                pngs.push(path);
+            }
             write_s += t.elapsed().as_secs_f64();
             files += 1;
             progress.inc(1);
@@ -286,7 +314,18 @@ pub fn predict_with(
         total_s,
         end_to_end_fps: files as f64 / total_s.max(1e-9),
         frames_encoded,
+        pngs,
     })
+}
+
+/// Indices of the `count` windows (of `total`) that get a picture: evenly spaced, the first
+/// one included; all of them when `count >= total`.
+fn pictured_windows(total: usize, count: usize) -> Vec<usize> {
+    if count == 0 || total == 0 {
+        return Vec::new();
+    }
+    let count = count.min(total);
+    (0..count).map(|k| k * total / count).collect()
 }
 
 /// The model input of one host sample (images and geometry only).
@@ -453,6 +492,15 @@ pub fn model_to_occ3d(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pictures_are_spread_evenly_over_the_split() {
+        assert_eq!(pictured_windows(10, 0), Vec::<usize>::new());
+        assert_eq!(pictured_windows(0, 4), Vec::<usize>::new());
+        assert_eq!(pictured_windows(10, 4), vec![0, 2, 5, 7]);
+        assert_eq!(pictured_windows(3, 4), vec![0, 1, 2]);
+        assert_eq!(pictured_windows(1, 1), vec![0]);
+    }
 
     #[test]
     fn each_occ3d_voxel_takes_the_model_voxel_holding_its_centre() {

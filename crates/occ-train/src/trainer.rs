@@ -1,9 +1,10 @@
 //! The custom training loop for the two official stages (official-spec.md §10, issue 4) and the
 //! public entry point [`train`].
 //!
-//! - [`Stage::Current`]: the current-occupancy model: image encoder (frozen), view transformer
-//!   on `t` (with `t-1` as the no-grad previous BEV and `t-1`/`t-2` stereo references, §1.2), the
-//!   3D encoder and head; losses = CE on the current labels + depth BCE on the current cameras.
+//! - [`Stage::Current`]: the current-occupancy model: image encoder (trained by default, on
+//!   frame `t` only: [`TrainConfig::train_image_encoder`]), view transformer on `t` (with
+//!   `t-1` as the no-grad previous BEV and `t-1`/`t-2` stereo references, §1.2), the 3D
+//!   encoder and head; losses = CE on the current labels + depth BCE on the current cameras.
 //!   The forecaster is not run and receives no gradient.
 //! - [`Stage::Forecast`]: ForecastOcc initialised from a stage-1 checkpoint (every entry but
 //!   `forecast_head.*`, which keeps its fresh init; mmcv non-strict `load_from`); losses =
@@ -187,6 +188,13 @@ pub struct TrainConfig {
     pub resume: bool,
     /// Dataset settings.
     pub data: DataConfig,
+    /// Train the image encoder (EfficientNet + SECONDFPN) or freeze it (eval mode, no grad);
+    /// `None` = by stage: trained in [`Stage::Current`] (the current-occupancy model is where
+    /// the official recipe's init checkpoint gets its EfficientNet weights from; the
+    /// BEVDet-occupancy recipes fine-tune the backbone), and in [`Stage::Forecast`] the model
+    /// config's `freeze_image_encoder` (true in every preset: official-spec.md §10). In stage 1
+    /// only frame `t` takes a gradient; `t-1`/`t-2` stay no-grad.
+    pub train_image_encoder: Option<bool>,
 }
 
 impl Default for TrainConfig {
@@ -225,6 +233,7 @@ impl Default for TrainConfig {
             seed: 0,
             resume: false,
             data: DataConfig::default(),
+            train_image_encoder: None,
         }
     }
 }
@@ -267,6 +276,11 @@ impl TrainConfig {
                         .into(),
                 ));
             }
+        }
+        match self.train_image_encoder {
+            Some(train) => cfg.freeze_image_encoder = !train,
+            None if self.stage == Stage::Current => cfg.freeze_image_encoder = false,
+            None => {}
         }
         Ok(cfg)
     }
@@ -818,9 +832,9 @@ fn mlp_inputs(geometry: &[SampleGeometry], frame: usize, n: usize, device: &Devi
     )
 }
 
-/// The stage-1 forward (current-occupancy model): frames `t`, `t-1`, `t-2` through the frozen
-/// encoder, stereo depth of `t` (vs `t-1`) and of `t-1` (vs `t-2`, no grad), `t-1` lifted as
-/// the no-grad previous volume, fused with `t` and decoded. Same modules and order as
+/// The stage-1 forward (current-occupancy model): frames `t`, `t-1`, `t-2` through the image
+/// encoder (gradient from `t` only), stereo depth of `t` (vs `t-1`) and of `t-1` (vs `t-2`,
+/// no grad), `t-1` lifted as the no-grad previous volume, fused with `t` and decoded. Same modules and order as
 /// [`ForecastOcc::forward`]'s current slot (official-spec.md §1.6, §1.8), without the
 /// forecaster.
 ///

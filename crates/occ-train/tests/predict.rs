@@ -118,6 +118,7 @@ fn predict_writes_one_occ3d_file_per_val_window() {
         method: PredictMethod::CopyCurrent,
         sample: Some(val[0].current.clone()),
         workers: 0,
+        pngs: 4,
         ..PredictOptions::default()
     };
     let summary = predict_with(
@@ -130,6 +131,14 @@ fn predict_writes_one_occ3d_file_per_val_window() {
     )
     .expect("copy-current");
     assert_eq!(summary.files, 1);
+    // one picture (the one window), a PNG wide enough for three 400 px maps
+    let png = cc
+        .path()
+        .join("png")
+        .join(format!("{}.png", val[0].current));
+    assert_eq!(summary.pngs, vec![png.clone()]);
+    let picture = image::open(&png).expect("decodes as an image");
+    assert!(picture.width() >= 1200, "{}", picture.width());
     let (shape, classes) = read_semantics(&cc.path().join(format!("{}.npz", val[0].current)));
     assert_eq!(shape, vec![3, 200, 200, 16]);
     let n = 200 * 200 * 16;

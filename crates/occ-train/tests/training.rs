@@ -150,13 +150,9 @@ fn stage_two_starts_from_stage_one_except_the_forecaster() {
             .keys()
             .any(|k| k.starts_with("img_view_transformer"))
     );
-    // the frozen image encoder is never updated
-    assert!(
-        stage1
-            .optim
-            .keys()
-            .all(|k| !k.starts_with("img_backbone") && !k.starts_with("img_neck"))
-    );
+    // stage 1 trains the image encoder (train_image_encoder = None: trained in stage 1)
+    let is_image_encoder = |k: &String| k.starts_with("img_backbone") || k.starts_with("img_neck");
+    assert!(stage1.optim.keys().any(is_image_encoder));
     let two = tempfile::tempdir().expect("tempdir");
     let s2 = TrainConfig {
         max_steps: Some(0),
@@ -183,5 +179,30 @@ fn stage_two_starts_from_stage_one_except_the_forecaster() {
         stage2.model.get(fk),
         stage1.model.get(fk),
         "forecaster re-initialised"
+    );
+
+    // one stage-2 step: the frozen image encoder takes no optimizer state and keeps stage 1's
+    // weights (BN running statistics included: eval mode), while the rest moves
+    let three = tempfile::tempdir().expect("tempdir");
+    let s3 = TrainConfig {
+        max_steps: Some(1),
+        epochs: 1,
+        ..s2
+    };
+    let r3 = train_with_source(&s3, source(1), three.path(), &NoProgress).expect("stage 2 step");
+    let stepped =
+        occ_train::checkpoint::load_checkpoint(&r3.checkpoint.expect("ckpt")).expect("load");
+    assert!(!stepped.optim.keys().any(is_image_encoder));
+    let mut moved = 0;
+    for (k, v) in &stepped.model {
+        if is_image_encoder(k) {
+            assert_eq!(Some(v), stage1.model.get(k), "{k}");
+        } else if !k.starts_with("forecast_head") && stage1.model.get(k) != Some(v) {
+            moved += 1;
+        }
+    }
+    assert!(
+        moved > 10,
+        "only {moved} stage-1 entries moved in a stage-2 step"
     );
 }
