@@ -65,7 +65,9 @@ pub struct TrainArgs {
     /// Start from a training config JSON (a run's config.json); the flags below override it.
     #[arg(long, value_name = "FILE.json")]
     pub train_config: Option<PathBuf>,
-    /// Dataset root (the folder holding `v1.0-*` and Occ3D `gts/`); trains on the train split.
+    /// Dataset root, trained on its train split: nuScenes (the folder holding `v1.0-*` and
+    /// Occ3D `gts/`), or SemanticKITTI (the folder holding `sequences/`, or its parent with
+    /// `dataset/`; one-camera presets kitti_mono / kitti_mono_tiny).
     #[arg(long)]
     pub data: PathBuf,
     /// Run folder: checkpoints/, metrics.jsonl, loss.png, config.json.
@@ -146,13 +148,14 @@ pub struct PredictArgs {
     /// Checkpoint (`RUN/checkpoints/step-*.ckpt`, with its `.json` beside it).
     #[arg(long)]
     pub checkpoint: PathBuf,
-    /// Dataset root (the folder holding `v1.0-*`).
+    /// Dataset root: nuScenes (the folder holding `v1.0-*`) or SemanticKITTI (holding
+    /// `sequences/`; predictions go to `<SS>/<FFFFFF>.npz`, (3, 256, 256, 32)).
     #[arg(long)]
     pub data: PathBuf,
     /// Split whose official forecasting windows are predicted.
     #[arg(long, value_enum, default_value_t = PredictSplit::Val)]
     pub split: PredictSplit,
-    /// Only the window whose current keyframe is this sample token.
+    /// Only the window whose current keyframe is this sample token (SemanticKITTI: `SS/FFFFFF`).
     #[arg(long, value_name = "TOKEN")]
     pub sample: Option<String>,
     /// Output folder: `<sample_token>.npz` with `semantics`, uint8 (3, 200, 200, 16) for

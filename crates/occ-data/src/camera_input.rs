@@ -50,7 +50,11 @@ pub fn decode_image(path: &Path) -> Result<RgbImage> {
     Ok(img.into_rgb8())
 }
 
-fn image_dimensions(path: &Path) -> Result<(u32, u32)> {
+/// Width and height of an image file from its header (no pixel decoding).
+///
+/// # Errors
+/// [`OccDataError::Io`] / [`OccDataError::Image`] naming the file.
+pub fn image_dimensions(path: &Path) -> Result<(u32, u32)> {
     let reader = image::ImageReader::open(path)
         .and_then(|r| r.with_guessed_format())
         .map_err(|e| OccDataError::io(path, e))?;
@@ -518,6 +522,20 @@ pub enum AugMode {
         /// RNG seed for this window.
         seed: u64,
     },
+}
+
+impl AugMode {
+    /// The augmentation of one image `width x height`: [`ImageAugConfig::test_aug`], or the
+    /// first draw of [`ImageAugConfig::train_aug`] from `ChaCha8Rng::seed_from_u64(seed)` (the
+    /// draw the first camera of a nuScenes window gets). For one-camera datasets (KITTI).
+    pub fn choose(self, config: &ImageAugConfig, width: u32, height: u32) -> ImageAug {
+        match self {
+            AugMode::Test => config.test_aug(width, height),
+            AugMode::Train { seed } => {
+                config.train_aug(width, height, &mut ChaCha8Rng::seed_from_u64(seed))
+            }
+        }
+    }
 }
 
 /// Camera-input settings.

@@ -15,7 +15,10 @@ use std::path::Path;
 
 use image::RgbImage;
 use occ_core::VoxelGridSpec;
-use occ_data::kitti::{KittiLayout, VoxelFile, VoxelFrame};
+use occ_core::classes::KITTI_IGNORE;
+use occ_data::kitti::{
+    KittiLayout, KittiSample, VoxelFile, VoxelFrame, read_bits, read_label, ssc_classes, ssc_target,
+};
 use occ_data::nuscenes::{CAMS_FORECASTOCC, NuScenes};
 use occ_data::occ3d::{Occ3dLabels, gt_path, read_semantics};
 use occ_data::window::Window;
@@ -133,11 +136,82 @@ pub fn forecast_figure(
     }
     let maps = grid_layout(&tiles, NUM_HORIZONS, 4);
     let key = legend(&OCC3D_CLASSES, &shown);
-    let cameras = camera_grid(nusc, &window.current, maps.width() / 3 - 8)?;
+    let cameras = camera_grid(
+        nusc,
+        &window.current,
+        (maps.width() / 3).saturating_sub(8).max(64),
+    )?;
     let body = grid_layout(&[cameras, grid_layout(&[maps, key], 2, 0)], 1, 0);
     let title = format!(
         "{} | sample {} | cameras at t, maps at +1/+2/+3 s (forward is up)",
         window.scene_name, window.current
+    );
+    Ok(titled(&title, &body))
+}
+
+/// The forecast figure of one SemanticKITTI sample: the current `image_2`, then rows of
+/// top-down class maps (forward is up), one column per horizon: `GT` (the targets' SSC labels,
+/// invalid voxels hidden) when all three `.label` files exist, then each of `methods` (on the
+/// 256x256x32 grid, `[x][y][z]` C order), and a legend.
+///
+/// # Errors
+/// Missing or corrupt image or voxel files (named in the error).
+///
+/// # Panics
+/// If a method's horizon does not hold 256 x 256 x 32 values.
+pub fn kitti_forecast_figure(
+    layout: &KittiLayout,
+    sample: &KittiSample,
+    methods: &[(&str, &[Vec<u8>; NUM_HORIZONS])],
+) -> Result<RgbImage> {
+    let grid = VoxelGridSpec::KITTI;
+    let px = 2;
+    let mut tiles = Vec::new();
+    let mut shown = vec![false; 256];
+    let mut mark = |sem: &[u8]| {
+        for (s, p) in shown.iter_mut().zip(classes_present(sem)) {
+            *s |= p;
+        }
+    };
+    let seq = sample.sequence;
+    let labelled = |f: u32| layout.voxel_path(seq, f, VoxelFile::Label).is_file();
+    if sample.target_frames.iter().all(|&f| labelled(f)) {
+        for (h, &f) in sample.target_frames.iter().enumerate() {
+            let raw = read_label(layout.voxel_path(seq, f, VoxelFile::Label))?;
+            let invalid_path = layout.voxel_path(seq, f, VoxelFile::Invalid);
+            let target = if invalid_path.is_file() {
+                ssc_target(&raw, &read_bits(&invalid_path)?)
+            } else {
+                ssc_classes(&raw)
+            };
+            let observed: Vec<u8> = target
+                .iter()
+                .map(|&c| u8::from(c != KITTI_IGNORE))
+                .collect();
+            mark(&target);
+            tiles.push(titled(
+                &format!("GT {}", HORIZON_LABELS[h]),
+                &top_down(&target, Some(&observed), &grid, &KITTI_CLASSES, px),
+            ));
+        }
+    }
+    for (name, horizons) in methods {
+        for (h, pred) in horizons.iter().enumerate() {
+            mark(pred);
+            tiles.push(titled(
+                &format!("{name} {}", HORIZON_LABELS[h]),
+                &top_down(pred, None, &grid, &KITTI_CLASSES, px),
+            ));
+        }
+    }
+    let maps = grid_layout(&tiles, NUM_HORIZONS, 4);
+    let key = legend(&KITTI_CLASSES, &shown);
+    let image = open_rgb(&layout.image_path(seq, sample.frame))?;
+    let camera = titled("image_2 at t", &fit_width(&image, maps.width().max(64)));
+    let body = grid_layout(&[camera, grid_layout(&[maps, key], 2, 0)], 1, 0);
+    let title = format!(
+        "sequence {seq:02} | frame {:06} | maps at +1/+2/+3 s (forward is up)",
+        sample.frame
     );
     Ok(titled(&title, &body))
 }

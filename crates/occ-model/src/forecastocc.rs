@@ -198,9 +198,9 @@ impl ForecastOccOutput {
 /// The ForecastOcc model; field names are the official state-dict prefixes.
 #[derive(Module, Debug)]
 pub struct ForecastOcc {
-    /// EfficientNet-B3 (frozen).
+    /// EfficientNet-B3 (frozen, eval-mode BN, when `freeze_image_encoder` is on: every preset).
     pub img_backbone: EfficientNet,
-    /// SECONDFPN (frozen).
+    /// SECONDFPN (frozen like `img_backbone`).
     pub img_neck: SecondFpn,
     /// Forecaster.
     pub forecast_head: Forecaster,

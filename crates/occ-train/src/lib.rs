@@ -23,6 +23,7 @@ pub mod data;
 pub mod demo;
 pub mod ema;
 pub mod error;
+pub mod kitti_data;
 pub mod losses;
 pub mod optim;
 pub mod plot;

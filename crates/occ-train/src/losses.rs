@@ -112,6 +112,43 @@ pub fn cross_entropy_mean(logits: Tensor<2>, labels: Tensor<1, Int>) -> Tensor<1
     logp.gather(1, labels.reshape([n, 1])).mean().neg()
 }
 
+/// Softmax cross-entropy averaged over the rows whose `valid` weight is 1 (PyTorch
+/// `F.cross_entropy(ignore_index=...)` with `reduction='mean'`, as the SemanticKITTI SSC
+/// models train: ignored rows add nothing and are not counted). `labels` of ignored rows must
+/// still be valid class ids (e.g. 0); `count` = the number of valid rows (at least 1 is used).
+///
+/// # Shapes
+/// - `logits`: `[n, classes]`, `labels`: `[n]`, `valid`: `[n]` (0 or 1)
+pub fn cross_entropy_masked(
+    logits: Tensor<2>,
+    labels: Tensor<1, Int>,
+    valid: Tensor<1>,
+    count: usize,
+) -> Tensor<1> {
+    let [n, _] = logits.dims();
+    let logp = log_softmax(logits, 1);
+    let picked = logp.gather(1, labels.reshape([n, 1])).reshape([n]);
+    (picked * valid).sum().div_scalar(count.max(1) as f64).neg()
+}
+
+/// [`occupancy_ce`] skipping ignored voxels: `valid` `[s, x, y, z]` is 1 where the label counts
+/// ([`cross_entropy_masked`]).
+pub fn occupancy_ce_masked(
+    logits: Tensor<5>,
+    labels: Tensor<4, Int>,
+    valid: Tensor<4>,
+    count: usize,
+) -> Tensor<1> {
+    let [s, x, y, z, k] = logits.dims();
+    let n = s * x * y * z;
+    cross_entropy_masked(
+        logits.reshape([n, k]),
+        labels.reshape([n]),
+        valid.reshape([n]),
+        count,
+    )
+}
+
 /// Occupancy CE over voxel logits `[s, x, y, z, classes]` and labels `[s, x, y, z]`.
 pub fn occupancy_ce(logits: Tensor<5>, labels: Tensor<4, Int>) -> Tensor<1> {
     let [s, x, y, z, k] = logits.dims();
@@ -320,7 +357,30 @@ mod tests {
         );
         let labels = Tensor::<1, Int>::from_data(TensorData::new(vec![1i64, 0], [2]), &d);
         let expected = ((4.0f64 / 3.0).ln() + 2f64.ln()) / 2.0;
-        close(scalar(cross_entropy_mean(logits, labels)), expected, 1e-6);
+        close(
+            scalar(cross_entropy_mean(logits.clone(), labels.clone())),
+            expected,
+            1e-6,
+        );
+        // masked: row 1 ignored -> only -ln(3/4), divided by 1 valid row
+        let valid = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 0.0], [2]), &d);
+        close(
+            scalar(cross_entropy_masked(
+                logits.clone(),
+                labels.clone(),
+                valid,
+                1,
+            )),
+            (4.0f64 / 3.0).ln(),
+            1e-6,
+        );
+        // all valid: the plain mean
+        let all = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 1.0], [2]), &d);
+        close(
+            scalar(cross_entropy_masked(logits, labels, all, 2)),
+            expected,
+            1e-6,
+        );
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Inference: a trained checkpoint's forecasts for every official window of a split, written in
 //! the prediction layout that `eval` reads (issue 4; occ-eval [`occ_eval::predictions`]):
 //! `DIR/<sample_token>.npz`, key `semantics`, uint8 `(3, 200, 200, 16)` = +1 s, +2 s, +3 s in
-//! Occ3D `[x][y][z]` order, written atomically.
+//! Occ3D `[x][y][z]` order, written atomically. On a SemanticKITTI root
+//! ([`crate::kitti_data`]): `DIR/<SS>/<FFFFFF>.npz`, `(3, 256, 256, 32)` on the SSC grid.
 //!
 //! Per window: the four context frames with the deterministic test transform (no
 //! augmentation), the model on a non-autodiff device (BatchNorm on running statistics, dropout
@@ -31,9 +32,10 @@ use burn::prelude::*;
 use indicatif::ProgressBar;
 use occ_core::VoxelGridSpec;
 use occ_core::classes::OCC3D_FREE;
+use occ_data::kitti::KittiSplit;
 use occ_data::nuscenes::Split;
 use occ_data::occ3d::OCC3D_SHAPE;
-use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, write_forecast};
+use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, prediction_path, write_forecast};
 use occ_model::forecast::ForecasterConfig;
 use occ_model::{
     ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, StageTimes, StreamingForecaster,
@@ -42,6 +44,7 @@ use occ_model::{
 use crate::data::{
     Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, occ3d_to_grid_axes,
 };
+use crate::kitti_data::{KittiSource, is_kitti_root, model_to_kitti};
 use crate::trainer::{forward_current, load_trained};
 use crate::{OccTrainError, Result};
 
@@ -175,6 +178,73 @@ pub fn predict_copy_current(
     predict_with(checkpoint, data_root, split, out_dir, &opts, progress)
 }
 
+/// The windows `predict_with` runs over, by dataset.
+enum PredictSet {
+    /// nuScenes + Occ3D: keys are sample tokens, forecasts on the Occ3D grid.
+    Nuscenes {
+        source: Arc<WindowSource>,
+        keys: Vec<String>,
+        contexts: Vec<Vec<String>>,
+    },
+    /// SemanticKITTI: keys `SS/FFFFFF`, forecasts on the 256x256x32 SSC grid.
+    Kitti {
+        source: Arc<KittiSource>,
+        keys: Vec<String>,
+        contexts: Vec<Vec<String>>,
+    },
+}
+
+impl PredictSet {
+    fn keys(&self) -> (&[String], &[Vec<String>]) {
+        match self {
+            Self::Nuscenes { keys, contexts, .. } | Self::Kitti { keys, contexts, .. } => {
+                (keys, contexts)
+            }
+        }
+    }
+
+    fn source(&self) -> Arc<dyn SampleSource> {
+        match self {
+            Self::Nuscenes { source, .. } => source.clone(),
+            Self::Kitti { source, .. } => source.clone(),
+        }
+    }
+
+    fn target(&self) -> ForecastGrid {
+        match self {
+            Self::Nuscenes { .. } => ForecastGrid::Occ3d,
+            Self::Kitti { .. } => ForecastGrid::Kitti,
+        }
+    }
+
+    fn to_target_grid(&self, model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
+        match self {
+            Self::Nuscenes { .. } => model_to_occ3d(model, grid),
+            Self::Kitti { .. } => model_to_kitti(model, grid),
+        }
+    }
+
+    fn figure(
+        &self,
+        index: usize,
+        methods: &[(&str, &[Vec<u8>; NUM_HORIZONS])],
+    ) -> Result<image::RgbImage> {
+        Ok(match self {
+            Self::Nuscenes { source, .. } => occ_eval::figures::forecast_figure(
+                &source.nusc,
+                &source.occ_root,
+                &source.windows[index],
+                methods,
+            )?,
+            Self::Kitti { source, .. } => occ_eval::figures::kitti_forecast_figure(
+                &source.layout,
+                &source.samples[index],
+                methods,
+            )?,
+        })
+    }
+}
+
 /// Runs the checkpoint's model on every official window of `split` of the nuScenes + Occ3D set
 /// at `data_root` (cameras and data settings from the checkpoint's training config) and writes
 /// `out_dir/<sample_token>.npz` per window (see the module docs).
@@ -201,40 +271,75 @@ pub fn predict_with(
             model_cfg.num_horizons()
         )));
     }
-    let mut source = WindowSource::open(
-        &model_cfg,
-        &train_cfg.data,
-        data_root,
-        split,
-        SourceMode::INFERENCE,
-    )?;
-    if let Some(token) = &opts.sample {
-        source.windows.retain(|w| &w.current == token);
-        if source.windows.is_empty() {
-            return Err(OccTrainError::Predict(format!(
-                "sample {token} is not the current keyframe of a `{split}` window"
-            )));
-        }
-    }
-    if source.windows.is_empty() {
-        return Err(OccTrainError::Predict(format!(
-            "split `{split}` has no forecasting window under {}",
-            data_root.display()
-        )));
-    }
-    std::fs::create_dir_all(out_dir).map_err(|e| OccTrainError::io(out_dir, e))?;
     if opts.streaming && opts.method != PredictMethod::Forecast {
         return Err(OccTrainError::Predict(
             "streaming applies to the forecasts, not to copy-current".into(),
         ));
     }
-    let keys: Vec<String> = source.windows.iter().map(|w| w.current.clone()).collect();
     let f = model_cfg.num_context();
-    let contexts: Vec<Vec<String>> = source
-        .windows
-        .iter()
-        .map(|w| w.frames()[..f].iter().map(|s| s.to_string()).collect())
-        .collect();
+    let set = if is_kitti_root(data_root) {
+        let kitti_split = match split {
+            Split::Train => KittiSplit::Train,
+            Split::Val => KittiSplit::Val,
+            Split::Test => {
+                return Err(OccTrainError::Predict(
+                    "the SemanticKITTI test sequences have no labels and so no forecasting \
+                     window (targets need voxel labels)"
+                        .into(),
+                ));
+            }
+        };
+        let mut source =
+            KittiSource::open(&model_cfg, data_root, kitti_split, SourceMode::INFERENCE)?;
+        if let Some(key) = &opts.sample {
+            source
+                .samples
+                .retain(|s| &occ_eval::predictions::kitti_key(s.sequence, s.frame) == key);
+        }
+        let keys = (0..source.samples.len()).map(|i| source.key(i)).collect();
+        let contexts = (0..source.samples.len())
+            .map(|i| source.context_keys(i))
+            .collect();
+        PredictSet::Kitti {
+            source: Arc::new(source),
+            keys,
+            contexts,
+        }
+    } else {
+        let mut source = WindowSource::open(
+            &model_cfg,
+            &train_cfg.data,
+            data_root,
+            split,
+            SourceMode::INFERENCE,
+        )?;
+        if let Some(token) = &opts.sample {
+            source.windows.retain(|w| &w.current == token);
+        }
+        let keys = source.windows.iter().map(|w| w.current.clone()).collect();
+        let contexts = source
+            .windows
+            .iter()
+            .map(|w| w.frames()[..f].iter().map(|s| s.to_string()).collect())
+            .collect();
+        PredictSet::Nuscenes {
+            source: Arc::new(source),
+            keys,
+            contexts,
+        }
+    };
+    let (keys, contexts) = set.keys();
+    if keys.is_empty() {
+        return Err(OccTrainError::Predict(match &opts.sample {
+            Some(key) => format!("sample {key} is not the current frame of a `{split}` window"),
+            None => format!(
+                "split `{split}` has no forecasting window under {}",
+                data_root.display()
+            ),
+        }));
+    }
+    let (keys, contexts) = (keys.to_vec(), contexts.to_vec());
+    std::fs::create_dir_all(out_dir).map_err(|e| OccTrainError::io(out_dir, e))?;
     let mut stream = opts.streaming.then(|| StreamingForecaster::new(&model));
     let mut frames_encoded = 0;
     let grid = model_cfg.img_view_transformer.grid();
@@ -245,8 +350,7 @@ pub fn predict_with(
         (PredictMethod::Forecast, ForecasterConfig::Naive(_)) => "Naive",
     };
     let mut pngs = Vec::new();
-    let windows = Arc::new(source);
-    let source: Arc<dyn SampleSource> = windows.clone();
+    let source = set.source();
     let loader_cfg = LoaderConfig {
         batch_size: 1,
         workers: opts.workers,
@@ -280,16 +384,11 @@ pub fn predict_with(
             };
             forward_s += t.elapsed().as_secs_f64();
             let t = Instant::now();
-            let mapped = horizons.map(|h| model_to_occ3d(&h, &grid));
-            write_forecast(out_dir, &keys[index], &mapped, ForecastGrid::Occ3d)?;
+            let mapped = horizons.map(|h| set.to_target_grid(&h, &grid));
+            write_forecast(out_dir, &keys[index], &mapped, set.target())?;
             if pictured.contains(&index) {
-                let figure = occ_eval::figures::forecast_figure(
-                    &windows.nusc,
-                    &windows.occ_root,
-                    &windows.windows[index],
-                    &[(method_name, &mapped)],
-                )?;
-                let path = out_dir.join("png").join(format!("{}.png", keys[index]));
+                let figure = set.figure(index, &[(method_name, &mapped)])?;
+                let path = prediction_path(out_dir.join("png"), &keys[index]).with_extension("png");
                 occ_eval::figures::save_png(&figure, &path)?;
                 pngs.push(path);
             }

@@ -34,7 +34,7 @@ use crate::data::{HostBatch, Loader, LoaderConfig, SampleSource, SourceMode, Win
 use crate::ema::{EMA_DECAY, Ema};
 use crate::losses::{
     DEPTH_LOSS_WEIGHT, DepthBinning, FSA_LAYER_WEIGHT, FsaVariant, depth_bce, depth_targets,
-    fsa_loss, occupancy_ce,
+    fsa_loss, occupancy_ce, occupancy_ce_masked,
 };
 use crate::optim::{AdamW, AdamWConfig, LrSchedule, ParamGroupRule, clip_global_norm};
 use crate::state::{float_entries, host_state, load_host};
@@ -193,7 +193,10 @@ pub struct TrainConfig {
     /// the official recipe's init checkpoint gets its EfficientNet weights from; the
     /// BEVDet-occupancy recipes fine-tune the backbone), and in [`Stage::Forecast`] the model
     /// config's `freeze_image_encoder` (true in every preset: official-spec.md §10). In stage 1
-    /// only frame `t` takes a gradient; `t-1`/`t-2` stay no-grad.
+    /// only frame `t` takes a gradient; `t-1`/`t-2` are encoded in a separate call and
+    /// detached. Training it in stage 2 (`Some(true)`, not the official recipe) runs
+    /// [`ForecastOcc::forward`], which encodes all frames in one batch, so train-mode BatchNorm
+    /// statistics are pooled over the context and future frames there.
     pub train_image_encoder: Option<bool>,
 }
 
@@ -452,8 +455,10 @@ impl TrainProgress for BarProgress {
     }
 }
 
-/// Trains on an occ-data dataset under `data_root` (see [`DataConfig`]), writing checkpoints,
-/// `metrics.jsonl`, `loss.png` and `config.json` into `run_dir`.
+/// Trains on the train split of the dataset under `data_root`, writing checkpoints,
+/// `metrics.jsonl`, `loss.png` and `config.json` into `run_dir`: nuScenes + Occ3D (see
+/// [`DataConfig`]), or SemanticKITTI when `data_root` holds `sequences/` (here or in
+/// `dataset/`; [`crate::kitti_data::KittiSource`], one-camera presets).
 ///
 /// # Errors
 /// Config, data, checkpoint and I/O errors.
@@ -464,18 +469,33 @@ pub fn train(
     progress: &dyn TrainProgress,
 ) -> Result<TrainSummary> {
     let model_cfg = config.model_config()?;
-    let source = WindowSource::open(
-        &model_cfg,
-        &config.data,
-        data_root,
-        occ_data::nuscenes::Split::Train,
-        SourceMode {
-            with_future: config.stage == Stage::Forecast,
-            augment: config.data.augment,
-            with_depth: config.data.depth,
-        },
-    )?;
-    train_with_source(config, Arc::new(source), run_dir, progress)
+    let mode = SourceMode {
+        with_future: config.stage == Stage::Forecast,
+        augment: config.data.augment,
+        with_depth: config.data.depth,
+    };
+    let source: Arc<dyn SampleSource> = if crate::kitti_data::is_kitti_root(data_root) {
+        if config.data.depth {
+            log::warn!(
+                "SemanticKITTI: no LiDAR depth targets are loaded yet, so the depth loss is off"
+            );
+        }
+        Arc::new(crate::kitti_data::KittiSource::open(
+            &model_cfg,
+            data_root,
+            occ_data::kitti::KittiSplit::Train,
+            mode,
+        )?)
+    } else {
+        Arc::new(WindowSource::open(
+            &model_cfg,
+            &config.data,
+            data_root,
+            occ_data::nuscenes::Split::Train,
+            mode,
+        )?)
+    };
+    train_with_source(config, source, run_dir, progress)
 }
 
 /// Folder of the checkpoints of a run.
@@ -653,7 +673,14 @@ pub struct BatchTensors {
     pub labels: Tensor<4, Int>,
     /// Depth one-hot `[m, h, w, D]` and foreground `[m, h, w]`, or `None` without LiDAR.
     pub depth: Option<(Tensor<4>, Tensor<3>)>,
+    /// When some labels are ignored ([`IGNORE_LABEL`], SemanticKITTI): the 0/1 weights of
+    /// `labels` (same shape; ignored voxels carry class 0 in `labels`) and the number of
+    /// counted voxels. `None` = every voxel counts (Occ3D).
+    pub valid: Option<(Tensor<4>, usize)>,
 }
+
+/// The label value the occupancy CE skips (SemanticKITTI's SSC ignore, data-formats.md §3.3).
+pub const IGNORE_LABEL: u8 = occ_core::classes::KITTI_IGNORE;
 
 /// Stacks a host batch into tensors.
 ///
@@ -678,6 +705,7 @@ pub fn collate(
     let mut future = Vec::with_capacity(b * nh * n * img);
     let mut labels = vec![0i64; slots * b * gx * gy * gz];
     let mut have_depth = true;
+    let mut ignored = 0usize;
     for (k, s) in batch.samples.iter().enumerate() {
         let index = batch.indices.get(k).copied().unwrap_or(k);
         let bad = |reason: String| OccTrainError::Sample { index, reason };
@@ -708,6 +736,11 @@ pub fn collate(
             }
             let off = (slot * b + k) * gx * gy * gz;
             for (dst, &c) in labels[off..off + l.len()].iter_mut().zip(l) {
+                if c == IGNORE_LABEL {
+                    ignored += 1;
+                    *dst = -1;
+                    continue;
+                }
                 if usize::from(c) >= cfg.head.num_classes {
                     return Err(bad(format!("class {c} >= {}", cfg.head.num_classes)));
                 }
@@ -724,8 +757,21 @@ pub fn collate(
     let images = Tensor::<6>::from_data(TensorData::new(images, [b, f, n, 3, hi, wi]), device);
     let future_images = (stage == Stage::Forecast)
         .then(|| Tensor::<6>::from_data(TensorData::new(future, [b, nh, n, 3, hi, wi]), device));
-    let labels =
-        Tensor::<4, Int>::from_data(TensorData::new(labels, [slots * b, gx, gy, gz]), device);
+    let label_dims = [slots * b, gx, gy, gz];
+    let valid = (ignored > 0).then(|| {
+        let weights: Vec<f32> = labels
+            .iter()
+            .map(|&c| f32::from(u8::from(c >= 0)))
+            .collect();
+        for c in &mut labels {
+            *c = (*c).max(0);
+        }
+        (
+            Tensor::<4>::from_data(TensorData::new(weights, label_dims), device),
+            labels.len() - ignored,
+        )
+    });
+    let labels = Tensor::<4, Int>::from_data(TensorData::new(labels, label_dims), device);
     let depth = have_depth.then(|| {
         let mut maps = Vec::with_capacity(slots * b * n * hi * wi);
         for slot in 0..slots {
@@ -756,6 +802,7 @@ pub fn collate(
         },
         labels,
         depth,
+        valid,
     })
 }
 
@@ -797,7 +844,12 @@ pub fn compute_losses(
             (logits, out.depth, fsa)
         }
     };
-    let occ = occupancy_ce(logits, batch.labels.clone());
+    let occ = match &batch.valid {
+        None => occupancy_ce(logits, batch.labels.clone()),
+        Some((valid, count)) => {
+            occupancy_ce_masked(logits, batch.labels.clone(), valid.clone(), *count)
+        }
+    };
     let depth = match &batch.depth {
         Some((oh, fg)) => {
             depth_bce(depth_pred, oh.clone(), fg.clone()).mul_scalar(train.depth_weight)
@@ -849,22 +901,35 @@ pub fn forward_current(
     let used = 3.min(f);
     let device = input.images.device();
     let vt = &model.img_view_transformer;
-    let imgs = input.images.clone().narrow(1, 0, used);
-    let enc = model.encode_images(imgs.reshape([b * used * n, 3, hi, wi]));
-    let [_, c, h, w] = enc.neck.dims();
-    let [_, cs, hs, ws] = enc.stereo.dims();
-    let neck = enc.neck.reshape([b, used, n, c, h, w]);
-    let stereo = enc.stereo.reshape([b, used, n, cs, hs, ws]);
-    let frame_neck = |k: usize| {
-        let x = neck.clone().narrow(1, k, 1).reshape([b * n, c, h, w]);
-        if k == 0 { x } else { x.detach() }
-    };
-    let frame_stereo = |k: usize| {
-        stereo
+    let frames = |first: usize, len: usize| {
+        input
+            .images
             .clone()
-            .narrow(1, k, 1)
-            .reshape([b * n, cs, hs, ws])
-            .detach()
+            .narrow(1, first, len)
+            .reshape([b * len * n, 3, hi, wi])
+    };
+    // Frame t in a call of its own: with a trained encoder, train-mode BatchNorm would pool
+    // batch statistics over t-1/t-2 as well, and its backward would then pass gradient into
+    // the encoder through their activations, although their outputs are detached.
+    let cur = model.encode_images(frames(0, 1));
+    let past = model.encode_images(frames(1, used - 1));
+    let [_, c, h, w] = cur.neck.dims();
+    let [_, cs, hs, ws] = cur.stereo.dims();
+    let past_neck = past.neck.detach().reshape([b, used - 1, n, c, h, w]);
+    let past_stereo = past.stereo.detach().reshape([b, used - 1, n, cs, hs, ws]);
+    let frame_neck = |k: usize| match k {
+        0 => cur.neck.clone(),
+        _ => past_neck
+            .clone()
+            .narrow(1, k - 1, 1)
+            .reshape([b * n, c, h, w]),
+    };
+    let frame_stereo = |k: usize| match k {
+        0 => cur.stereo.clone().detach(),
+        _ => past_stereo
+            .clone()
+            .narrow(1, k - 1, 1)
+            .reshape([b * n, cs, hs, ws]),
     };
     let depth_of = |frame: usize| {
         let cv = vt.config.depth_net.stereo.then(|| {

@@ -12,7 +12,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use glam::{DMat4, DVec4};
+use glam::{DMat3, DMat4, DVec3, DVec4};
 
 use crate::atomic::write_atomic;
 use crate::{OccDataError, Result};
@@ -172,6 +172,22 @@ impl KittiCalib {
     pub fn intrinsics(&self, index: usize) -> Option<[[f64; 3]; 3]> {
         let p = self.p.get(index)?;
         Some([[p[0], p[1], p[2]], [p[4], p[5], p[6]], [p[8], p[9], p[10]]])
+    }
+
+    /// The rectified camera `index` (0..=3) in the velodyne frame, exactly: `P_i = K [I | t_i]`
+    /// puts camera `i` at `-t_i` in camera-0 coordinates (`t_i = K⁻¹ · P_i[:, 3]`, e.g. the
+    /// ~6 cm baseline of `image_2`), so `velo_from_cam_i = inv(Tr) · [I | -t_i]` (as OccFormer,
+    /// which subtracts P2's 4th column; MonoScene/VoxFormer drop it). `None` for index > 3
+    /// or a singular `K`.
+    pub fn velo_from_cam(&self, index: usize) -> Option<DMat4> {
+        let p = self.p.get(index)?;
+        let k = DMat3::from_cols_array(&[p[0], p[4], p[8], p[1], p[5], p[9], p[2], p[6], p[10]]);
+        if k.determinant().abs() < 1e-12 {
+            return None;
+        }
+        let t = k.inverse() * DVec3::new(p[3], p[7], p[11]);
+        let cam0_from_cam = DMat4::from_translation(-t);
+        Some(self.cam0_from_velo().inverse() * cam0_from_cam)
     }
 
     /// Converts camera-0 poses (poses.txt) to velodyne poses: `inv(Tr) · P_i · Tr`.

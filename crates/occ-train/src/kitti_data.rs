@@ -1,0 +1,452 @@
+//! SemanticKITTI samples for training and `predict` (issue 4): monocular `image_2` input and
+//! SSC voxel labels, in the forecasting window of [`occ_data::kitti::window`] (context
+//! `[f, f-5, f-10, f-15]`, targets `f+10, f+20, f+30`).
+//!
+//! Spec: data-formats.md §3.1 (layout), §3.2 (voxel grid in the velodyne frame of each labelled
+//! frame), §3.3 (SSC remap: invalid and unmapped voxels are 255 = ignore), §3.5 (calib.txt,
+//! poses.txt: velodyne poses `inv(Tr) · P_i · Tr`); paper "Datasets" / "Implementation details"
+//! (M = 1, 192x640 input, 256x256x32 grid at 0.2 m, 20 classes). The official code has no
+//! SemanticKITTI configuration (official-spec.md §11 row 12), so the choices here follow the
+//! nuScenes pipeline where the paper is silent:
+//!
+//! - **key ego** = the velodyne frame of the current frame `f` (the label grid's frame); each
+//!   context image's `sensor2keyego` = `inv(V_f) · V_k · velo_from_cam2`, with the exact
+//!   `image_2` position ([`KittiCalib::velo_from_cam`], baseline included);
+//! - `curr2adj` of frame `k` = camera at `k` -> camera at the next older context frame, as the
+//!   nuScenes stereo pairs;
+//! - **one augmentation per sample** (the image size of the current frame;
+//!   [`AugMode::choose`]) applied to every frame, as nuScenes uses one per camera;
+//! - **labels**: the SSC target of each frame (`.label` through the SSC remap, `.invalid`
+//!   voxels 255) on the model grid ([`resample_kitti_labels`]); the occupancy CE skips 255;
+//! - **no LiDAR depth supervision** yet (`velodyne/*.bin` is not read): samples carry no depth
+//!   maps, so the depth loss is off for KITTI.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use glam::DMat4;
+use occ_core::VoxelGridSpec;
+use occ_core::classes::KITTI_IGNORE;
+use occ_data::OccDataError;
+use occ_data::camera_input::{AugMode, CameraInputConfig, decode_image, image_dimensions};
+use occ_data::kitti::voxels::{read_bits, read_label, ssc_classes, ssc_target};
+use occ_data::kitti::{
+    KittiCalib, KittiLayout, KittiSample, KittiSplit, VoxelFile, kitti_sequence_samples, read_poses,
+};
+use occ_model::{CameraGeometry, ForecastOccConfig, SampleGeometry};
+use rayon::prelude::*;
+
+use crate::data::{Sample, SampleSource, SourceMode, camera_config};
+use crate::{OccTrainError, Result};
+
+/// Calibration and velodyne poses of one sequence.
+#[derive(Debug, Clone)]
+struct SequenceGeometry {
+    /// `P2[0:3, 0:3]`.
+    intrins: [[f64; 3]; 3],
+    /// `image_2` in the velodyne frame.
+    velo_from_cam2: DMat4,
+    /// Velodyne pose of every frame in the velodyne frame of frame 0.
+    velo_poses: Vec<DMat4>,
+}
+
+/// Samples of a SemanticKITTI split for a one-camera model.
+pub struct KittiSource {
+    /// The dataset layout.
+    pub layout: KittiLayout,
+    /// Forecasting samples of the split (sequences ascending).
+    pub samples: Vec<KittiSample>,
+    sequences: BTreeMap<u32, SequenceGeometry>,
+    /// Camera preprocessing (its `final_dim` is the model's image size).
+    pub camera: CameraInputConfig,
+    /// The model's voxel grid.
+    pub grid: VoxelGridSpec,
+    /// Context frames of the model (at most the window's 4).
+    pub num_context: usize,
+    /// Future images and labels (stage 2).
+    pub with_future: bool,
+    /// Random train-time augmentation (else the test transform).
+    pub augment: bool,
+}
+
+/// True when `root` is a SemanticKITTI root (`sequences/` here or in `dataset/`).
+pub fn is_kitti_root(root: &Path) -> bool {
+    KittiLayout::discover(root).is_ok()
+}
+
+fn rows(m: &DMat4) -> [[f64; 4]; 4] {
+    std::array::from_fn(|r| m.row(r).to_array())
+}
+
+impl KittiSource {
+    /// The samples of `split` under the SemanticKITTI root `root` for `model_cfg`, which must
+    /// take one camera and at most 4 context frames.
+    ///
+    /// # Errors
+    /// No `sequences/` folder, unreadable `calib.txt` / `poses.txt` (named), a model with other
+    /// than one camera or more than 4 context frames.
+    pub fn open(
+        model_cfg: &ForecastOccConfig,
+        root: &Path,
+        split: KittiSplit,
+        mode: SourceMode,
+    ) -> Result<Self> {
+        if model_cfg.num_cams != 1 {
+            return Err(OccTrainError::Config(format!(
+                "SemanticKITTI is monocular (image_2): the model must take 1 camera, not {} \
+                 (presets kitti_mono, kitti_mono_tiny)",
+                model_cfg.num_cams
+            )));
+        }
+        if model_cfg.num_context() > 4 {
+            return Err(OccTrainError::Config(format!(
+                "the SemanticKITTI window has 4 context frames, the model takes {}",
+                model_cfg.num_context()
+            )));
+        }
+        let layout = KittiLayout::discover(root)?;
+        let mut samples = Vec::new();
+        let mut sequences = BTreeMap::new();
+        for &seq in split.sequences() {
+            if !layout.voxels_dir(seq).is_dir() {
+                continue;
+            }
+            let found = kitti_sequence_samples(&layout, seq)?;
+            if found.is_empty() {
+                continue;
+            }
+            let calib_path = layout.calib_path(seq);
+            let calib = KittiCalib::read(&calib_path)?;
+            let bad = |reason: &str| OccDataError::invalid(&calib_path, reason);
+            let intrins = calib.intrinsics(2).ok_or_else(|| bad("no P2"))?;
+            let velo_from_cam2 = calib
+                .velo_from_cam(2)
+                .ok_or_else(|| bad("P2 has a singular intrinsic matrix"))?;
+            let poses_path = layout.poses_path(seq);
+            let velo_poses = calib.velodyne_poses(&read_poses(&poses_path)?);
+            let needed = found
+                .iter()
+                .flat_map(|s| s.context_frames.iter().chain(&s.target_frames))
+                .copied()
+                .max()
+                .unwrap_or(0) as usize;
+            if velo_poses.len() <= needed {
+                return Err(OccDataError::invalid(
+                    &poses_path,
+                    format!(
+                        "{} poses, but frame {needed} has voxel labels",
+                        velo_poses.len()
+                    ),
+                )
+                .into());
+            }
+            sequences.insert(
+                seq,
+                SequenceGeometry {
+                    intrins,
+                    velo_from_cam2,
+                    velo_poses,
+                },
+            );
+            samples.extend(found);
+        }
+        let src_w = match samples.first() {
+            Some(s) => image_dimensions(&layout.image_path(s.sequence, s.frame))?.0,
+            None => 1241,
+        };
+        Ok(Self {
+            layout,
+            samples,
+            sequences,
+            camera: camera_config(model_cfg.img_view_transformer.image_size, src_w),
+            grid: model_cfg.img_view_transformer.grid(),
+            num_context: model_cfg.num_context(),
+            with_future: mode.with_future,
+            augment: mode.augment,
+        })
+    }
+
+    /// The prediction key of sample `index` (`SS/FFFFFF`, [`occ_eval::predictions::kitti_key`]).
+    ///
+    /// # Panics
+    /// If `index` is out of range.
+    pub fn key(&self, index: usize) -> String {
+        let s = &self.samples[index];
+        occ_eval::predictions::kitti_key(s.sequence, s.frame)
+    }
+
+    /// Frame ids (`SS/FFFFFF`) of sample `index`'s context frames, current first.
+    ///
+    /// # Panics
+    /// If `index` is out of range.
+    pub fn context_keys(&self, index: usize) -> Vec<String> {
+        let s = &self.samples[index];
+        s.context_frames[..self.num_context]
+            .iter()
+            .map(|&f| occ_eval::predictions::kitti_key(s.sequence, f))
+            .collect()
+    }
+
+    /// The geometry of sample `s` (context frames only).
+    fn geometry(&self, s: &KittiSample, post: ([[f32; 3]; 3], [f32; 3])) -> SampleGeometry {
+        let seq = &self.sequences[&s.sequence];
+        let pose = |f: u32| seq.velo_poses[f as usize];
+        let key = pose(s.frame).inverse();
+        // camera at frame f in the velodyne frame of frame 0
+        let cam = |f: u32| pose(f) * seq.velo_from_cam2;
+        let frames = &s.context_frames[..self.num_context];
+        let identity = rows(&DMat4::IDENTITY);
+        SampleGeometry {
+            cams: frames
+                .iter()
+                .map(|&f| {
+                    vec![CameraGeometry {
+                        intrins: seq.intrins,
+                        post_rot: post.0.map(|r| r.map(f64::from)),
+                        post_tran: post.1.map(f64::from),
+                        sensor2keyego: rows(&(key * cam(f))),
+                    }]
+                })
+                .collect(),
+            curr2adj: (0..frames.len())
+                .map(|k| {
+                    vec![match frames.get(k + 1) {
+                        Some(&older) => rows(&(cam(older).inverse() * cam(frames[k]))),
+                        None => identity,
+                    }]
+                })
+                .collect(),
+            bda: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        }
+    }
+
+    /// The SSC target of one labelled frame on the model grid.
+    fn labels(&self, sequence: u32, frame: u32) -> Result<Vec<u8>> {
+        let label = read_label(self.layout.voxel_path(sequence, frame, VoxelFile::Label))?;
+        let invalid_path = self.layout.voxel_path(sequence, frame, VoxelFile::Invalid);
+        let target = if invalid_path.is_file() {
+            ssc_target(&label, &read_bits(&invalid_path)?)
+        } else {
+            ssc_classes(&label)
+        };
+        Ok(resample_kitti_labels(&target, &self.grid))
+    }
+
+    fn sample(&self, index: usize, aug_seed: u64) -> Result<Sample> {
+        let s = self
+            .samples
+            .get(index)
+            .ok_or_else(|| OccTrainError::Sample {
+                index,
+                reason: "index out of range".into(),
+            })?;
+        let mode = if self.augment {
+            AugMode::Train { seed: aug_seed }
+        } else {
+            AugMode::Test
+        };
+        let current = self.layout.image_path(s.sequence, s.frame);
+        let (w, h) = image_dimensions(&current)?;
+        let aug = mode.choose(&self.camera.aug, w, h);
+        let (out_w, out_h) = aug.output_dims();
+        if out_w == 0 || out_h == 0 {
+            return Err(OccDataError::invalid(&current, "camera input crop has zero size").into());
+        }
+        let mut frames: Vec<u32> = s.context_frames[..self.num_context].to_vec();
+        if self.with_future {
+            frames.extend_from_slice(&s.target_frames);
+        }
+        let images = frames
+            .par_iter()
+            .map(|&f| {
+                let img = decode_image(&self.layout.image_path(s.sequence, f))?;
+                Ok(self.camera.norm.apply(&aug.apply(&img)))
+            })
+            .collect::<occ_data::Result<Vec<_>>>()?;
+        let (context, future) = images.split_at(self.num_context);
+        let mut labels = vec![self.labels(s.sequence, s.frame)?];
+        if self.with_future {
+            for &t in &s.target_frames {
+                labels.push(self.labels(s.sequence, t)?);
+            }
+        }
+        Ok(Sample {
+            images: context.concat(),
+            future_images: self.with_future.then(|| future.concat()),
+            geometry: self.geometry(s, aug.post_rot_tran()),
+            labels,
+            depth: Vec::new(),
+        })
+    }
+}
+
+impl SampleSource for KittiSource {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+    fn get(&self, index: usize, aug_seed: u64) -> Result<Sample> {
+        self.sample(index, aug_seed)
+    }
+}
+
+/// For each axis of `from`, the index of the `to` voxel containing each `from` voxel's centre
+/// (`None` outside `to`); half-open voxels with 1e-9 voxel of slack, as
+/// [`crate::data::occ3d_to_grid_axes`].
+pub fn grid_axes(from: &VoxelGridSpec, to: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
+    std::array::from_fn(|a| {
+        (0..from.dims[a])
+            .map(|i| {
+                let centre = from.lower_m[a] + (i as f64 + 0.5) * from.voxel_size_m;
+                let k = ((centre - to.lower_m[a]) / to.voxel_size_m + 1e-9).floor();
+                (k >= 0.0 && (k as usize) < to.dims[a]).then_some(k as usize)
+            })
+            .collect()
+    })
+}
+
+/// Resamples an SSC target on the SemanticKITTI grid ([`VoxelGridSpec::KITTI`], classes 0..19,
+/// 255 ignore) onto `grid` by the SemanticKITTI rule for its coarser scales: each target voxel
+/// pools the KITTI voxels whose centres it contains and takes their most frequent class among
+/// 1..19 (ties: the lower id); if none is occupied, empty (0) when any pooled voxel is empty,
+/// else ignore (255, also for a voxel that pools nothing). The identity on the KITTI grid.
+pub fn resample_kitti_labels(target: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
+    let kitti = VoxelGridSpec::KITTI;
+    if *grid == kitti {
+        return target.to_vec();
+    }
+    const CLASSES: usize = occ_core::classes::KITTI_NUM_CLASSES;
+    let [_, sy, sz] = kitti.dims;
+    let [_, gy, gz] = grid.dims;
+    let [mx, my, mz] = grid_axes(&kitti, grid);
+    let mut counts = vec![[0u32; CLASSES]; grid.num_voxels()];
+    for (i, kx) in mx.iter().enumerate() {
+        let Some(kx) = kx else { continue };
+        for (j, ky) in my.iter().enumerate() {
+            let Some(ky) = ky else { continue };
+            for (k, kz) in mz.iter().enumerate() {
+                let Some(kz) = kz else { continue };
+                let c = usize::from(target[(i * sy + j) * sz + k]);
+                if c < CLASSES {
+                    counts[(kx * gy + ky) * gz + kz][c] += 1;
+                }
+            }
+        }
+    }
+    counts
+        .iter()
+        .map(|n| {
+            let (best, &count) = n[1..]
+                .iter()
+                .enumerate()
+                .rev()
+                .max_by_key(|&(_, c)| *c)
+                .unwrap_or((0, &0));
+            if count > 0 {
+                best as u8 + 1
+            } else if n[0] > 0 {
+                0
+            } else {
+                KITTI_IGNORE
+            }
+        })
+        .collect()
+}
+
+/// Maps one horizon of model-grid classes onto the SemanticKITTI grid: each KITTI voxel takes
+/// the class of the model voxel containing its centre, empty (0) outside the model grid
+/// (nearest-neighbour upsampling; the identity on the KITTI grid).
+///
+/// # Panics
+/// If `model` does not hold `grid.num_voxels()` values.
+pub fn model_to_kitti(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
+    let kitti = VoxelGridSpec::KITTI;
+    assert_eq!(model.len(), grid.num_voxels(), "model_to_kitti: grid size");
+    if *grid == kitti {
+        return model.to_vec();
+    }
+    let [mx, my, mz] = grid_axes(&kitti, grid);
+    let [_, gy, gz] = grid.dims;
+    let [_, sy, sz] = kitti.dims;
+    let mut out = vec![0u8; kitti.num_voxels()];
+    for (i, kx) in mx.iter().enumerate() {
+        let Some(kx) = kx else { continue };
+        for (j, ky) in my.iter().enumerate() {
+            let Some(ky) = ky else { continue };
+            for (k, kz) in mz.iter().enumerate() {
+                let Some(kz) = kz else { continue };
+                out[(i * sy + j) * sz + k] = model[(kx * gy + ky) * gz + kz];
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kitti_labels_pool_by_occupied_majority_with_ignore() {
+        // a 2x2x2 grid of 0.4 m voxels from the KITTI origin: each pools 2x2x2 KITTI voxels
+        let grid = VoxelGridSpec {
+            lower_m: [0.0, -25.6, -2.0],
+            voxel_size_m: 0.4,
+            dims: [2, 2, 2],
+        };
+        let kitti = VoxelGridSpec::KITTI;
+        let [_, sy, sz] = kitti.dims;
+        let mut target = vec![KITTI_IGNORE; kitti.num_voxels()];
+        let at = |x: usize, y: usize, z: usize| (x * sy + y) * sz + z;
+        // model voxel (0,0,0): two cars (1), one road (9), rest empty -> car
+        target[at(0, 0, 0)] = 1;
+        target[at(1, 0, 0)] = 1;
+        target[at(0, 1, 0)] = 9;
+        for (x, y, z) in [(1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)] {
+            target[at(x, y, z)] = 0;
+        }
+        // model voxel (1,0,0): empty and ignore only -> empty
+        target[at(2, 0, 0)] = 0;
+        // model voxel (0,1,0): a tie road/sidewalk (9, 11) -> the lower id
+        target[at(0, 2, 0)] = 11;
+        target[at(0, 3, 0)] = 9;
+        let pooled = resample_kitti_labels(&target, &grid);
+        assert_eq!(pooled.len(), 8);
+        assert_eq!(pooled[0], 1);
+        assert_eq!(pooled[(2) * 2], 0, "voxel (1,0,0)");
+        assert_eq!(pooled[2], 9, "voxel (0,1,0)");
+        // everything else pools ignore only
+        assert_eq!(pooled[1], KITTI_IGNORE);
+        assert_eq!(pooled[7], KITTI_IGNORE);
+        // identity on the KITTI grid
+        assert_eq!(resample_kitti_labels(&target, &kitti), target);
+    }
+
+    #[test]
+    fn model_predictions_map_back_by_containment() {
+        let grid = VoxelGridSpec {
+            lower_m: [0.0, -25.6, -2.0],
+            voxel_size_m: 25.6,
+            dims: [2, 2, 1],
+        };
+        let model = [1u8, 2, 3, 4];
+        let out = model_to_kitti(&model, &grid);
+        let [_, sy, sz] = VoxelGridSpec::KITTI.dims;
+        let at = |x: usize, y: usize, z: usize| (x * sy + y) * sz + z;
+        assert_eq!(out[at(0, 0, 0)], 1);
+        assert_eq!(out[at(0, 255, 0)], 2);
+        assert_eq!(out[at(255, 0, 0)], 3);
+        assert_eq!(out[at(255, 255, 0)], 4);
+        // z above 3.12 m (grid top -2 + 25.6 clears it: every z layer is inside)
+        assert_eq!(out[at(128, 128, 31)], 4);
+        let above = VoxelGridSpec {
+            dims: [2, 2, 1],
+            voxel_size_m: 25.6,
+            lower_m: [0.0, -25.6, 3.0],
+        };
+        assert_eq!(
+            model_to_kitti(&model, &above)[at(0, 0, 0)],
+            0,
+            "outside = empty"
+        );
+    }
+}

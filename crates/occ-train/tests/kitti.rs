@@ -1,0 +1,166 @@
+//! SemanticKITTI end to end on a small written synthetic set (occ-synth, the real layout):
+//! the sample geometry agrees with the synthetic rig and the ego motion, the ignored voxels
+//! drop out of the CE, stage 1 and stage 2 train on `kitti_mono_tiny`, and `predict` writes
+//! `DIR/<SS>/<FFFFFF>.npz` files that the SSC evaluation scores.
+
+use std::path::Path;
+
+use indicatif::ProgressBar;
+use occ_core::classes::KITTI_IGNORE;
+use occ_data::kitti::KittiSplit;
+use occ_data::npz::NpzReader;
+use occ_data::nuscenes::Split;
+use occ_synth::{KittiRig, KittiSynthConfig, write_kitti};
+use occ_train::data::{HostBatch, SampleSource, SourceMode};
+use occ_train::kitti_data::KittiSource;
+use occ_train::trainer::{NoProgress, collate};
+use occ_train::{PredictOptions, Stage, TrainConfig, predict_with, train};
+
+fn read_semantics(path: &Path) -> (Vec<usize>, Vec<u8>) {
+    let mut npz = NpzReader::open(path).expect("open npz");
+    let array = npz.read("semantics").expect("semantics");
+    let shape = array.shape().to_vec();
+    (shape, array.into_u8().expect("uint8"))
+}
+
+#[test]
+fn kitti_geometry_training_predict_and_eval() {
+    let data = tempfile::tempdir().expect("tempdir");
+    // sequences 00 (train) and 08 (val), frames 0..=35: samples at frames 0 and 5 each
+    let synth = KittiSynthConfig {
+        seed: 4,
+        num_sequences: 2,
+        labelled_frames: 8,
+        image_size: (248, 75),
+        ..Default::default()
+    };
+    write_kitti(&synth, data.path(), &ProgressBar::hidden()).expect("synth");
+    let model_cfg = occ_model::ForecastOccConfig::preset("kitti_mono_tiny").expect("preset");
+
+    // --- geometry of the val sample at frame 5: context [5, 0, 5, 5]
+    let source = KittiSource::open(
+        &model_cfg,
+        data.path(),
+        KittiSplit::Val,
+        SourceMode::INFERENCE,
+    )
+    .expect("open");
+    assert_eq!(source.len(), 2);
+    assert_eq!(source.key(1), "08/000005");
+    assert_eq!(
+        source.context_keys(1),
+        ["08/000005", "08/000000", "08/000005", "08/000005"]
+    );
+    let sample = source.get(1, 0).expect("sample");
+    let g = &sample.geometry;
+    // frame t: the camera in the key velodyne frame is the rig's image_2 (baseline included)
+    let rig = KittiRig::sequence_00();
+    let expected = (rig.cam0_from_velo().inverse() * rig.cam2_from_cam0().inverse()).matrix_rows();
+    for (r, row) in expected.iter().enumerate() {
+        for (c, v) in row.iter().enumerate() {
+            let got = g.cams[0][0].sensor2keyego[r][c];
+            assert!((got - v).abs() < 1e-6, "[{r}][{c}] {got} vs {v}");
+        }
+    }
+    // frame t-0.5 s: the car drives forward (velodyne +x), so that camera sits behind
+    let x_now = g.cams[0][0].sensor2keyego[0][3];
+    let x_before = g.cams[1][0].sensor2keyego[0][3];
+    assert!(x_before < x_now - 0.5, "{x_before} vs {x_now}");
+    // curr2adj of frame t: the current camera seen from the older one is ahead along its
+    // optical axis (+z); frames 2 and 3 repeat t (no motion)
+    assert!(g.curr2adj[0][0][2][3] > 0.5, "{:?}", g.curr2adj[0][0]);
+    assert!(g.curr2adj[2][0][2][3].abs() < 1e-9);
+    // the SSC labels are on the model grid with ignored voxels (outside the observed region)
+    let grid = model_cfg.img_view_transformer.grid();
+    assert_eq!(sample.labels.len(), 1);
+    assert_eq!(sample.labels[0].len(), grid.num_voxels());
+    let ignored = sample.labels[0]
+        .iter()
+        .filter(|&&c| c == KITTI_IGNORE)
+        .count();
+    assert!(
+        sample.labels[0]
+            .iter()
+            .all(|&c| c < 20 || c == KITTI_IGNORE)
+    );
+    assert!(ignored > 0 && ignored < grid.num_voxels(), "{ignored}");
+    // collate weights them out of the CE
+    let batch = HostBatch {
+        indices: vec![1],
+        samples: vec![sample.clone()],
+    };
+    let device = burn::prelude::Device::flex();
+    let tensors = collate(&model_cfg, &batch, Stage::Current, &device).expect("collate");
+    let (_, count) = tensors.valid.expect("ignored voxels give weights");
+    assert_eq!(count, grid.num_voxels() - ignored);
+
+    // --- stage 1 and stage 2 on the KITTI root
+    let run1 = tempfile::tempdir().expect("tempdir");
+    let base = TrainConfig {
+        preset: "kitti_mono_tiny".into(),
+        max_steps: Some(2),
+        lr: 1e-3,
+        warmup_iters: 0,
+        workers: 1,
+        checkpoint_every: 0,
+        ..TrainConfig::default()
+    };
+    let s1 = train(
+        &TrainConfig {
+            stage: Stage::Current,
+            ..base.clone()
+        },
+        data.path(),
+        run1.path(),
+        &NoProgress,
+    )
+    .expect("stage 1 on KITTI");
+    assert_eq!(s1.steps, 2);
+    assert!(s1.final_loss.is_some_and(f32::is_finite));
+    let run2 = tempfile::tempdir().expect("tempdir");
+    let s2 = train(
+        &TrainConfig {
+            stage: Stage::Forecast,
+            init_from: s1.checkpoint.clone(),
+            ..base
+        },
+        data.path(),
+        run2.path(),
+        &NoProgress,
+    )
+    .expect("stage 2 on KITTI");
+    assert!(s2.final_loss.is_some_and(f32::is_finite));
+    let ckpt = s2.checkpoint.expect("checkpoint");
+
+    // --- predict on val in the SemanticKITTI layout, with one picture, and score it
+    let out = tempfile::tempdir().expect("tempdir");
+    let opts = PredictOptions {
+        pngs: 1,
+        workers: 0,
+        ..PredictOptions::default()
+    };
+    let summary = predict_with(
+        &ckpt,
+        data.path(),
+        Split::Val,
+        out.path(),
+        &opts,
+        &ProgressBar::hidden(),
+    )
+    .expect("predict on KITTI");
+    assert_eq!(summary.files, 2);
+    for frame in ["000000", "000005"] {
+        let (shape, classes) = read_semantics(&out.path().join("08").join(format!("{frame}.npz")));
+        assert_eq!(shape, vec![3, 256, 256, 32]);
+        assert!(classes.iter().all(|&c| c < 20));
+    }
+    assert_eq!(
+        summary.pngs,
+        vec![out.path().join("png").join("08").join("000000.png")]
+    );
+    let picture = image::open(&summary.pngs[0]).expect("decodes");
+    assert!(picture.width() >= 3 * 512);
+    let result = occ_eval::evaluate::evaluate_kitti(data.path(), out.path(), KittiSplit::Val)
+        .expect("the SSC evaluation reads the predictions");
+    assert_eq!(result.num_samples, 2);
+}
