@@ -165,7 +165,9 @@ impl ForecastOccConfig {
         )
     }
 
-    /// `tiny` in the monocular KITTI layout: 1 camera, 20 classes, a forward-only grid.
+    /// `tiny` in the monocular KITTI layout: 1 camera, 20 classes, a forward-only grid of
+    /// 16x32x8 voxels of 0.5 m from `(0, -8, -2)` in the velodyne frame (z from the KITTI
+    /// grid's floor, so the road 1.73 m below the sensor is inside).
     pub fn kitti_mono_tiny() -> Self {
         let mut cfg = Self::tiny();
         cfg.num_cams = 1;
@@ -174,7 +176,7 @@ impl ForecastOccConfig {
         }
         cfg.img_view_transformer = cfg
             .img_view_transformer
-            .with_grid_lower_m([0.0, -8.0, -1.0])
+            .with_grid_lower_m([0.0, -8.0, -2.0])
             .with_voxel_size_m(0.5)
             .with_grid_dims([16, 32, 8]);
         cfg.head = cfg.head.with_num_classes(20);

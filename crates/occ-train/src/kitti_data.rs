@@ -17,7 +17,9 @@
 //! - **one augmentation per sample** (the image size of the current frame;
 //!   [`AugMode::choose`]) applied to every frame, as nuScenes uses one per camera;
 //! - **labels**: the SSC target of each frame (`.label` through the SSC remap, `.invalid`
-//!   voxels 255) on the model grid ([`resample_kitti_labels`]); the occupancy CE skips 255;
+//!   voxels 255) on the model grid ([`resample_kitti_labels`], MonoScene's downsampling rule);
+//!   the occupancy CE skips 255 (Occ3D labels are checked to be 0..17 when read, so only
+//!   KITTI samples carry it);
 //! - **no LiDAR depth supervision** yet (`velodyne/*.bin` is not read): samples carry no depth
 //!   maps, so the depth loss is off for KITTI.
 
@@ -96,6 +98,13 @@ impl KittiSource {
                 "SemanticKITTI is monocular (image_2): the model must take 1 camera, not {} \
                  (presets kitti_mono, kitti_mono_tiny)",
                 model_cfg.num_cams
+            )));
+        }
+        if model_cfg.head.num_classes != occ_core::classes::KITTI_NUM_CLASSES {
+            return Err(OccTrainError::Config(format!(
+                "SemanticKITTI has {} classes, the model predicts {}",
+                occ_core::classes::KITTI_NUM_CLASSES,
+                model_cfg.head.num_classes
             )));
         }
         if model_cfg.num_context() > 4 {
@@ -305,10 +314,12 @@ pub fn grid_axes(from: &VoxelGridSpec, to: &VoxelGridSpec) -> [Vec<Option<usize>
 }
 
 /// Resamples an SSC target on the SemanticKITTI grid ([`VoxelGridSpec::KITTI`], classes 0..19,
-/// 255 ignore) onto `grid` by the SemanticKITTI rule for its coarser scales: each target voxel
-/// pools the KITTI voxels whose centres it contains and takes their most frequent class among
-/// 1..19 (ties: the lower id); if none is occupied, empty (0) when any pooled voxel is empty,
-/// else ignore (255, also for a voxel that pools nothing). The identity on the KITTI grid.
+/// 255 ignore) onto `grid` by the rule MonoScene uses for its coarser label scales
+/// (`_downsample_label`): each target voxel pools the KITTI voxels whose centres it contains;
+/// if more than [`EMPTY_FRACTION`] of them are empty (0) or ignored (255) it is empty when
+/// empty outnumbers ignore, else ignore; otherwise it takes the most frequent class among
+/// 1..19 (ties: the lower id). A voxel that pools nothing is ignore. The identity on the KITTI
+/// grid.
 pub fn resample_kitti_labels(target: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
     let kitti = VoxelGridSpec::KITTI;
     if *grid == kitti {
@@ -318,39 +329,44 @@ pub fn resample_kitti_labels(target: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
     let [_, sy, sz] = kitti.dims;
     let [_, gy, gz] = grid.dims;
     let [mx, my, mz] = grid_axes(&kitti, grid);
-    let mut counts = vec![[0u32; CLASSES]; grid.num_voxels()];
+    // per target voxel: counts of classes 0..19, then ignore (index 20)
+    let mut counts = vec![[0u32; CLASSES + 1]; grid.num_voxels()];
     for (i, kx) in mx.iter().enumerate() {
         let Some(kx) = kx else { continue };
         for (j, ky) in my.iter().enumerate() {
             let Some(ky) = ky else { continue };
             for (k, kz) in mz.iter().enumerate() {
                 let Some(kz) = kz else { continue };
-                let c = usize::from(target[(i * sy + j) * sz + k]);
-                if c < CLASSES {
-                    counts[(kx * gy + ky) * gz + kz][c] += 1;
-                }
+                let c = usize::from(target[(i * sy + j) * sz + k]).min(CLASSES);
+                counts[(kx * gy + ky) * gz + kz][c] += 1;
             }
         }
     }
     counts
         .iter()
         .map(|n| {
-            let (best, &count) = n[1..]
+            let total: u32 = n.iter().sum();
+            let (empty, ignore) = (n[0], n[CLASSES]);
+            if total == 0 {
+                return KITTI_IGNORE;
+            }
+            if f64::from(empty + ignore) > EMPTY_FRACTION * f64::from(total) {
+                return if empty > ignore { 0 } else { KITTI_IGNORE };
+            }
+            let (best, _) = n[1..CLASSES]
                 .iter()
                 .enumerate()
                 .rev()
                 .max_by_key(|&(_, c)| *c)
                 .unwrap_or((0, &0));
-            if count > 0 {
-                best as u8 + 1
-            } else if n[0] > 0 {
-                0
-            } else {
-                KITTI_IGNORE
-            }
+            best as u8 + 1
         })
         .collect()
 }
+
+/// Share of empty + ignored voxels above which a pooled voxel is not occupied
+/// ([`resample_kitti_labels`]; MonoScene's 0.95).
+pub const EMPTY_FRACTION: f64 = 0.95;
 
 /// Maps one horizon of model-grid classes onto the SemanticKITTI grid: each KITTI voxel takes
 /// the class of the model voxel containing its centre, empty (0) outside the model grid
@@ -397,26 +413,32 @@ mod tests {
         let [_, sy, sz] = kitti.dims;
         let mut target = vec![KITTI_IGNORE; kitti.num_voxels()];
         let at = |x: usize, y: usize, z: usize| (x * sy + y) * sz + z;
-        // model voxel (0,0,0): two cars (1), one road (9), rest empty -> car
+        // model voxel (0,0,0): two cars (1), one road (9), five empty -> car
         target[at(0, 0, 0)] = 1;
         target[at(1, 0, 0)] = 1;
         target[at(0, 1, 0)] = 9;
         for (x, y, z) in [(1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)] {
             target[at(x, y, z)] = 0;
         }
-        // model voxel (1,0,0): empty and ignore only -> empty
-        target[at(2, 0, 0)] = 0;
-        // model voxel (0,1,0): a tie road/sidewalk (9, 11) -> the lower id
+        // model voxel (1,0,0): five empty, three ignore -> empty
+        for (x, y, z) in [(2, 0, 0), (3, 0, 0), (2, 1, 0), (3, 1, 0), (2, 0, 1)] {
+            target[at(x, y, z)] = 0;
+        }
+        // model voxel (1,1,0): one empty, seven ignore -> ignore
+        target[at(2, 2, 0)] = 0;
+        // model voxel (0,1,0): a tie road/sidewalk (9, 11), six ignore (75 %) -> the lower id
         target[at(0, 2, 0)] = 11;
         target[at(0, 3, 0)] = 9;
         let pooled = resample_kitti_labels(&target, &grid);
         assert_eq!(pooled.len(), 8);
-        assert_eq!(pooled[0], 1);
-        assert_eq!(pooled[(2) * 2], 0, "voxel (1,0,0)");
-        assert_eq!(pooled[2], 9, "voxel (0,1,0)");
-        // everything else pools ignore only
-        assert_eq!(pooled[1], KITTI_IGNORE);
-        assert_eq!(pooled[7], KITTI_IGNORE);
+        let idx = |x: usize, y: usize, z: usize| (x * 2 + y) * 2 + z;
+        assert_eq!(pooled[idx(0, 0, 0)], 1);
+        assert_eq!(pooled[idx(1, 0, 0)], 0);
+        assert_eq!(pooled[idx(1, 1, 0)], KITTI_IGNORE);
+        assert_eq!(pooled[idx(0, 1, 0)], 9);
+        // only ignore pooled -> ignore
+        assert_eq!(pooled[idx(0, 0, 1)], KITTI_IGNORE);
+        assert_eq!(pooled[idx(1, 1, 1)], KITTI_IGNORE);
         // identity on the KITTI grid
         assert_eq!(resample_kitti_labels(&target, &kitti), target);
     }
@@ -436,7 +458,7 @@ mod tests {
         assert_eq!(out[at(0, 255, 0)], 2);
         assert_eq!(out[at(255, 0, 0)], 3);
         assert_eq!(out[at(255, 255, 0)], 4);
-        // z above 3.12 m (grid top -2 + 25.6 clears it: every z layer is inside)
+        // the grid's one z layer (-2 m to 23.6 m) holds every KITTI layer
         assert_eq!(out[at(128, 128, 31)], 4);
         let above = VoxelGridSpec {
             dims: [2, 2, 1],

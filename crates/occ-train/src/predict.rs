@@ -250,8 +250,8 @@ impl PredictSet {
 /// `out_dir/<sample_token>.npz` per window (see the module docs).
 ///
 /// # Errors
-/// An unreadable or unfitting checkpoint, a model with other than 3 horizons or more than 18
-/// classes, a split without windows (or without `opts.sample`), unreadable inputs, I/O.
+/// An unreadable or unfitting checkpoint, a model with other than 3 horizons (on
+/// SemanticKITTI also other than 1 camera and 20 classes), a split without windows (or without `opts.sample`), unreadable inputs, I/O.
 pub fn predict_with(
     checkpoint: &Path,
     data_root: &Path,
@@ -331,7 +331,7 @@ pub fn predict_with(
     let (keys, contexts) = set.keys();
     if keys.is_empty() {
         return Err(OccTrainError::Predict(match &opts.sample {
-            Some(key) => format!("sample {key} is not the current frame of a `{split}` window"),
+            Some(key) => format!("sample {key} is not the current keyframe of a `{split}` window"),
             None => format!(
                 "split `{split}` has no forecasting window under {}",
                 data_root.display()

@@ -62,6 +62,22 @@ fn kitti_geometry_training_predict_and_eval() {
             assert!((got - v).abs() < 1e-6, "[{r}][{c}] {got} vs {v}");
         }
     }
+    // intrinsics: P2[0:3, 0:3] of calib.txt (the rig's K resized to the written 248 x 75);
+    // post_rot: the test transform's resize to 128 px wide, the same for every frame
+    let calib = occ_data::kitti::KittiCalib::read(source.layout.calib_path(8)).expect("calib.txt");
+    let k = calib.intrinsics(2).expect("P2");
+    let scale = 128.0 / 248.0;
+    for cams in &g.cams {
+        assert_eq!(cams[0].intrins, k);
+        assert!(
+            (cams[0].post_rot[0][0] - scale).abs() < 1e-6,
+            "{:?}",
+            cams[0].post_rot
+        );
+        assert!((cams[0].post_rot[1][1] - scale).abs() < 1e-6);
+        assert_eq!(cams[0].post_rot, g.cams[0][0].post_rot);
+    }
+    assert!((k[0][0] - 718.856 * 248.0 / 1241.0).abs() < 1e-3, "{k:?}");
     // frame t-0.5 s: the car drives forward (velodyne +x), so that camera sits behind
     let x_now = g.cams[0][0].sensor2keyego[0][3];
     let x_before = g.cams[1][0].sensor2keyego[0][3];
@@ -91,8 +107,26 @@ fn kitti_geometry_training_predict_and_eval() {
     };
     let device = burn::prelude::Device::flex();
     let tensors = collate(&model_cfg, &batch, Stage::Current, &device).expect("collate");
-    let (_, count) = tensors.valid.expect("ignored voxels give weights");
+    let (weights, count) = tensors.valid.expect("ignored voxels give weights");
     assert_eq!(count, grid.num_voxels() - ignored);
+    let weights: Vec<f32> = weights
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .expect("f32");
+    let classes: Vec<i64> = tensors
+        .labels
+        .into_data()
+        .convert::<i64>()
+        .try_to_vec::<i64>()
+        .expect("i64");
+    for ((&label, &w), &c) in sample.labels[0].iter().zip(&weights).zip(&classes) {
+        if label == KITTI_IGNORE {
+            assert_eq!((w, c), (0.0, 0), "an ignored voxel is weight 0, class 0");
+        } else {
+            assert_eq!((w, c), (1.0, i64::from(label)));
+        }
+    }
 
     // --- stage 1 and stage 2 on the KITTI root
     let run1 = tempfile::tempdir().expect("tempdir");
@@ -152,7 +186,9 @@ fn kitti_geometry_training_predict_and_eval() {
     for frame in ["000000", "000005"] {
         let (shape, classes) = read_semantics(&out.path().join("08").join(format!("{frame}.npz")));
         assert_eq!(shape, vec![3, 256, 256, 32]);
-        assert!(classes.iter().all(|&c| c < 20));
+        // the tiny grid (8 m x 16 m x 4 m) is mapped back: everything beyond 8 m ahead is empty
+        let at = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
+        assert!((0..3).all(|h| classes[h * 256 * 256 * 32 + at(100, 128, 10)] == 0));
     }
     assert_eq!(
         summary.pngs,
