@@ -24,9 +24,11 @@
 //! The image encoder stays frozen in all three runs, also in stage 1 where `train` trains it
 //! by default ([`TrainConfig::train_image_encoder`]): the demo's encoder starts from random
 //! weights (there is no pretrained tiny EfficientNet), and in 200 s of stage 1 on the demo set
-//! training it gave 326 steps (0.61 s/step) against 555 (0.36 s/step) frozen, the same train
-//! CE at the end (0.81 vs 0.80) and a lower copy-current mIoU (1.42 vs 1.79 averaged over the
-//! horizons, official convention).
+//! the two are level: trained 435 steps (0.46 s/step), train CE 0.77 at the end, copy-current
+//! mIoU 1.48 averaged over the horizons (official convention); frozen 581 steps (0.34 s/step),
+//! CE 0.81, mIoU 1.49. (An earlier frozen run of the same setting gave 1.79: that spread is the
+//! noise of one 200 s run.) The frozen encoder keeps the demo's steps cheaper, and every demo
+//! number reported so far was made with it.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -118,8 +120,8 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainCon
         seed,
         resume: true,
         data: DataConfig::default(),
-        // stage 1 keeps the (randomly initialised) image encoder frozen: at the demo's budget
-        // the ~1.7x faster steps win (see the module docs)
+        // stage 1 keeps the (randomly initialised) image encoder frozen: level with training
+        // it at the demo's budget, with cheaper steps (see the module docs)
         train_image_encoder: Some(false),
         ..TrainConfig::default()
     }
