@@ -16,9 +16,7 @@ use std::path::Path;
 use image::RgbImage;
 use occ_core::VoxelGridSpec;
 use occ_core::classes::KITTI_IGNORE;
-use occ_data::kitti::{
-    KittiLayout, KittiSample, VoxelFile, VoxelFrame, read_bits, read_label, ssc_classes, ssc_target,
-};
+use occ_data::kitti::{KittiLayout, KittiSample, VoxelFile, VoxelFrame};
 use occ_data::nuscenes::{CAMS_FORECASTOCC, NuScenes};
 use occ_data::occ3d::{Occ3dLabels, gt_path, read_semantics};
 use occ_data::window::Window;
@@ -27,7 +25,8 @@ use occ_data::{OccDataError, Result};
 use crate::predictions::{HORIZON_LABELS, NUM_HORIZONS};
 
 use crate::viz::{
-    KITTI_CLASSES, OCC3D_CLASSES, classes_present, fit_width, grid_layout, legend, titled, top_down,
+    ClassTable, KITTI_CLASSES, OCC3D_CLASSES, classes_present, fit_width, grid_layout, legend,
+    titled, top_down,
 };
 
 /// Width of one camera tile in a figure (pixels).
@@ -88,6 +87,43 @@ fn camera_grid(nusc: &NuScenes, sample_token: &str, tile_width: u32) -> Result<R
     Ok(grid_layout(&tiles, 3, 4))
 }
 
+/// Pixels per voxel of the forecast figures' top-down maps.
+const FORECAST_PX: u32 = 2;
+
+/// One titled top-down map of a forecast figure (`"{name} +{h+1}s"`), marking the classes it
+/// shows in `shown`.
+fn horizon_tile(
+    name: &str,
+    h: usize,
+    semantics: &[u8],
+    mask: Option<&[u8]>,
+    grid: &VoxelGridSpec,
+    classes: &ClassTable,
+    shown: &mut [bool],
+) -> RgbImage {
+    for (s, p) in shown.iter_mut().zip(classes_present(semantics)) {
+        *s |= p;
+    }
+    titled(
+        &format!("{name} {}", HORIZON_LABELS[h]),
+        &top_down(semantics, mask, grid, classes, FORECAST_PX),
+    )
+}
+
+/// The rows of `methods` (one tile per horizon, method after method).
+fn method_tiles(
+    methods: &[(&str, &[Vec<u8>; NUM_HORIZONS])],
+    grid: &VoxelGridSpec,
+    classes: &ClassTable,
+    shown: &mut [bool],
+) -> Vec<RgbImage> {
+    methods
+        .iter()
+        .flat_map(|(name, horizons)| horizons.iter().enumerate().map(move |(h, p)| (name, h, p)))
+        .map(|(name, h, pred)| horizon_tile(name, h, pred, None, grid, classes, shown))
+        .collect()
+}
+
 /// The forecast figure of one window: the current keyframe's cameras, then rows of top-down
 /// class maps (forward is up), one column per horizon: `GT` first when all three future
 /// `labels.npz` exist under `occ_root` (the test split has none), then each of `methods`
@@ -106,34 +142,17 @@ pub fn forecast_figure(
     methods: &[(&str, &[Vec<u8>; NUM_HORIZONS])],
 ) -> Result<RgbImage> {
     let grid = VoxelGridSpec::OCC3D;
-    let px = 2;
     let mut tiles = Vec::new();
     let mut shown = vec![false; 256];
-    let mut mark = |sem: &[u8]| {
-        for (s, p) in shown.iter_mut().zip(classes_present(sem)) {
-            *s |= p;
-        }
-    };
     let gt_paths = window.gt_paths(occ_root);
     if gt_paths[1..].iter().all(|p| p.is_file()) {
         for (h, path) in gt_paths[1..].iter().enumerate() {
             let gt = read_semantics(path)?;
-            mark(&gt);
-            tiles.push(titled(
-                &format!("GT {}", HORIZON_LABELS[h]),
-                &top_down(&gt, None, &grid, &OCC3D_CLASSES, px),
-            ));
+            let tile = horizon_tile("GT", h, &gt, None, &grid, &OCC3D_CLASSES, &mut shown);
+            tiles.push(tile);
         }
     }
-    for (name, horizons) in methods {
-        for (h, pred) in horizons.iter().enumerate() {
-            mark(pred);
-            tiles.push(titled(
-                &format!("{name} {}", HORIZON_LABELS[h]),
-                &top_down(pred, None, &grid, &OCC3D_CLASSES, px),
-            ));
-        }
-    }
+    tiles.extend(method_tiles(methods, &grid, &OCC3D_CLASSES, &mut shown));
     let maps = grid_layout(&tiles, NUM_HORIZONS, 4);
     let key = legend(&OCC3D_CLASSES, &shown);
     let cameras = camera_grid(
@@ -165,45 +184,30 @@ pub fn kitti_forecast_figure(
     methods: &[(&str, &[Vec<u8>; NUM_HORIZONS])],
 ) -> Result<RgbImage> {
     let grid = VoxelGridSpec::KITTI;
-    let px = 2;
     let mut tiles = Vec::new();
     let mut shown = vec![false; 256];
-    let mut mark = |sem: &[u8]| {
-        for (s, p) in shown.iter_mut().zip(classes_present(sem)) {
-            *s |= p;
-        }
-    };
     let seq = sample.sequence;
     let labelled = |f: u32| layout.voxel_path(seq, f, VoxelFile::Label).is_file();
     if sample.target_frames.iter().all(|&f| labelled(f)) {
         for (h, &f) in sample.target_frames.iter().enumerate() {
-            let raw = read_label(layout.voxel_path(seq, f, VoxelFile::Label))?;
-            let invalid_path = layout.voxel_path(seq, f, VoxelFile::Invalid);
-            let target = if invalid_path.is_file() {
-                ssc_target(&raw, &read_bits(&invalid_path)?)
-            } else {
-                ssc_classes(&raw)
-            };
+            let target = layout.read_ssc_target(seq, f)?;
             let observed: Vec<u8> = target
                 .iter()
                 .map(|&c| u8::from(c != KITTI_IGNORE))
                 .collect();
-            mark(&target);
-            tiles.push(titled(
-                &format!("GT {}", HORIZON_LABELS[h]),
-                &top_down(&target, Some(&observed), &grid, &KITTI_CLASSES, px),
-            ));
+            let tile = horizon_tile(
+                "GT",
+                h,
+                &target,
+                Some(&observed),
+                &grid,
+                &KITTI_CLASSES,
+                &mut shown,
+            );
+            tiles.push(tile);
         }
     }
-    for (name, horizons) in methods {
-        for (h, pred) in horizons.iter().enumerate() {
-            mark(pred);
-            tiles.push(titled(
-                &format!("{name} {}", HORIZON_LABELS[h]),
-                &top_down(pred, None, &grid, &KITTI_CLASSES, px),
-            ));
-        }
-    }
+    tiles.extend(method_tiles(methods, &grid, &KITTI_CLASSES, &mut shown));
     let maps = grid_layout(&tiles, NUM_HORIZONS, 4);
     let key = legend(&KITTI_CLASSES, &shown);
     let image = open_rgb(&layout.image_path(seq, sample.frame))?;

@@ -21,7 +21,7 @@ use occ_data::camera_input::{
     load_window_inputs, window_depth_targets,
 };
 use occ_data::nuscenes::{CAMS_FORECASTOCC, NuScenes, Split};
-use occ_data::occ3d::{OCC3D_SHAPE, read_semantics};
+use occ_data::occ3d::read_semantics;
 use occ_data::window::Window;
 use occ_model::{CameraGeometry, ForecastOccConfig, SampleGeometry};
 
@@ -351,28 +351,81 @@ pub fn window_geometry(
     }
 }
 
-/// For each axis of the Occ3D grid ([`VoxelGridSpec::OCC3D`]), the index of the `grid` voxel
-/// that contains each Occ3D voxel's **centre** (`None` outside `grid`). Voxels are half-open
-/// `[lo, lo + size)`; 1e-9 voxel of slack sends a centre exactly on a face to the upper voxel
-/// even when rounding lands just below it. This one containment relation is used in both
-/// directions: [`resample_labels`] (Occ3D labels -> model grid) and
-/// [`crate::predict::model_to_occ3d`] (model predictions -> Occ3D grid).
-pub fn occ3d_to_grid_axes(grid: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
-    let occ = VoxelGridSpec::OCC3D;
+/// For each axis of `from`, the index of the `to` voxel that contains each `from` voxel's
+/// **centre** (`None` outside `to`). Voxels are half-open `[lo, lo + size)`; 1e-9 voxel of
+/// slack sends a centre exactly on a face to the upper voxel even when rounding lands just
+/// below it. This one containment relation is used in both directions: pooling labels onto a
+/// model grid ([`resample_labels`], [`crate::kitti_data::resample_kitti_labels`]) and mapping
+/// predictions back ([`upsample_by_containment`]).
+pub fn grid_axes(from: &VoxelGridSpec, to: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
     std::array::from_fn(|a| {
-        (0..OCC3D_SHAPE[a])
+        (0..from.dims[a])
             .map(|i| {
-                let centre = occ.lower_m[a] + (i as f64 + 0.5) * occ.voxel_size_m;
-                let k = ((centre - grid.lower_m[a]) / grid.voxel_size_m + 1e-9).floor();
-                (k >= 0.0 && (k as usize) < grid.dims[a]).then_some(k as usize)
+                let centre = from.lower_m[a] + (i as f64 + 0.5) * from.voxel_size_m;
+                let k = ((centre - to.lower_m[a]) / to.voxel_size_m + 1e-9).floor();
+                (k >= 0.0 && (k as usize) < to.dims[a]).then_some(k as usize)
             })
             .collect()
     })
 }
 
+/// [`grid_axes`] from the Occ3D grid ([`VoxelGridSpec::OCC3D`]) to `grid`.
+pub fn occ3d_to_grid_axes(grid: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
+    grid_axes(&VoxelGridSpec::OCC3D, grid)
+}
+
+/// Calls `f(from_index, to_index)` (C-order linear indices) for every `from` voxel whose centre
+/// lies in a `to` voxel ([`grid_axes`]), `from` voxels in C order.
+pub fn for_each_contained(
+    from: &VoxelGridSpec,
+    to: &VoxelGridSpec,
+    mut f: impl FnMut(usize, usize),
+) {
+    let [_, sy, sz] = from.dims;
+    let [_, gy, gz] = to.dims;
+    let [mx, my, mz] = grid_axes(from, to);
+    for (i, kx) in mx.iter().enumerate() {
+        let Some(kx) = kx else { continue };
+        for (j, ky) in my.iter().enumerate() {
+            let Some(ky) = ky else { continue };
+            for (k, kz) in mz.iter().enumerate() {
+                let Some(kz) = kz else { continue };
+                f((i * sy + j) * sz + k, (kx * gy + ky) * gz + kz);
+            }
+        }
+    }
+}
+
+/// Maps classes on a coarse `grid` onto a `fine` grid: each `fine` voxel takes the class of the
+/// `grid` voxel containing its centre ([`for_each_contained`]), `outside` where no `grid` voxel
+/// does (nearest-neighbour upsampling; the identity when the grids are equal).
+///
+/// # Panics
+/// If `coarse` does not hold `grid.num_voxels()` values.
+pub fn upsample_by_containment(
+    coarse: &[u8],
+    grid: &VoxelGridSpec,
+    fine: &VoxelGridSpec,
+    outside: u8,
+) -> Vec<u8> {
+    assert_eq!(
+        coarse.len(),
+        grid.num_voxels(),
+        "upsample_by_containment: {} values for a {:?} grid",
+        coarse.len(),
+        grid.dims
+    );
+    if grid == fine {
+        return coarse.to_vec();
+    }
+    let mut out = vec![outside; fine.num_voxels()];
+    for_each_contained(fine, grid, |f, c| out[f] = coarse[c]);
+    out
+}
+
 /// Resamples Occ3D labels (`[200][200][16]`, [`VoxelGridSpec::OCC3D`]) onto `grid` by
 /// **majority of the occupied**: each target voxel pools the Occ3D voxels whose centres it
-/// contains ([`occ3d_to_grid_axes`]) and takes their most frequent non-free class (ties: the
+/// contains ([`for_each_contained`]) and takes their most frequent non-free class (ties: the
 /// lower class id), free (17) if all of them are free or it contains none. This is the
 /// SemanticKITTI rule for its coarser label scales (majority vote ignoring empty) and keeps thin
 /// layers such as the road surface, which sampling one point per coarse voxel would miss (the
@@ -384,24 +437,14 @@ pub fn resample_labels(occ3d: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
     }
     const CLASSES: usize = occ_core::classes::OCC3D_NUM_CLASSES;
     let free = occ_core::classes::OCC3D_FREE;
-    let [_, sy, sz] = OCC3D_SHAPE;
-    let [_, gy, gz] = grid.dims;
-    let [mx, my, mz] = occ3d_to_grid_axes(grid);
     let mut counts = vec![[0u16; CLASSES]; grid.num_voxels()];
-    for (i, kx) in mx.iter().enumerate() {
-        let Some(kx) = kx else { continue };
-        for (j, ky) in my.iter().enumerate() {
-            let Some(ky) = ky else { continue };
-            for (k, kz) in mz.iter().enumerate() {
-                let Some(kz) = kz else { continue };
-                let c = occ3d[(i * sy + j) * sz + k];
-                if c != free && usize::from(c) < CLASSES {
-                    let n = &mut counts[(kx * gy + ky) * gz + kz][usize::from(c)];
-                    *n = n.saturating_add(1);
-                }
-            }
+    for_each_contained(&VoxelGridSpec::OCC3D, grid, |src, dst| {
+        let c = occ3d[src];
+        if c != free && usize::from(c) < CLASSES {
+            let n = &mut counts[dst][usize::from(c)];
+            *n = n.saturating_add(1);
         }
-    }
+    });
     counts
         .iter()
         .map(|n| {
@@ -629,6 +672,7 @@ pub fn open_windows(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use occ_data::occ3d::OCC3D_SHAPE;
 
     #[test]
     fn epoch_order_is_a_seeded_permutation() {

@@ -31,14 +31,15 @@ use occ_core::VoxelGridSpec;
 use occ_core::classes::KITTI_IGNORE;
 use occ_data::OccDataError;
 use occ_data::camera_input::{AugMode, CameraInputConfig, decode_image, image_dimensions};
-use occ_data::kitti::voxels::{read_bits, read_label, ssc_classes, ssc_target};
 use occ_data::kitti::{
-    KittiCalib, KittiLayout, KittiSample, KittiSplit, VoxelFile, kitti_sequence_samples, read_poses,
+    KittiCalib, KittiLayout, KittiSample, KittiSplit, kitti_sequence_samples, read_poses,
 };
 use occ_model::{CameraGeometry, ForecastOccConfig, SampleGeometry};
 use rayon::prelude::*;
 
-use crate::data::{Sample, SampleSource, SourceMode, camera_config};
+use crate::data::{
+    Sample, SampleSource, SourceMode, camera_config, for_each_contained, upsample_by_containment,
+};
 use crate::{OccTrainError, Result};
 
 /// Calibration and velodyne poses of one sequence.
@@ -231,13 +232,7 @@ impl KittiSource {
 
     /// The SSC target of one labelled frame on the model grid.
     fn labels(&self, sequence: u32, frame: u32) -> Result<Vec<u8>> {
-        let label = read_label(self.layout.voxel_path(sequence, frame, VoxelFile::Label))?;
-        let invalid_path = self.layout.voxel_path(sequence, frame, VoxelFile::Invalid);
-        let target = if invalid_path.is_file() {
-            ssc_target(&label, &read_bits(&invalid_path)?)
-        } else {
-            ssc_classes(&label)
-        };
+        let target = self.layout.read_ssc_target(sequence, frame)?;
         Ok(resample_kitti_labels(&target, &self.grid))
     }
 
@@ -298,21 +293,6 @@ impl SampleSource for KittiSource {
     }
 }
 
-/// For each axis of `from`, the index of the `to` voxel containing each `from` voxel's centre
-/// (`None` outside `to`); half-open voxels with 1e-9 voxel of slack, as
-/// [`crate::data::occ3d_to_grid_axes`].
-pub fn grid_axes(from: &VoxelGridSpec, to: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
-    std::array::from_fn(|a| {
-        (0..from.dims[a])
-            .map(|i| {
-                let centre = from.lower_m[a] + (i as f64 + 0.5) * from.voxel_size_m;
-                let k = ((centre - to.lower_m[a]) / to.voxel_size_m + 1e-9).floor();
-                (k >= 0.0 && (k as usize) < to.dims[a]).then_some(k as usize)
-            })
-            .collect()
-    })
-}
-
 /// Resamples an SSC target on the SemanticKITTI grid ([`VoxelGridSpec::KITTI`], classes 0..19,
 /// 255 ignore) onto `grid` by the rule MonoScene uses for its coarser label scales
 /// (`_downsample_label`): each target voxel pools the KITTI voxels whose centres it contains;
@@ -326,22 +306,11 @@ pub fn resample_kitti_labels(target: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
         return target.to_vec();
     }
     const CLASSES: usize = occ_core::classes::KITTI_NUM_CLASSES;
-    let [_, sy, sz] = kitti.dims;
-    let [_, gy, gz] = grid.dims;
-    let [mx, my, mz] = grid_axes(&kitti, grid);
     // per target voxel: counts of classes 0..19, then ignore (index 20)
     let mut counts = vec![[0u32; CLASSES + 1]; grid.num_voxels()];
-    for (i, kx) in mx.iter().enumerate() {
-        let Some(kx) = kx else { continue };
-        for (j, ky) in my.iter().enumerate() {
-            let Some(ky) = ky else { continue };
-            for (k, kz) in mz.iter().enumerate() {
-                let Some(kz) = kz else { continue };
-                let c = usize::from(target[(i * sy + j) * sz + k]).min(CLASSES);
-                counts[(kx * gy + ky) * gz + kz][c] += 1;
-            }
-        }
-    }
+    for_each_contained(&kitti, grid, |src, dst| {
+        counts[dst][usize::from(target[src]).min(CLASSES)] += 1;
+    });
     counts
         .iter()
         .map(|n| {
@@ -375,26 +344,7 @@ pub const EMPTY_FRACTION: f64 = 0.95;
 /// # Panics
 /// If `model` does not hold `grid.num_voxels()` values.
 pub fn model_to_kitti(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
-    let kitti = VoxelGridSpec::KITTI;
-    assert_eq!(model.len(), grid.num_voxels(), "model_to_kitti: grid size");
-    if *grid == kitti {
-        return model.to_vec();
-    }
-    let [mx, my, mz] = grid_axes(&kitti, grid);
-    let [_, gy, gz] = grid.dims;
-    let [_, sy, sz] = kitti.dims;
-    let mut out = vec![0u8; kitti.num_voxels()];
-    for (i, kx) in mx.iter().enumerate() {
-        let Some(kx) = kx else { continue };
-        for (j, ky) in my.iter().enumerate() {
-            let Some(ky) = ky else { continue };
-            for (k, kz) in mz.iter().enumerate() {
-                let Some(kz) = kz else { continue };
-                out[(i * sy + j) * sz + k] = model[(kx * gy + ky) * gz + kz];
-            }
-        }
-    }
-    out
+    upsample_by_containment(model, grid, &VoxelGridSpec::KITTI, 0)
 }
 
 #[cfg(test)]

@@ -34,7 +34,6 @@ use occ_core::VoxelGridSpec;
 use occ_core::classes::OCC3D_FREE;
 use occ_data::kitti::KittiSplit;
 use occ_data::nuscenes::Split;
-use occ_data::occ3d::OCC3D_SHAPE;
 use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, prediction_path, write_forecast};
 use occ_model::forecast::ForecasterConfig;
 use occ_model::{
@@ -42,7 +41,7 @@ use occ_model::{
 };
 
 use crate::data::{
-    Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, occ3d_to_grid_axes,
+    Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, upsample_by_containment,
 };
 use crate::kitti_data::{KittiSource, is_kitti_root, model_to_kitti};
 use crate::trainer::{forward_current, load_trained};
@@ -550,42 +549,17 @@ fn horizons_from_classes(
 
 /// Maps one horizon of model-grid classes (`grid.dims`, `[x][y][z]` C order) onto the Occ3D
 /// grid ([`VoxelGridSpec::OCC3D`], 200x200x16): each Occ3D voxel takes the class of the model
-/// voxel that contains its **centre** ([`occ3d_to_grid_axes`]: voxels are half-open
-/// `[lo, lo + size)` per axis, so a centre exactly on a model voxel face goes to the upper
-/// voxel); Occ3D voxels whose centre lies outside the model grid are free (17). For a coarser model grid every model voxel thus fills
-/// the block of Occ3D voxels whose centres it contains (nearest-neighbour upsampling); the
-/// identity when `grid` is the Occ3D grid. The training labels use the same containment the
-/// other way ([`crate::data::resample_labels`]).
+/// voxel that contains its **centre** ([`crate::data::upsample_by_containment`]: voxels are
+/// half-open `[lo, lo + size)` per axis, so a centre exactly on a model voxel face goes to the
+/// upper voxel); Occ3D voxels whose centre lies outside the model grid are free (17). For a
+/// coarser model grid every model voxel thus fills the block of Occ3D voxels whose centres it
+/// contains (nearest-neighbour upsampling); the identity when `grid` is the Occ3D grid. The
+/// training labels use the same containment the other way ([`crate::data::resample_labels`]).
 ///
 /// # Panics
 /// If `model.len()` is not `grid.num_voxels()` (programmer error).
 pub fn model_to_occ3d(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
-    let occ = VoxelGridSpec::OCC3D;
-    assert_eq!(
-        model.len(),
-        grid.num_voxels(),
-        "model_to_occ3d: {} values for a {:?} grid",
-        model.len(),
-        grid.dims
-    );
-    if *grid == occ {
-        return model.to_vec();
-    }
-    let [mx, my, mz] = occ3d_to_grid_axes(grid);
-    let [_, gy, gz] = grid.dims;
-    let [sx, sy, sz] = OCC3D_SHAPE;
-    let mut out = vec![OCC3D_FREE; sx * sy * sz];
-    for (i, kx) in mx.iter().enumerate() {
-        let Some(kx) = kx else { continue };
-        for (j, ky) in my.iter().enumerate() {
-            let Some(ky) = ky else { continue };
-            for (k, kz) in mz.iter().enumerate() {
-                let Some(kz) = kz else { continue };
-                out[(i * sy + j) * sz + k] = model[(kx * gy + ky) * gz + kz];
-            }
-        }
-    }
-    out
+    upsample_by_containment(model, grid, &VoxelGridSpec::OCC3D, OCC3D_FREE)
 }
 
 #[cfg(test)]

@@ -194,6 +194,21 @@ impl KittiLayout {
         Ok(frames)
     }
 
+    /// The SSC target of a labelled frame: `.label` through the SSC remap with `.invalid`
+    /// voxels set to 255 ([`crate::kitti::ssc_target`]); a missing `.invalid` masks nothing.
+    ///
+    /// # Errors
+    /// A missing or malformed `.label` / `.invalid` (named in the error).
+    pub fn read_ssc_target(&self, sequence: u32, frame: u32) -> Result<Vec<u8>> {
+        let raw = crate::kitti::read_label(self.voxel_path(sequence, frame, VoxelFile::Label))?;
+        let invalid_path = self.voxel_path(sequence, frame, VoxelFile::Invalid);
+        Ok(if invalid_path.is_file() {
+            crate::kitti::ssc_target(&raw, &crate::kitti::read_bits(&invalid_path)?)
+        } else {
+            crate::kitti::ssc_classes(&raw)
+        })
+    }
+
     /// The labelled frames of a sequence (those with `voxels/<FFFFFF>.label`), ascending.
     pub fn labelled_frames(&self, sequence: u32) -> Result<Vec<u32>> {
         self.frames_with(sequence, VoxelFile::Label)
