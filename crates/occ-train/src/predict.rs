@@ -337,7 +337,6 @@ pub fn predict_with(
             ),
         }));
     }
-    let (keys, contexts) = (keys.to_vec(), contexts.to_vec());
     std::fs::create_dir_all(out_dir).map_err(|e| OccTrainError::io(out_dir, e))?;
     let mut stream = opts.streaming.then(|| StreamingForecaster::new(&model));
     let mut frames_encoded = 0;
