@@ -21,14 +21,19 @@
 //! so the demo stays at 2e-4. Cameras: all six (the grid is the whole 80 m x 80 m Occ3D square
 //! around the ego).
 //!
-//! The image encoder stays frozen in all three runs, also in stage 1 where `train` trains it
-//! by default ([`TrainConfig::train_image_encoder`]): the demo's encoder starts from random
-//! weights (there is no pretrained tiny EfficientNet), and in 200 s of stage 1 on the demo set
-//! the two are level: trained 435 steps (0.46 s/step), train CE 0.77 at the end, copy-current
-//! mIoU 1.48 averaged over the horizons (official convention); frozen 581 steps (0.34 s/step),
-//! CE 0.81, mIoU 1.49. (An earlier frozen run of the same setting gave 1.79: that spread is the
-//! noise of one 200 s run.) The frozen encoder keeps the demo's steps cheaper, and every demo
-//! number reported so far was made with it.
+//! The image encoder is trained in stage 1 and frozen (eval mode) in the two stage-2 runs, as
+//! `train` does by default ([`TrainConfig::train_image_encoder`] unset) and as the official
+//! recipe has it (a frozen encoder with meaningful features). The demo's encoder starts from
+//! random weights (there is no pretrained tiny EfficientNet), and a random encoder left frozen
+//! through stage 1 makes the alignment targets degenerate: on a demo window its neck features
+//! have an RMS of 7e-4 and vary by 2e-4 over cameras and positions, so the alignment loss is
+//! only the cosine of near-zero noise. Overfitting that one window (`examples/fsa_probe.rs`),
+//! ForecastOcc's per-layer alignment stalled at 0.35 after 100 steps (copying the current
+//! features scores 0.43), and its forecasts came out 40x larger than the features stage 1's
+//! DepthNet was trained on. After 326 stage-1 steps with the encoder trained, the targets have
+//! an RMS of 1.24, and the same overfit falls steadily (1.27 -> 0.21 in 150 steps, deeper
+//! layers lower). Stage 1 alone does not show the difference: in 200 s the trained and frozen
+//! encoders reach the same copy-current mIoU (1.48 vs 1.49, 435 vs 581 steps).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -120,9 +125,8 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainCon
         seed,
         resume: true,
         data: DataConfig::default(),
-        // stage 1 keeps the (randomly initialised) image encoder frozen: level with training
-        // it at the demo's budget, with cheaper steps (see the module docs)
-        train_image_encoder: Some(false),
+        // stage 1 trains the image encoder, stage 2 keeps it frozen (see the module docs)
+        train_image_encoder: None,
         ..TrainConfig::default()
     }
 }
@@ -285,9 +289,12 @@ mod tests {
         assert_eq!(s1.stage, Stage::Current);
         assert_eq!(s1.time_budget_s, Some(100.0));
         assert!(s1.resume);
+        // stage 1 trains the image encoder, both stage-2 runs keep it frozen (module docs)
+        assert!(!s1.model_config().expect("stage 1").freeze_image_encoder);
         let naive = demo_config(DemoRunKind::Naive, 3, 100.0);
         assert_eq!(naive.stage, Stage::Forecast);
         let cfg = naive.model_config().expect("naive tiny");
+        assert!(cfg.freeze_image_encoder);
         assert!(matches!(
             cfg.forecast_head,
             occ_model::forecast::ForecasterConfig::Naive(_)
@@ -295,6 +302,7 @@ mod tests {
         let fo = demo_config(DemoRunKind::ForecastOcc, 3, 100.0)
             .model_config()
             .expect("tiny");
+        assert!(fo.freeze_image_encoder);
         assert!(matches!(
             fo.forecast_head,
             occ_model::forecast::ForecasterConfig::Transformer(_)

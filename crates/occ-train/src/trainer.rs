@@ -325,7 +325,17 @@ pub struct LossParts {
     pub loss_occ: f32,
     /// Depth BCE (weighted).
     pub loss_depth: f32,
+    /// RMS of the alignment targets (the frozen encoder's features of the future frames;
+    /// `None` in stage 1). Near zero means the targets carry no information: see
+    /// [`FSA_TARGET_RMS_WARN`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fsa_target_rms: Option<f32>,
 }
+
+/// Alignment targets with an RMS below this draw a warning. A randomly initialised image
+/// encoder left frozen in eval mode gives neck features of RMS ~7e-4 on the demo set (after
+/// stage 1 with the encoder trained: ~1.2); the forecaster then fits the cosine of noise.
+pub const FSA_TARGET_RMS_WARN: f32 = 1e-2;
 
 /// One metrics line (`metrics.jsonl`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -822,6 +832,7 @@ pub fn compute_losses(
 ) -> Result<(Tensor<1>, LossParts)> {
     let device = batch.input.images.device();
     let zero = || Tensor::<1>::zeros([1], &device);
+    let mut target_rms = None;
     let (logits, depth_pred, fsa) = match train.stage {
         Stage::Current => {
             let (logits, depth) = forward_current(model, cfg, &batch.input);
@@ -833,6 +844,10 @@ pub fn compute_losses(
                 OccTrainError::Config("train forward without current logits".into())
             })?;
             let logits = Tensor::cat(vec![current, out.future_logits.clone()], 0);
+            target_rms = out
+                .future_targets
+                .as_ref()
+                .map(|t| to_f32(&t.clone().detach().square().mean().sqrt()));
             let fsa = out.future_targets.as_ref().and_then(|t| {
                 fsa_loss(
                     &out.forecast_per_layer,
@@ -862,6 +877,7 @@ pub fn compute_losses(
         loss_fsa: to_f32(&fsa),
         loss_occ: to_f32(&occ),
         loss_depth: to_f32(&depth),
+        fsa_target_rms: target_rms,
     };
     let total = occ + depth + fsa;
     let parts = LossParts {
@@ -1044,6 +1060,7 @@ pub fn train_with_source(
     let first_step = trainer.state.step;
     let mut recent: Vec<f32> = Vec::new();
     let mut first_loss = None;
+    let mut warned_targets = false;
     let mut last_ckpt: Option<PathBuf> = resumed_from.clone();
     let mut saved_at = trainer.state.step;
     let mut step_time_sum = 0.0;
@@ -1088,6 +1105,18 @@ pub fn train_with_source(
             let wait = t0.elapsed().as_secs_f64();
             let (parts, grad_norm, lr) = trainer.train_step(&batch)?;
             trainer.state.batch_in_epoch += 1;
+            if let Some(rms) = parts.fsa_target_rms
+                && !warned_targets
+                && rms < FSA_TARGET_RMS_WARN
+            {
+                warned_targets = true;
+                log::warn!(
+                    "the alignment targets are almost zero (RMS {rms:.1e}): the frozen image \
+                     encoder gives no usable features. Initialise from a stage-1 run that \
+                     trained the encoder (stage 1 does unless --train-image-encoder false) or \
+                     from pretrained weights"
+                );
+            }
             let step_s = t0.elapsed().as_secs_f64();
             step_time_sum += step_s;
             first_loss.get_or_insert(parts.loss);

@@ -69,6 +69,19 @@ fn tiny_loss_falls_on_one_repeated_batch() {
     assert!(dir.path().join("loss.png").is_file());
     let lines = std::fs::read_to_string(dir.path().join("metrics.jsonl")).expect("metrics");
     assert_eq!(lines.lines().count(), 12);
+    // stage 2 records the RMS of its alignment targets (a frozen encoder: the same every step)
+    let rms: Vec<f64> = lines
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).expect("json line");
+            v["fsa_target_rms"].as_f64().expect("fsa_target_rms")
+        })
+        .collect();
+    assert!(rms[0] > 0.0 && rms[0].is_finite(), "{rms:?}");
+    assert!(
+        rms.iter().all(|&r| (r - rms[0]).abs() <= 1e-6 * rms[0]),
+        "{rms:?}"
+    );
 }
 
 #[test]
