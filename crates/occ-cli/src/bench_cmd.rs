@@ -7,12 +7,13 @@ use clap::{Args, ValueEnum};
 use occ_model::ForecastOccConfig;
 use occ_model::bench::{BenchOptions, run_bench};
 
-/// Which 3D convolution implementation the CPU uses.
+/// Which convolution and attention implementation the CPU uses at inference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum KernelsArg {
-    /// Channels-last implicit GEMM with BatchNorm folded (occ_model::kernels).
+    /// occ_model::kernels: 3D convolutions as channels-last implicit GEMM, 2D convolutions
+    /// (image backbone, DepthNet) and attention as direct GEMMs, BatchNorm folded.
     Fast,
-    /// burn-flex's stock conv3d (im2col + gemm) and separate BatchNorm.
+    /// burn-flex's stock ops (im2col conv2d / conv3d, separate BatchNorm, stock attention).
     Stock,
 }
 
@@ -40,7 +41,7 @@ pub struct BenchArgs {
     /// Device (this build has the CPU backend only).
     #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
     pub device: DeviceArg,
-    /// 3D convolution kernels on the CPU.
+    /// CPU inference kernels or burn's stock ops.
     #[arg(long, value_enum, default_value_t = KernelsArg::Fast)]
     pub kernels: KernelsArg,
     /// Timed forwards (the fastest is reported, all totals kept in the JSON).

@@ -3,7 +3,8 @@
 //! - the 3D encoder's conv3d shape classes (3x3x3 stride 1, 3x3x3 stride 2, 1x1x1) through a
 //!   BasicBlock-style `ConvModule3d` (conv + BN [+ ReLU]), stock burn-flex vs the CPU kernels;
 //! - voxel pooling with a precomputed index (BEVPool-v2 semantics);
-//! - one forecaster decoder layer (cross- and self-attention + FFN) at the official width.
+//! - one forecaster decoder layer (cross- and self-attention + FFN) at the official width;
+//! - the EfficientNet-B3 image backbone on two 256x704 images, stock burn-flex vs the kernels.
 //!
 //! Spec: official-spec.md §1.9 (real shapes: encoder volumes [3, 128|64, 16, 200, 200]),
 //! §3.4 (decoder layer), §5.5 (pooling); issue 6.
@@ -12,6 +13,7 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_group, criterion_main};
 use occ_core::VoxelGridSpec;
+use occ_model::backbone::efficientnet::EfficientNetConfig;
 use occ_model::common::{Act, ConvModule3d};
 use occ_model::forecast::decoder_layer::DetrDecoderLayerConfig;
 use occ_model::kernels::conv3d::{Epilogue, FoldedConv3d};
@@ -104,5 +106,28 @@ fn attention(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, conv3d, pooling, attention);
+fn image_backbone(c: &mut Criterion) {
+    let d = Device::flex();
+    // two of the 24 images of one official forward (6 cameras x 4 frames), one per core
+    let net = EfficientNetConfig::b3().init(&d);
+    let x = Tensor::<4>::random([2, 3, 256, 704], Distribution::Default, &d);
+    let mut g = c.benchmark_group("efficientnet_b3");
+    g.sample_size(10);
+    for (name, on) in [("stock", false), ("kernels", true)] {
+        g.bench_function(format!("two_images_256x704/{name}"), |b| {
+            b.iter(|| {
+                with_kernels(on, || {
+                    net.forward(x.clone())
+                        .features
+                        .into_iter()
+                        .map(|f| f.into_data().num_elements())
+                        .sum::<usize>()
+                })
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, conv3d, pooling, attention, image_backbone);
 criterion_main!(benches);

@@ -136,13 +136,10 @@ impl ConvModule2dSpec {
 impl ConvModule2d {
     /// # Shapes
     /// - `x`: `[n, in, h, w]` -> `[n, out, h', w']`
+    ///
+    /// At inference on the CPU it runs through [`crate::kernels::conv2d`] (BN folded).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = self.conv.forward(x);
-        let x = match &self.bn {
-            Some(bn) => bn.forward(x),
-            None => x,
-        };
-        self.act.apply(x)
+        crate::kernels::conv2d::conv2d_bn_act(&self.conv, self.bn.as_ref(), self.act, x, None)
     }
 }
 

@@ -5,9 +5,9 @@
 //! * s + beta` with `s = gamma / sqrt(var + eps)`, computed in f64 and stored in f32.
 
 use burn::nn::PaddingConfig3d;
-use burn::prelude::*;
 use rayon::prelude::*;
 
+use super::fold::{fold_batch_norm, values_f64};
 use super::gemm::gemm_rowmajor;
 use super::volume::ClVolume;
 use crate::common::{Act, ConvModule3d};
@@ -58,13 +58,6 @@ pub struct FoldedConv3d {
     bias: Vec<f32>,
 }
 
-fn to_f64(t: Tensor<1>) -> Vec<f64> {
-    t.into_data()
-        .convert::<f64>()
-        .try_into_vec::<f64>()
-        .expect("f64 tensor data")
-}
-
 impl FoldedConv3d {
     /// Folds a module; `None` when the kernels cannot express it exactly (kernel other than
     /// 1 or 3, non-cubic kernel or stride, padding other than `k / 2`, dilation, groups, or an
@@ -88,33 +81,8 @@ impl FoldedConv3d {
             return None;
         }
         let [cout, cin, _, _, _] = conv.weight.dims();
-        let w = conv
-            .weight
-            .val()
-            .into_data()
-            .convert::<f64>()
-            .try_into_vec::<f64>()
-            .expect("f64 tensor data");
-        let conv_bias = conv
-            .bias
-            .as_ref()
-            .map_or_else(|| vec![0.0; cout], |b| to_f64(b.val()));
-        let (scale, shift) = match &m.bn {
-            Some(bn) => {
-                let g = to_f64(bn.gamma.val());
-                let beta = to_f64(bn.beta.val());
-                let mean = to_f64(bn.running_mean.value());
-                let var = to_f64(bn.running_var.value());
-                let s: Vec<f64> = (0..cout)
-                    .map(|o| g[o] / (var[o] + bn.epsilon).sqrt())
-                    .collect();
-                let shift = (0..cout)
-                    .map(|o| (conv_bias[o] - mean[o]) * s[o] + beta[o])
-                    .collect();
-                (s, shift)
-            }
-            None => (vec![1.0; cout], conv_bias),
-        };
+        let w = values_f64(conv.weight.val());
+        let (scale, shift) = fold_batch_norm(m.bn.as_ref(), conv.bias.as_ref(), cout);
         let taps = k * k * k;
         let mut weight = vec![0.0f32; taps * cin * cout];
         for o in 0..cout {

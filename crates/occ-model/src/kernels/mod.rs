@@ -1,6 +1,7 @@
 //! Inference kernels for the CPU (flex) backend: the 3D convolutions of `pre_process_net`, the
-//! 3D encoder and the head as an implicit GEMM over channels-last volumes, with BatchNorm folded
-//! into the convolution, instead of burn-flex's im2col `conv3d`.
+//! 3D encoder and the head as an implicit GEMM over channels-last volumes, the 2D convolutions of
+//! the image backbone and the DepthNet as GEMMs on NCHW maps, with BatchNorm folded into the
+//! convolution, instead of burn-flex's im2col `conv3d` / `conv2d`.
 //!
 //! - [`volume::ClVolume`]: a `[z, y, x, c]` volume with a one-voxel zero border and zero margins,
 //!   so that every shifted read of a 3x3x3 stencil stays inside the buffer.
@@ -11,12 +12,16 @@
 //!   exists; strided convolutions gather their taps per tile of output rows (an im2col tile of a
 //!   few hundred KiB). Bias, residual and ReLU are applied per tile while it is in cache.
 //! - [`attention`]: multi-head attention (scores GEMM, vectorised softmax, context GEMM per head).
+//! - [`conv2d`]: `ConvModule2d` / conv + BN pairs folded (1x1 convolutions as one GEMM on the
+//!   NCHW map, depthwise convolutions as row updates, others via im2col), one image per task.
+//! - [`efficientnet`]: the EfficientNet image backbone end to end on those.
 //! - [`resnet3d`]: `CustomResNet3D` (BasicBlock3D and Bottleneck3D) run end to end in that layout,
 //!   converting to burn's `[n, c, z, y, x]` only at the stage outputs.
 //!
 //! The path is taken only at inference (a non-autodiff flex device) and only for modules it can
-//! express exactly (cubic odd kernels 1 or 3, padding `k / 2`, dilation 1, one group, ReLU or no
-//! activation); anything else falls back to the stock burn ops. The arithmetic is the same
+//! express exactly (3D: cubic kernels 1 or 3, padding `k / 2`, dilation 1, one group, ReLU or no
+//! activation; 2D: square kernels, one group or depthwise, no dilation with `Same` padding);
+//! anything else falls back to the stock burn ops. The arithmetic is the same
 //! convolution with a different summation order and BN folded into the weights, so outputs
 //! differ from the stock path by float rounding only; parity tests (tests/parity_*.rs) run
 //! through this path, and `kernels::tests` compare it with the stock ops for every shape class.
@@ -33,7 +38,10 @@ use std::sync::atomic::{AtomicU8, Ordering};
 use burn::prelude::*;
 
 pub mod attention;
+pub mod conv2d;
 pub mod conv3d;
+pub mod efficientnet;
+mod fold;
 mod gemm;
 pub mod resnet3d;
 pub mod volume;

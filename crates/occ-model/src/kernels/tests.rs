@@ -4,10 +4,16 @@ use burn::module::{Module, ModuleMapper, Param};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 
+use burn::nn::PaddingConfig2d;
+
+use super::conv2d::FoldedConv2d;
 use super::conv3d::{Epilogue, FoldedConv3d};
+use super::efficientnet::FoldedEfficientNet;
 use super::volume::{ClVolume, volumes_from_tensor, volumes_to_tensor};
 use super::with_kernels;
-use crate::common::{Act, ConvModule3d};
+use crate::backbone::efficientnet::EfficientNetConfig;
+use crate::common::{Act, ConvModule2dSpec, ConvModule3d};
+use crate::view::depth_net::{DepthNetConfig, MLP_INPUT_DIM};
 use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
 
 /// Replaces every float parameter by random values; running variances and BN gammas positive.
@@ -174,4 +180,225 @@ fn bottleneck_encoder_matches_stock() {
     let mut cfg = CustomResNet3dConfig::new(8, vec![8, 16], vec![2, 1], vec![1, 2]);
     cfg.block = Block3dKind::Bottleneck;
     check_network(cfg, 8, [4, 6, 6]);
+}
+
+fn check_conv2d(spec: ConvModule2dSpec, dims: [usize; 2]) {
+    let d = Device::flex();
+    let label = format!("{spec:?} {dims:?}");
+    let m = randomized(spec.init(&d));
+    let cin = m.conv.weight.dims()[1] * m.conv.groups;
+    let x = Tensor::<4>::random(
+        [2, cin, dims[0], dims[1]],
+        Distribution::Uniform(-1.0, 1.0),
+        &d,
+    );
+    let stock = with_kernels(false, || m.forward(x.clone()));
+    let fast = FoldedConv2d::fold(&m)
+        .expect("foldable")
+        .forward_batch(x, None);
+    assert_eq!(fast.dims(), stock.dims(), "{label}");
+    let e = max_rel_diff(fast, stock);
+    assert!(e < 1e-5, "{label}: rel diff {e}");
+}
+
+#[test]
+fn conv2d_1x1_and_stem_match_stock() {
+    let same = PaddingConfig2d::Same;
+    // expansion / projection / final 1x1 ConvModules (BN, Swish or none)
+    check_conv2d(
+        ConvModule2dSpec::new([6, 10], 1, Some(1e-3), Act::Swish).padding(same.clone()),
+        [5, 7],
+    );
+    check_conv2d(
+        ConvModule2dSpec::new([10, 4], 1, Some(1e-3), Act::Identity).padding(same.clone()),
+        [4, 4],
+    );
+    // squeeze-excitation convs: bias, no norm
+    check_conv2d(ConvModule2dSpec::new([8, 3], 1, None, Act::Sigmoid), [1, 1]);
+    // the 3x3 stride-2 stem, even and odd sizes (asymmetric SAME padding)
+    for dims in [[8, 12], [7, 9]] {
+        check_conv2d(
+            ConvModule2dSpec::new([3, 8], 3, Some(1e-3), Act::Swish)
+                .stride(2)
+                .padding(same.clone()),
+            dims,
+        );
+    }
+    // explicit and valid padding, ReLU
+    check_conv2d(
+        ConvModule2dSpec::new([4, 5], 3, Some(1e-5), Act::Relu)
+            .padding(PaddingConfig2d::Explicit(1, 0, 2, 1)),
+        [6, 5],
+    );
+    check_conv2d(ConvModule2dSpec::new([4, 5], 3, None, Act::Relu), [6, 5]);
+    // stride 2 with explicit padding on odd sizes (the cost-volume convs), dense and depthwise
+    check_conv2d(
+        ConvModule2dSpec::new([3, 4], 3, None, Act::Identity)
+            .stride(2)
+            .padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .bias(true),
+        [9, 7],
+    );
+    check_conv2d(
+        ConvModule2dSpec::new([4, 4], 5, Some(1e-3), Act::Swish)
+            .stride(2)
+            .groups(4)
+            .padding(PaddingConfig2d::Explicit(2, 1, 2, 3)),
+        [7, 10],
+    );
+    // dilated (the DepthNet's ASPP branches), dense and depthwise, asymmetric padding
+    check_conv2d(
+        ConvModule2dSpec::new([4, 6], 3, Some(1e-5), Act::Relu)
+            .dilation(2)
+            .padding(PaddingConfig2d::Explicit(2, 1, 3, 2)),
+        [9, 11],
+    );
+    check_conv2d(
+        ConvModule2dSpec::new([5, 5], 3, Some(1e-5), Act::Identity)
+            .dilation(3)
+            .groups(5)
+            .padding(PaddingConfig2d::Explicit(3, 3, 3, 3)),
+        [8, 7],
+    );
+}
+
+#[test]
+fn unsupported_conv2d_modules_are_not_folded() {
+    let d = Device::flex();
+    let fold = |spec: ConvModule2dSpec| FoldedConv2d::fold(&spec.init(&d));
+    assert!(
+        fold(
+            ConvModule2dSpec::new([4, 4], 3, None, Act::Relu)
+                .dilation(2)
+                .padding(PaddingConfig2d::Same)
+        )
+        .is_none(),
+        "dilated Same"
+    );
+    assert!(
+        fold(ConvModule2dSpec::new([4, 4], 3, None, Act::Relu).groups(2)).is_none(),
+        "two groups"
+    );
+    assert!(
+        fold(ConvModule2dSpec::new([4, 8], 3, None, Act::Relu).groups(4)).is_none(),
+        "depthwise with a channel multiplier"
+    );
+    assert!(fold(ConvModule2dSpec::new([4, 4], 3, None, Act::Relu).groups(4)).is_some());
+}
+
+#[test]
+fn depthwise_conv2d_matches_stock() {
+    for (k, s) in [(3, 1), (5, 1), (3, 2), (5, 2)] {
+        for dims in [[8, 10], [7, 9], [2, 3]] {
+            check_conv2d(
+                ConvModule2dSpec::new([6, 6], k, Some(1e-3), Act::Swish)
+                    .stride(s)
+                    .groups(6)
+                    .padding(PaddingConfig2d::Same),
+                dims,
+            );
+        }
+    }
+}
+
+#[test]
+fn one_image_splits_channels_over_threads_with_the_same_result() {
+    // n = 1 < threads: output channels spread over the pool; n = 4 on a 2-thread pool: one
+    // image per task; both must equal the stock op
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        for dims in [[1usize, 6, 9], [4, 6, 9]] {
+            let d = Device::flex();
+            let m = randomized(
+                ConvModule2dSpec::new([5, 11], 3, Some(1e-3), Act::Swish)
+                    .padding(PaddingConfig2d::Same)
+                    .init(&d),
+            );
+            let x = Tensor::<4>::random(
+                [dims[0], 5, dims[1], dims[2]],
+                Distribution::Uniform(-1.0, 1.0),
+                &d,
+            );
+            let stock = with_kernels(false, || m.forward(x.clone()));
+            let fast = FoldedConv2d::fold(&m)
+                .expect("foldable")
+                .forward_batch(x, None);
+            let e = max_rel_diff(fast, stock);
+            assert!(e < 1e-5, "{dims:?}: rel diff {e}");
+        }
+    });
+}
+
+#[test]
+fn efficientnet_matches_stock() {
+    // a narrow, shallow B-series net: every block kind (no expansion, expansion with and
+    // without residual, k3 / k5, stride 1 / 2) and all seven layers
+    let d = Device::flex();
+    let cfg = EfficientNetConfig::new()
+        .with_width_mult(0.25)
+        .with_depth_mult(0.5)
+        .with_out_indices(vec![2, 3, 4, 6]);
+    let net = randomized(cfg.init(&d));
+    assert!(
+        FoldedEfficientNet::fold(&net).is_some(),
+        "every module folds"
+    );
+    let x = Tensor::<4>::random([3, 3, 40, 56], Distribution::Uniform(-1.0, 1.0), &d);
+    let stock = with_kernels(false, || net.forward(x.clone())).features;
+    let fast = with_kernels(true, || net.forward(x.clone())).features;
+    assert_eq!(stock.len(), 4);
+    for (i, (s, f)) in stock.into_iter().zip(fast).enumerate() {
+        assert_eq!(s.dims(), f.dims(), "output {i}");
+        let e = max_rel_diff(f, s);
+        assert!(e < 1e-4, "output {i}: rel diff {e}");
+    }
+}
+
+#[test]
+fn depth_net_matches_stock() {
+    // stereo DepthNet at reduced widths: reduce conv, BasicBlocks (downsample and identity),
+    // dilated ASPP branches, cost-volume convs, context and output 1x1 convs
+    let d = Device::flex();
+    let mut net = randomized(
+        DepthNetConfig::new()
+            .with_in_channels(12)
+            .with_mid_channels(16)
+            .with_context_channels(8)
+            .with_depth_channels(6)
+            .with_aspp_mid_channels(8)
+            .with_aspp_dilations(vec![1, 2, 3])
+            .init(&d),
+    );
+    // random weights grow the activations ~3x per conv (1.4e3 before the last one): scale the
+    // last conv so that the depth logits are O(1) and the softmax does not amplify the rounding
+    let out = &mut net.depth_conv.out_conv;
+    out.weight = Param::from_tensor(out.weight.val().mul_scalar(1e-3));
+    out.bias = out
+        .bias
+        .take()
+        .map(|b| Param::from_tensor(b.val().mul_scalar(1e-3)));
+    let dc = &net.depth_conv;
+    let cvn = net.cost_volumn_net.as_ref().expect("stereo");
+    for (conv, bn) in [
+        (&net.reduce_conv.conv, net.reduce_conv.bn.as_ref()),
+        (&net.context_conv, None),
+        (&cvn.conv1, Some(&cvn.bn1)),
+        (&dc.blocks[0].conv1, Some(&dc.blocks[0].bn1)),
+        (&dc.aspp.aspp3.atrous_conv, Some(&dc.aspp.aspp3.bn)),
+        (&dc.out_conv, None),
+    ] {
+        assert!(FoldedConv2d::fold_parts(conv, bn, Act::Relu).is_some());
+    }
+    let x = Tensor::<4>::random([3, 12, 5, 9], Distribution::Uniform(-1.0, 1.0), &d);
+    let mlp = Tensor::<2>::random([3, MLP_INPUT_DIM], Distribution::Uniform(-1.0, 1.0), &d);
+    let cv = Tensor::<4>::random([3, 6, 20, 36], Distribution::Uniform(0.0, 1.0), &d);
+    let run = |on: bool| with_kernels(on, || net.forward(x.clone(), mlp.clone(), Some(cv.clone())));
+    let (stock, fast) = (run(false), run(true));
+    let e = max_rel_diff(fast.depth, stock.depth);
+    assert!(e < 1e-4, "depth: rel diff {e}");
+    let e = max_rel_diff(fast.context, stock.context);
+    assert!(e < 1e-4, "context: rel diff {e}");
 }

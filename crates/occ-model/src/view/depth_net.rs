@@ -7,6 +7,9 @@
 //! `cost_volumn_net.{0,1,2,3}` -> `cost_volumn_net.{conv1,bn1,conv2,bn2}`, `depth_conv.{0,1,2}` ->
 //! `depth_conv.blocks.{0,1,2}`, `depth_conv.3` -> `depth_conv.aspp`, `depth_conv.4` ->
 //! `depth_conv.out_conv`, `aspp.global_avg_pool.{1,2}` -> `aspp.global_avg_pool.{conv,bn}`.
+//!
+//! At inference on the CPU every conv + BN (+ ReLU, + residual) runs through
+//! [`crate::kernels::conv2d`] with the BN folded ([`conv2d_bn_act`]).
 
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{
@@ -16,6 +19,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid, softmax};
 
 use crate::common::{Act, ConvModule2d, ConvModule2dSpec};
+use crate::kernels::conv2d::conv2d_bn_act;
 
 /// Length of the camera-parameter vector fed to the DepthNet MLPs.
 pub const MLP_INPUT_DIM: usize = 27;
@@ -127,12 +131,11 @@ impl BasicBlock2d {
     /// - `x`: `[n, in, h, w]` -> `[n, out, h, w]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.downsample {
-            Some(ds) => ds.forward(x.clone()),
+            Some(ds) => conv2d_bn_act(ds, None, Act::Identity, x.clone(), None),
             None => x.clone(),
         };
-        let y = relu(self.bn1.forward(self.conv1.forward(x)));
-        let y = self.bn2.forward(self.conv2.forward(y));
-        relu(y + identity)
+        let y = conv2d_bn_act(&self.conv1, Some(&self.bn1), Act::Relu, x, None);
+        conv2d_bn_act(&self.conv2, Some(&self.bn2), Act::Relu, y, Some(identity))
     }
 }
 
@@ -216,19 +219,21 @@ impl Aspp {
     /// - `x`: `[n, c, h, w]` -> `[n, c, h, w]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let [n, _, h, w] = x.dims();
-        let br = |b: &AsppBranch, x: Tensor<4>| relu(b.bn.forward(b.atrous_conv.forward(x)));
+        let br = |b: &AsppBranch, x: Tensor<4>| {
+            conv2d_bn_act(&b.atrous_conv, Some(&b.bn), Act::Relu, x, None)
+        };
         let x1 = br(&self.aspp1, x.clone());
         let x2 = br(&self.aspp2, x.clone());
         let x3 = br(&self.aspp3, x.clone());
         let x4 = br(&self.aspp4, x.clone());
         let pooled = x.mean_dim(2).mean_dim(3); // [n, c, 1, 1]
         let gp = &self.global_avg_pool;
-        let x5 = relu(gp.bn.forward(gp.conv.forward(pooled)));
+        let x5 = conv2d_bn_act(&gp.conv, Some(&gp.bn), Act::Relu, pooled, None);
         let [_, mid, _, _] = x5.dims();
         // bilinear align_corners=True upsampling of a 1x1 map = broadcast
         let x5 = x5.expand([n, mid, h, w]);
         let y = Tensor::cat(vec![x1, x2, x3, x4, x5], 1);
-        let y = relu(self.bn1.forward(self.conv1.forward(y)));
+        let y = conv2d_bn_act(&self.conv1, Some(&self.bn1), Act::Relu, y, None);
         self.dropout.forward(y)
     }
 }
@@ -353,20 +358,30 @@ impl DepthNet {
             y.reshape([n, c, 1, 1])
         };
         let context_se = mlp(&self.context_mlp, m.clone());
-        let context = self
-            .context_conv
-            .forward(self.context_se.forward(x.clone(), context_se));
+        let context = conv2d_bn_act(
+            &self.context_conv,
+            None,
+            Act::Identity,
+            self.context_se.forward(x.clone(), context_se),
+            None,
+        );
         let depth_se = mlp(&self.depth_mlp, m);
         let mut depth = self.depth_se.forward(x, depth_se);
         if let Some(cvn) = &self.cost_volumn_net {
             let cv = cost_volume.expect("DepthNet: the stereo branch needs a cost volume");
-            let cv = cvn.bn1.forward(cvn.conv1.forward(cv));
-            let cv = cvn.bn2.forward(cvn.conv2.forward(cv));
+            let cv = conv2d_bn_act(&cvn.conv1, Some(&cvn.bn1), Act::Identity, cv, None);
+            let cv = conv2d_bn_act(&cvn.conv2, Some(&cvn.bn2), Act::Identity, cv, None);
             depth = Tensor::cat(vec![depth, cv], 1);
         }
         let dc = &self.depth_conv;
         let depth = dc.blocks.iter().fold(depth, |y, b| b.forward(y));
-        let depth = dc.out_conv.forward(dc.aspp.forward(depth));
+        let depth = conv2d_bn_act(
+            &dc.out_conv,
+            None,
+            Act::Identity,
+            dc.aspp.forward(depth),
+            None,
+        );
         DepthNetOutput {
             depth: softmax(depth, 1),
             context,
