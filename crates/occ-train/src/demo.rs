@@ -16,9 +16,9 @@
 //! with its ramp, alignment + CE + depth losses) with a learning rate sized for a from-scratch
 //! tiny model and a few hundred steps: stage 1 at 1e-3, stage 2 at 2e-4 with the forecaster at
 //! 10x (the official 1e-5 x 100 assumes 12 epochs of the full dataset), 20 warmup steps, no
-//! step decay. Stage 2 at 1e-3 (forecaster 1e-2) was tried in the demo's 600 s setting: its
-//! alignment loss levels off like 2e-4's (~44) and then climbs back to ~130 after ~200 steps,
-//! so the demo stays at 2e-4. Cameras: all six (the grid is the whole 80 m x 80 m Occ3D square
+//! step decay. Stage 2 at 1e-3 (forecaster 1e-2) was tried in the demo's 600 s setting, then
+//! still with a frozen random encoder (below): its alignment loss leveled off like 2e-4's (~44)
+//! and then climbed back to ~130 after ~200 steps, so the demo stays at 2e-4. Cameras: all six (the grid is the whole 80 m x 80 m Occ3D square
 //! around the ego).
 //!
 //! The image encoder is trained in stage 1 and frozen (eval mode) in the two stage-2 runs, as
