@@ -105,15 +105,9 @@ impl FoldedConv2d {
         let [n, _, h, w] = x.dims();
         let (_, _, ho, wo) = self.geometry(h, w);
         let res: Option<Vec<Map>> = residual.map(split_maps);
-        let imgs = split_maps(x);
-        let run = |(i, img): (usize, &Map), split: bool| {
-            self.forward(img, res.as_ref().map(|r| &r[i]), split)
-        };
-        let maps: Vec<Map> = if n < rayon::current_num_threads() {
-            imgs.iter().enumerate().map(|p| run(p, true)).collect()
-        } else {
-            imgs.par_iter().enumerate().map(|p| run(p, false)).collect()
-        };
+        let maps = per_image(split_maps(x), |i, img, split| {
+            self.forward(&img, res.as_ref().map(|r| &r[i]), split)
+        });
         maps_to_tensor(&maps, [n, self.cout, ho, wo], &device)
     }
 
@@ -221,6 +215,13 @@ impl FoldedConv2d {
         }
     }
 
+    /// The input row of output row `oy` for kernel row `ky`, `None` in the padding.
+    fn input_row(&self, oy: usize, ky: usize, top: usize, h: usize) -> Option<usize> {
+        (oy * self.stride + ky * self.dilation)
+            .checked_sub(top)
+            .filter(|&iy| iy < h)
+    }
+
     /// The range of output columns whose input column `ox s + kx - left` lies in `0..w` (`kx`
     /// = the tap's offset, dilation included).
     fn valid_cols(&self, kx: usize, left: usize, w: usize, wo: usize) -> std::ops::Range<usize> {
@@ -253,7 +254,7 @@ impl FoldedConv2d {
             let taps = &self.weight[c * k * k..(c + 1) * k * k];
             for (oy, orow) in oplane.chunks_exact_mut(wo).enumerate() {
                 for ky in 0..k {
-                    let Some(iy) = (oy * s + ky * dil).checked_sub(top).filter(|&iy| iy < h) else {
+                    let Some(iy) = self.input_row(oy, ky, top, h) else {
                         continue;
                     };
                     let irow = &iplane[iy * w..(iy + 1) * w];
@@ -290,7 +291,7 @@ impl FoldedConv2d {
             let (c, ky, kx) = (row / (k * k), row / k % k, row % k);
             let r = self.valid_cols(kx * dil, left, w, wo);
             for (oy, drow) in dst.chunks_exact_mut(wo).enumerate() {
-                let Some(iy) = (oy * s + ky * dil).checked_sub(top).filter(|&iy| iy < h) else {
+                let Some(iy) = self.input_row(oy, ky, top, h) else {
                     continue;
                 };
                 let irow = &x.data[(c * h + iy) * w..(c * h + iy + 1) * w];
@@ -331,6 +332,26 @@ fn activate(v: &mut [f32], act: Act) {
         Act::Relu => v.iter_mut().for_each(|x| *x = x.max(0.0)),
         Act::Swish => v.iter_mut().for_each(|x| *x /= 1.0 + exp_f32(-*x)),
         Act::Sigmoid => v.iter_mut().for_each(|x| *x = 1.0 / (1.0 + exp_f32(-*x))),
+    }
+}
+
+/// `f(index, image, split)` for every image: one image per rayon task (`split = false`), or,
+/// with fewer images than threads, one image after another with `split = true` so that `f`
+/// spreads the output channels over the threads instead.
+pub(crate) fn per_image<R: Send>(
+    imgs: Vec<Map>,
+    f: impl Fn(usize, Map, bool) -> R + Sync,
+) -> Vec<R> {
+    if imgs.len() < rayon::current_num_threads() {
+        imgs.into_iter()
+            .enumerate()
+            .map(|(i, img)| f(i, img, true))
+            .collect()
+    } else {
+        imgs.into_par_iter()
+            .enumerate()
+            .map(|(i, img)| f(i, img, false))
+            .collect()
     }
 }
 

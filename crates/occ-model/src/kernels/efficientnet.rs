@@ -5,9 +5,8 @@
 //! Spec: official-spec.md §2.1 (EfficientNet-B3 as mmcls builds it, eval mode).
 
 use burn::prelude::*;
-use rayon::prelude::*;
 
-use super::conv2d::{FoldedConv2d, Map, maps_to_tensor, split_maps};
+use super::conv2d::{FoldedConv2d, Map, maps_to_tensor, per_image, split_maps};
 use crate::backbone::efficientnet::{EffLayer, EfficientNet, InvertedResidual};
 use crate::common::Act;
 
@@ -126,22 +125,12 @@ impl FoldedEfficientNet {
     pub fn forward(&self, images: Tensor<4>) -> Vec<Tensor<4>> {
         let device = images.device();
         let n = images.dims()[0];
-        let imgs = split_maps(images);
-        let mut per_image: Vec<Vec<Map>> = if n < rayon::current_num_threads() {
-            imgs.into_iter()
-                .map(|img| self.forward_image(img, true))
-                .collect()
-        } else {
-            imgs.into_par_iter()
-                .map(|img| self.forward_image(img, false))
-                .collect()
-        };
+        let mut outs: Vec<Vec<Map>> = per_image(split_maps(images), |_, img, split| {
+            self.forward_image(img, split)
+        });
         (0..self.out_indices.len())
             .map(|j| {
-                let maps: Vec<Map> = per_image
-                    .iter_mut()
-                    .map(|m| std::mem::take(&mut m[j]))
-                    .collect();
+                let maps: Vec<Map> = outs.iter_mut().map(|m| std::mem::take(&mut m[j])).collect();
                 let dims = maps.first().map_or([0; 4], |m| [n, m.c, m.h, m.w]);
                 maps_to_tensor(&maps, dims, &device)
             })
