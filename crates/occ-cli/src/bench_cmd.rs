@@ -6,13 +6,17 @@ use anyhow::{Context as _, bail};
 use clap::{Args, ValueEnum};
 use occ_model::ForecastOccConfig;
 use occ_model::bench::{BenchOptions, run_bench};
+use occ_model::kernels::KernelMode;
 
 /// Which convolution and attention implementation the CPU uses at inference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum KernelsArg {
-    /// occ_model::kernels: 3D convolutions as channels-last implicit GEMM, 2D convolutions
-    /// (image backbone, DepthNet) and attention as direct GEMMs, BatchNorm folded.
+    /// occ_model::kernels: 3D convolutions on channels-last volumes (stride-1 3x3x3 as
+    /// Winograd F(2x2x2, 3x3x3), the others as implicit GEMM), 2D convolutions (image backbone,
+    /// DepthNet) and attention as direct GEMMs, BatchNorm folded.
     Fast,
+    /// The same kernels with every 3D convolution as the direct implicit GEMM (no Winograd).
+    Direct,
     /// burn-flex's stock ops (im2col conv2d / conv3d, separate BatchNorm, stock attention).
     Stock,
 }
@@ -74,7 +78,11 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     }
     let opts = BenchOptions {
         name,
-        fast_kernels: args.kernels == KernelsArg::Fast,
+        kernels: match args.kernels {
+            KernelsArg::Fast => KernelMode::Fast,
+            KernelsArg::Direct => KernelMode::Direct,
+            KernelsArg::Stock => KernelMode::Stock,
+        },
         repeat: args.repeat,
         streaming: args.streaming,
     };

@@ -1,7 +1,8 @@
 //! Criterion benches of the hot ops of an `official_nuscenes` forward, at reduced sizes so that
 //! a run takes minutes (`cargo bench -p occ-model --bench hot_ops`):
 //! - the 3D encoder's conv3d shape classes (3x3x3 stride 1, 3x3x3 stride 2, 1x1x1) through a
-//!   BasicBlock-style `ConvModule3d` (conv + BN [+ ReLU]), stock burn-flex vs the CPU kernels;
+//!   BasicBlock-style `ConvModule3d` (conv + BN [+ ReLU]), stock burn-flex vs the CPU kernels
+//!   (3x3x3 stride 1: Winograd F(2x2x2, 3x3x3) and the direct implicit GEMM);
 //! - voxel pooling with a precomputed index (BEVPool-v2 semantics);
 //! - one forecaster decoder layer (cross- and self-attention + FFN) at the official width;
 //! - the EfficientNet-B3 image backbone on two 256x704 images, stock burn-flex vs the kernels.
@@ -18,7 +19,7 @@ use occ_model::common::{Act, ConvModule3d};
 use occ_model::forecast::decoder_layer::DetrDecoderLayerConfig;
 use occ_model::kernels::conv3d::{Epilogue, FoldedConv3d};
 use occ_model::kernels::volume::{volumes_from_tensor, volumes_to_tensor};
-use occ_model::kernels::with_kernels;
+use occ_model::kernels::{KernelMode, with_kernels, with_mode};
 use occ_model::view::voxel_pool::{PoolIndexHost, voxel_pool};
 
 fn conv3d(c: &mut Criterion) {
@@ -36,14 +37,23 @@ fn conv3d(c: &mut Criterion) {
         g.bench_function(format!("{name}/stock"), |b| {
             b.iter(|| with_kernels(false, || m.forward(x.clone()).into_data()))
         });
-        // inside the network the volume stays channels-last between convolutions
+        // inside the network the volume stays channels-last between convolutions; `kernels`
+        // is the default mode (Winograd for 3x3x3 stride 1), `direct` the implicit GEMM
         let vol = volumes_from_tensor(x.clone()).remove(0);
-        g.bench_function(format!("{name}/kernels"), |b| {
-            b.iter(|| {
-                let f = FoldedConv3d::fold(&m).expect("foldable");
-                f.forward(&vol, Epilogue::act(f.relu)).data.len()
-            })
-        });
+        for (variant, mode) in [
+            ("kernels", KernelMode::Fast),
+            ("direct", KernelMode::Direct),
+        ] {
+            if variant == "direct" && (k != 3 || s != 1) {
+                continue; // the same path as `kernels`
+            }
+            g.bench_function(format!("{name}/{variant}"), |b| {
+                b.iter(|| {
+                    let f = with_mode(mode, || FoldedConv3d::fold(&m)).expect("foldable");
+                    f.forward(&vol, Epilogue::act(f.relu)).data.len()
+                })
+            });
+        }
         // a lone convolution pays the layout conversions as well
         g.bench_function(format!("{name}/kernels_with_layout"), |b| {
             b.iter(|| {

@@ -23,8 +23,8 @@ use crate::{ForecastOccConfig, kernels};
 pub struct BenchOptions {
     /// Name printed in the report (preset name or config file).
     pub name: String,
-    /// Use the CPU kernels ([`crate::kernels`]) where they apply (else burn's stock ops).
-    pub fast_kernels: bool,
+    /// Which CPU implementation runs ([`crate::kernels::KernelMode`]).
+    pub kernels: kernels::KernelMode,
     /// Timed forwards; the fastest is reported (all totals are kept).
     pub repeat: usize,
     /// Also time a streaming forecast.
@@ -64,7 +64,7 @@ pub struct BenchReport {
     pub preset: String,
     /// Device description.
     pub device: String,
-    /// `fast` (CPU kernels) or `stock` (burn ops).
+    /// `fast` (CPU kernels with Winograd), `direct` (kernels, no Winograd) or `stock` (burn ops).
     pub kernels: String,
     /// Worker threads of the rayon pool (burn-flex and the kernels).
     pub threads: usize,
@@ -159,7 +159,7 @@ pub fn run_bench(
     opts: &BenchOptions,
     progress: impl FnMut(&str),
 ) -> BenchReport {
-    kernels::with_kernels(opts.fast_kernels, || bench_inner(cfg, opts, progress))
+    kernels::with_mode(opts.kernels, || bench_inner(cfg, opts, progress))
 }
 
 fn bench_inner(
@@ -224,7 +224,12 @@ fn bench_inner(
     BenchReport {
         preset: opts.name.clone(),
         device: format!("cpu (burn flex), {}", cpu_model()),
-        kernels: if opts.fast_kernels { "fast" } else { "stock" }.into(),
+        kernels: match opts.kernels {
+            kernels::KernelMode::Fast => "fast",
+            kernels::KernelMode::Direct => "direct",
+            kernels::KernelMode::Stock => "stock",
+        }
+        .into(),
         threads: rayon::current_num_threads(),
         cpu: cpu_model(),
         avx512: has_avx512(),
@@ -305,7 +310,7 @@ mod tests {
         let cfg = ForecastOccConfig::tiny();
         let opts = BenchOptions {
             name: "tiny".into(),
-            fast_kernels: true,
+            kernels: kernels::KernelMode::Fast,
             repeat: 2,
             streaming: true,
         };

@@ -1,5 +1,7 @@
 //! `ConvModule3d` (conv + eval-mode BatchNorm + ReLU/none) folded into one weight matrix and run
-//! as an implicit GEMM over [`ClVolume`]s (see the module docs of [`crate::kernels`]).
+//! as an implicit GEMM over [`ClVolume`]s (see the module docs of [`crate::kernels`]). In
+//! [`KernelMode::Fast`] a stride-1 3x3x3 module also carries its Winograd transform
+//! ([`super::winograd`]) and takes that path for volumes with even dims.
 //!
 //! Folding (official-spec.md §6.1, BN eps 1e-5): `bn(conv(x) + b) = conv_{w * s}(x) + (b - mean)
 //! * s + beta` with `s = gamma / sqrt(var + eps)`, computed in f64 and stored in f32.
@@ -10,6 +12,8 @@ use rayon::prelude::*;
 use super::fold::{fold_batch_norm, values_f64};
 use super::gemm::gemm_rowmajor;
 use super::volume::ClVolume;
+use super::winograd::WinogradWeights;
+use super::{KernelMode, mode};
 use crate::common::{Act, ConvModule3d};
 
 /// Rows per tile of the stride-1 path (a 64-channel tile is 128 KiB).
@@ -56,6 +60,9 @@ pub struct FoldedConv3d {
     weight: Vec<f32>,
     /// `[cout]`.
     bias: Vec<f32>,
+    /// The Winograd transform of the kernel (3x3x3 stride 1 in [`KernelMode::Fast`]); used for
+    /// volumes with even dims.
+    winograd: Option<WinogradWeights>,
 }
 
 impl FoldedConv3d {
@@ -84,23 +91,25 @@ impl FoldedConv3d {
         let w = values_f64(conv.weight.val());
         let (scale, shift) = fold_batch_norm(m.bn.as_ref(), conv.bias.as_ref(), cout);
         let taps = k * k * k;
-        let mut weight = vec![0.0f32; taps * cin * cout];
+        let mut folded = vec![0.0f64; taps * cin * cout];
         for o in 0..cout {
             for i in 0..cin {
                 for t in 0..taps {
-                    weight[(t * cin + i) * cout + o] =
-                        (w[(o * cin + i) * taps + t] * scale[o]) as f32;
+                    folded[(t * cin + i) * cout + o] = w[(o * cin + i) * taps + t] * scale[o];
                 }
             }
         }
+        let winograd = (k == 3 && s == 1 && mode() == KernelMode::Fast)
+            .then(|| WinogradWeights::from_taps(&folded, cin, cout));
         Some(Self {
             cin,
             cout,
             kernel: k,
             stride: s,
             relu: m.act == Act::Relu,
-            weight,
+            weight: folded.into_iter().map(|v| v as f32).collect(),
             bias: shift.into_iter().map(|v| v as f32).collect(),
+            winograd,
         })
     }
 
@@ -110,9 +119,19 @@ impl FoldedConv3d {
         dims.map(|d| (d + 2 * p - self.kernel) / self.stride + 1)
     }
 
+    /// Whether [`Self::forward`] takes the Winograd path for a volume of these dims.
+    pub fn uses_winograd(&self, dims: [usize; 3]) -> bool {
+        self.winograd.is_some() && WinogradWeights::tiles(dims)
+    }
+
     /// `epilogue(conv(x))` into a new volume.
     pub fn forward(&self, x: &ClVolume, ep: Epilogue<'_>) -> ClVolume {
         assert_eq!(x.channels, self.cin, "FoldedConv3d: input channels");
+        if let Some(wg) = &self.winograd
+            && WinogradWeights::tiles(x.dims)
+        {
+            return wg.forward(x, &self.bias, ep);
+        }
         let dims = self.out_dims(x.dims);
         let mut out = ClVolume::zeros(dims, self.cout);
         if let Some(r) = ep.residual {

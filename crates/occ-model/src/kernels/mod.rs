@@ -26,8 +26,12 @@
 //! differ from the stock path by float rounding only; parity tests (tests/parity_*.rs) run
 //! through this path, and `kernels::tests` compare it with the stock ops for every shape class.
 //!
-//! Switch: [`set_enabled`] (process-wide, e.g. `forecastocc bench --kernels stock`), the
-//! environment variable `FORECASTOCC_KERNELS=stock`, and [`with_kernels`] (this thread only, for
+//! - [`winograd`]: the stride-1 3x3x3 convolutions (94 % of the 3D FLOPs of the official model)
+//!   as Winograd F(2x2x2, 3x3x3): 64 GEMMs per tile block instead of 27 taps' worth.
+//!
+//! Switch ([`KernelMode`]): [`set_mode`] / [`set_enabled`] (process-wide, e.g.
+//! `forecastocc bench --kernels stock|direct`), the environment variable
+//! `FORECASTOCC_KERNELS=stock|direct`, and [`with_mode`] / [`with_kernels`] (this thread only, for
 //! tests). Spec: official-spec.md §6.1 (BasicBlock3D, BN eps 1e-5 in eval mode), §11 (paper
 //! Bottleneck3D), burn-notes.md §1.1 (why: flex conv3d is 2.1-2.3x slower than PyTorch).
 
@@ -45,40 +49,105 @@ mod fold;
 mod gemm;
 pub mod resnet3d;
 pub mod volume;
+pub mod winograd;
 
-/// 0 = not decided yet (read the environment), 1 = on, 2 = off.
+/// Which implementation the CPU takes at inference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KernelMode {
+    /// The kernels, with the stride-1 3x3x3 convolutions as Winograd F(2x2x2, 3x3x3)
+    /// ([`winograd`]) where the volume's dims are even (the default).
+    Fast,
+    /// The kernels with every 3D convolution as the direct implicit GEMM (no Winograd).
+    Direct,
+    /// burn's stock ops.
+    Stock,
+}
+
+impl KernelMode {
+    fn code(self) -> u8 {
+        match self {
+            Self::Fast => 1,
+            Self::Direct => 2,
+            Self::Stock => 3,
+        }
+    }
+
+    fn from_code(c: u8) -> Option<Self> {
+        match c {
+            1 => Some(Self::Fast),
+            2 => Some(Self::Direct),
+            3 => Some(Self::Stock),
+            _ => None,
+        }
+    }
+
+    /// From `FORECASTOCC_KERNELS`: `stock`, `direct`, anything else (or unset) is `Fast`.
+    fn from_env(v: Option<&str>) -> Self {
+        match v.map(str::trim) {
+            Some("stock") => Self::Stock,
+            Some("direct") => Self::Direct,
+            _ => Self::Fast,
+        }
+    }
+}
+
+/// 0 = not decided yet (read the environment), else a [`KernelMode`] code.
 static GLOBAL: AtomicU8 = AtomicU8::new(0);
-static ENV_DEFAULT: OnceLock<bool> = OnceLock::new();
+static ENV_DEFAULT: OnceLock<KernelMode> = OnceLock::new();
 
 thread_local! {
-    static OVERRIDE: Cell<Option<bool>> = const { Cell::new(None) };
+    static OVERRIDE: Cell<Option<KernelMode>> = const { Cell::new(None) };
 }
 
-/// Turns the CPU kernels on or off for the whole process.
+/// Sets the kernel mode for the whole process.
+pub fn set_mode(mode: KernelMode) {
+    GLOBAL.store(mode.code(), Ordering::Relaxed);
+}
+
+/// Turns the CPU kernels on ([`KernelMode::Fast`]) or off for the whole process.
 pub fn set_enabled(on: bool) {
-    GLOBAL.store(if on { 1 } else { 2 }, Ordering::Relaxed);
+    set_mode(if on {
+        KernelMode::Fast
+    } else {
+        KernelMode::Stock
+    });
 }
 
-/// Runs `f` with the kernels switched on or off on this thread only.
-pub fn with_kernels<R>(on: bool, f: impl FnOnce() -> R) -> R {
-    let prev = OVERRIDE.with(|o| o.replace(Some(on)));
+/// Runs `f` in `mode` on this thread only.
+pub fn with_mode<R>(mode: KernelMode, f: impl FnOnce() -> R) -> R {
+    let prev = OVERRIDE.with(|o| o.replace(Some(mode)));
     let out = f();
     OVERRIDE.with(|o| o.set(prev));
     out
 }
 
+/// Runs `f` with the kernels ([`KernelMode::Fast`]) switched on or off on this thread only.
+pub fn with_kernels<R>(on: bool, f: impl FnOnce() -> R) -> R {
+    with_mode(
+        if on {
+            KernelMode::Fast
+        } else {
+            KernelMode::Stock
+        },
+        f,
+    )
+}
+
+/// The mode in force on this thread.
+pub fn mode() -> KernelMode {
+    if let Some(m) = OVERRIDE.with(|o| o.get()) {
+        return m;
+    }
+    KernelMode::from_code(GLOBAL.load(Ordering::Relaxed)).unwrap_or_else(|| {
+        *ENV_DEFAULT.get_or_init(|| {
+            KernelMode::from_env(std::env::var("FORECASTOCC_KERNELS").ok().as_deref())
+        })
+    })
+}
+
 /// Whether the kernels are switched on (ignoring the device).
 pub fn switched_on() -> bool {
-    if let Some(on) = OVERRIDE.with(|o| o.get()) {
-        return on;
-    }
-    match GLOBAL.load(Ordering::Relaxed) {
-        1 => true,
-        2 => false,
-        _ => *ENV_DEFAULT.get_or_init(|| {
-            std::env::var("FORECASTOCC_KERNELS").map_or(true, |v| v.trim() != "stock")
-        }),
-    }
+    mode() != KernelMode::Stock
 }
 
 /// True when tensors on `device` should take the CPU kernels: the switch is on and the device is

@@ -9,8 +9,10 @@ use burn::nn::PaddingConfig2d;
 use super::conv2d::FoldedConv2d;
 use super::conv3d::{Epilogue, FoldedConv3d};
 use super::efficientnet::FoldedEfficientNet;
+use super::fold::{fold_batch_norm, values_f64};
 use super::volume::{ClVolume, volumes_from_tensor, volumes_to_tensor};
-use super::with_kernels;
+use super::winograd::TARGET_TILES;
+use super::{KernelMode, with_kernels, with_mode};
 use crate::backbone::efficientnet::EfficientNetConfig;
 use crate::common::{Act, ConvModule2dSpec, ConvModule3d};
 use crate::view::depth_net::{DepthNetConfig, MLP_INPUT_DIM};
@@ -81,29 +83,38 @@ fn check_module(
         .iter()
         .map(|v| folded.forward(v, Epilogue::act(folded.relu)))
         .collect();
-    for v in &vols {
-        let [pz, py, px] = v.padded();
-        for z in 0..pz {
-            for y in 0..py {
-                for xx in 0..px {
-                    let border =
-                        z == 0 || y == 0 || xx == 0 || z == pz - 1 || y == py - 1 || xx == px - 1;
-                    if border {
-                        let r = (z * py + y) * px + xx;
-                        let row = &v.data[v.row_offset(r)..][..v.channels];
-                        assert!(row.iter().all(|&e| e == 0.0), "border row {r} not zero");
-                    }
-                }
-            }
-        }
-        assert!(v.data[..v.margin * v.channels].iter().all(|&e| e == 0.0));
-    }
+    vols.iter().for_each(assert_zero_border);
     let fast = volumes_to_tensor(&vols, &d);
     assert_eq!(fast.dims(), stock.dims(), "k{k} s{s} {dims:?}");
     let e = max_rel_diff(fast, stock);
     assert!(
         e < 1e-5,
         "k{k} s{s} cin{cin} cout{cout} {dims:?}: rel diff {e}"
+    );
+}
+
+/// The [`ClVolume`] invariant: border rows and margins hold zeros.
+fn assert_zero_border(v: &ClVolume) {
+    let [pz, py, px] = v.padded();
+    for z in 0..pz {
+        for y in 0..py {
+            for xx in 0..px {
+                let border =
+                    z == 0 || y == 0 || xx == 0 || z == pz - 1 || y == py - 1 || xx == px - 1;
+                if border {
+                    let r = (z * py + y) * px + xx;
+                    let row = &v.data[v.row_offset(r)..][..v.channels];
+                    assert!(row.iter().all(|&e| e == 0.0), "border row {r} not zero");
+                }
+            }
+        }
+    }
+    let c = v.channels;
+    assert!(v.data[..v.margin * c].iter().all(|&e| e == 0.0));
+    assert!(
+        v.data[v.data.len() - v.margin * c..]
+            .iter()
+            .all(|&e| e == 0.0)
     );
 }
 
@@ -139,6 +150,151 @@ fn unsupported_modules_are_not_folded() {
     assert!(FoldedConv3d::fold(&m).is_none(), "swish");
 }
 
+/// `relu(relu(bn(conv(x))) + res)` (a BasicBlock's second half) through the stock ops and
+/// through the folded module in `mode`; returns the max relative difference and whether the
+/// folded module took the Winograd path.
+fn check_residual_block(
+    mode: KernelMode,
+    cin: usize,
+    cout: usize,
+    dims: [usize; 3],
+) -> (f32, bool) {
+    let d = Device::flex();
+    let m = randomized(ConvModule3d::new(
+        [cin, cout],
+        3,
+        1,
+        false,
+        Some(1e-5),
+        Act::Relu,
+        &d,
+    ));
+    let shape = [2, cin, dims[0], dims[1], dims[2]];
+    let x = Tensor::<5>::random(shape, Distribution::Uniform(-1.0, 1.0), &d);
+    let res_shape = [2, cout, dims[0], dims[1], dims[2]];
+    let res = Tensor::<5>::random(res_shape, Distribution::Uniform(-1.0, 1.0), &d);
+    let stock = with_kernels(false, || {
+        burn::tensor::activation::relu(m.forward(x.clone()) + res.clone())
+    });
+    let folded = with_mode(mode, || FoldedConv3d::fold(&m)).expect("foldable");
+    let res_vols = volumes_from_tensor(res);
+    let vols: Vec<ClVolume> = volumes_from_tensor(x)
+        .iter()
+        .zip(&res_vols)
+        .map(|(v, r)| {
+            folded.forward(
+                v,
+                Epilogue {
+                    relu: folded.relu,
+                    residual: Some(r),
+                    relu_after_residual: true,
+                },
+            )
+        })
+        .collect();
+    vols.iter().for_each(assert_zero_border);
+    let fast = volumes_to_tensor(&vols, &d);
+    (max_rel_diff(fast, stock), folded.uses_winograd(dims))
+}
+
+#[test]
+fn winograd_conv_with_residual_matches_stock() {
+    // even dims: Winograd; tasks are bands of whole tile rows, the last one partial when the
+    // tile rows do not divide evenly (16 wide: 8 tiles a row, 12 rows a band, 13 rows)
+    assert_eq!(TARGET_TILES.div_ceil(8), 12, "band size this test assumes");
+    for (cin, cout, dims) in [(5, 7, [2, 26, 16]), (16, 8, [4, 6, 8]), (3, 4, [2, 2, 2])] {
+        let (e, wino) = check_residual_block(KernelMode::Fast, cin, cout, dims);
+        assert!(wino, "{dims:?}: Winograd path expected");
+        assert!(e < 1e-5, "{cin}->{cout} {dims:?}: rel diff {e}");
+    }
+    // odd dims and the direct mode take the implicit GEMM
+    let (e, wino) = check_residual_block(KernelMode::Fast, 6, 5, [3, 4, 6]);
+    assert!(!wino && e < 1e-5, "odd dims: wino {wino}, rel diff {e}");
+    let (e, wino) = check_residual_block(KernelMode::Direct, 6, 5, [4, 4, 6]);
+    assert!(!wino && e < 1e-5, "direct mode: wino {wino}, rel diff {e}");
+}
+
+#[test]
+fn winograd_error_stays_near_the_direct_sum() {
+    // against an f64 reference: the Winograd transforms add a little rounding (measured ~2x)
+    let d = Device::flex();
+    let (cin, cout, dims) = (32usize, 8usize, [4usize, 6usize, 8usize]);
+    let m = randomized(ConvModule3d::new(
+        [cin, cout],
+        3,
+        1,
+        false,
+        Some(1e-5),
+        Act::Identity,
+        &d,
+    ));
+    let x = Tensor::<5>::random(
+        [1, cin, dims[0], dims[1], dims[2]],
+        Distribution::Uniform(-1.0, 1.0),
+        &d,
+    );
+    let vol = volumes_from_tensor(x.clone()).remove(0);
+    let fast = with_mode(KernelMode::Fast, || FoldedConv3d::fold(&m)).expect("foldable");
+    let direct = with_mode(KernelMode::Direct, || FoldedConv3d::fold(&m)).expect("foldable");
+    assert!(fast.uses_winograd(dims) && !direct.uses_winograd(dims));
+    // f64 reference: BN(conv(x)) summed in f64
+    let reference: Vec<f64> = {
+        let w = values_f64(m.conv.weight.val());
+        let (scale, shift) = fold_batch_norm(m.bn.as_ref(), None, cout);
+        let xs = values_f64(x);
+        let [dz, dy, dx] = dims;
+        let mut out = vec![0.0f64; cout * dz * dy * dx];
+        for o in 0..cout {
+            for z in 0..dz {
+                for y in 0..dy {
+                    for xx in 0..dx {
+                        let mut acc = 0.0f64;
+                        for i in 0..cin {
+                            for a in 0..3 {
+                                for bb in 0..3 {
+                                    for e in 0..3 {
+                                        let (iz, iy, ix) = (z + a, y + bb, xx + e);
+                                        if iz < 1
+                                            || iy < 1
+                                            || ix < 1
+                                            || iz > dz
+                                            || iy > dy
+                                            || ix > dx
+                                        {
+                                            continue;
+                                        }
+                                        let xv =
+                                            xs[((i * dz + iz - 1) * dy + iy - 1) * dx + ix - 1];
+                                        acc += xv * w[(((o * cin + i) * 3 + a) * 3 + bb) * 3 + e];
+                                    }
+                                }
+                            }
+                        }
+                        out[((o * dz + z) * dy + y) * dx + xx] = acc * scale[o] + shift[o];
+                    }
+                }
+            }
+        }
+        out
+    };
+    let err = |f: &FoldedConv3d| -> f64 {
+        let t = volumes_to_tensor(&[f.forward(&vol, Epilogue::act(false))], &d);
+        let got: Vec<f32> = t.into_data().try_to_vec().expect("f32");
+        let scale = reference.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        got.iter()
+            .zip(&reference)
+            .fold(0.0f64, |m, (&g, &r)| m.max((g as f64 - r).abs()))
+            / scale
+    };
+    let (ew, ed) = (err(&fast), err(&direct));
+    eprintln!("max rel error vs f64: winograd {ew:.3e}, direct {ed:.3e}");
+    assert!(ed < 1e-6, "direct path error {ed}");
+    assert!(
+        ew < 4.0 * ed.max(1e-7),
+        "winograd error {ew} vs direct {ed}"
+    );
+}
+
 #[test]
 fn volume_round_trip_is_exact() {
     let d = Device::flex();
@@ -172,6 +328,16 @@ fn basic_block_encoder_matches_stock() {
         CustomResNet3dConfig::new(6, vec![4, 8, 16], vec![1, 2, 2], vec![1, 2, 2]),
         6,
         [4, 10, 9],
+    );
+}
+
+#[test]
+fn basic_block_encoder_on_even_dims_matches_stock() {
+    // even dims: the stride-1 convolutions of the first two stages take the Winograd path
+    check_network(
+        CustomResNet3dConfig::new(6, vec![4, 8, 16], vec![1, 2, 2], vec![1, 2, 2]),
+        6,
+        [4, 8, 8],
     );
 }
 
