@@ -121,7 +121,40 @@ enum Command {
     },
 }
 
+/// glibc's malloc setting that backs its large (mmap'd) blocks with transparent huge pages
+/// (`madvise(MADV_HUGEPAGE)`, glibc >= 2.35; older versions ignore it).
+const HUGEPAGE_TUNABLE: &str = "glibc.malloc.hugetlb=1";
+
+/// On Linux with glibc, runs this program again with [`HUGEPAGE_TUNABLE`] set, unless
+/// `GLIBC_TUNABLES` is already set (which includes the re-run itself) or
+/// `FORECASTOCC_HUGEPAGES=0`. The tensors of a full-size forward are 80-330 MB blocks that
+/// glibc maps fresh for each allocation; with 4 KiB pages the kernel spent ~13 % of a forward
+/// zeroing pages on first touch (perf), and huge pages made `forecastocc bench` 7-14 % faster
+/// (issue 6 note). Returns only when no re-run happened.
+fn rerun_with_huge_pages() {
+    if !cfg!(all(target_os = "linux", target_env = "gnu"))
+        || std::env::var_os("GLIBC_TUNABLES").is_some()
+        || std::env::var("FORECASTOCC_HUGEPAGES").is_ok_and(|v| v.trim() == "0")
+    {
+        return;
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::CommandExt as _;
+        let Ok(exe) = std::env::current_exe() else {
+            return;
+        };
+        // `exec` only returns on failure; then this process simply goes on without huge pages
+        let err = std::process::Command::new(exe)
+            .args(std::env::args_os().skip(1))
+            .env("GLIBC_TUNABLES", HUGEPAGE_TUNABLE)
+            .exec();
+        log::debug!("re-running with {HUGEPAGE_TUNABLE} failed: {err}");
+    }
+}
+
 fn main() -> ExitCode {
+    rerun_with_huge_pages();
     let args = Args::parse();
     let level = match args.verbose {
         0 => "warn",

@@ -26,6 +26,8 @@
 //! differ from the stock path by float rounding only; parity tests (tests/parity_*.rs) run
 //! through this path, and `kernels::tests` compare it with the stock ops for every shape class.
 //!
+//! - [`stereo`]: the BEVStereo cost volume fused (bilinear warp, `|curr - warped|` sum, invalid
+//!   bias, softmax) instead of one `grid_sample` per channel group.
 //! - [`winograd`]: the stride-1 3x3x3 convolutions (94 % of the 3D FLOPs of the official model)
 //!   as Winograd F(2x2x2, 3x3x3): 64 GEMMs per tile block instead of 27 taps' worth.
 //!
@@ -48,6 +50,7 @@ pub mod efficientnet;
 mod fold;
 mod gemm;
 pub mod resnet3d;
+pub mod stereo;
 pub mod volume;
 pub mod winograd;
 

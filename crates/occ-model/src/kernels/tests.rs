@@ -568,3 +568,31 @@ fn depth_net_matches_stock() {
     let e = max_rel_diff(fast.context, stock.context);
     assert!(e < 1e-4, "context: rel diff {e}");
 }
+
+#[test]
+fn fused_stereo_cost_volume_matches_stock() {
+    // sampling positions inside, across the border and invalid (-2, -2), for 2 cameras
+    let d = Device::flex();
+    let (n, c, dd, h, w) = (2usize, 12usize, 5usize, 6usize, 9usize);
+    let curr = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-1.0, 1.0), &d);
+    let prev = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-1.0, 1.0), &d);
+    let mut grid = Vec::with_capacity(n * dd * h * w * 2);
+    for i in 0..n * dd * h * w {
+        let t = i as f32;
+        if i % 7 == 3 {
+            grid.extend_from_slice(&[-2.0, -2.0]);
+        } else {
+            grid.push(((t * 0.618_034).fract() * 2.4 - 1.2).clamp(-1.3, 1.3));
+            grid.push((t * 0.414_214).fract() * 2.4 - 1.2);
+        }
+    }
+    // exact corners: x = +1 (the last column) and y = -1 (the first row)
+    grid[0] = 1.0;
+    grid[1] = -1.0;
+    let grid_t = Tensor::<4>::from_data(TensorData::new(grid.clone(), [n, dd * h, w, 2]), &d);
+    let stock = crate::view::stereo::cost_volume(curr.clone(), prev.clone(), grid_t, dd, 4, 5.0);
+    let fused = super::stereo::cost_volume(curr, prev, &grid, dd, 4, 5.0);
+    assert_eq!(fused.dims(), stock.dims());
+    let e = max_rel_diff(fused, stock);
+    assert!(e < 1e-5, "rel diff {e}");
+}

@@ -240,8 +240,20 @@ impl ViewTransformer {
         cams: &[CameraGeometry],
         curr2adj: &[[[f64; 4]; 4]],
     ) -> Tensor<4> {
+        let frustum = self.stereo_frustum();
+        if crate::kernels::enabled(&curr.device()) {
+            let grid = stereo::stereo_grid_values(&frustum, cams, curr2adj, self.config.image_size);
+            return crate::kernels::stereo::cost_volume(
+                curr,
+                prev,
+                &grid,
+                self.config.depth_net.depth_channels,
+                self.config.stereo_group_size,
+                self.config.stereo_invalid_bias,
+            );
+        }
         let grid = stereo::stereo_grid(
-            &self.stereo_frustum(),
+            &frustum,
             cams,
             curr2adj,
             self.config.image_size,

@@ -4,11 +4,13 @@
 //! group's first warped channel is exactly 0, softmax(-cost) over depth.
 //!
 //! Spec: official-spec.md §5.4. The grid is geometry (no gradient) and is computed on the host.
+//! At inference on the CPU the cost volume runs fused in [`crate::kernels::stereo`].
 
 use burn::prelude::*;
 use burn::tensor::activation::softmax;
 use burn::tensor::ops::{GridSampleOptions, GridSamplePaddingMode, InterpolateMode};
 use glam::{DMat3, DVec2, DVec3};
+use rayon::prelude::*;
 
 use super::CameraGeometry;
 use super::frustum::{Frustum, mat3};
@@ -28,50 +30,66 @@ pub fn stereo_grid(
     image_hw: [usize; 2],
     device: &Device,
 ) -> Tensor<4> {
+    let [nd, nh, nw] = frustum.dims();
+    let data = stereo_grid_values(frustum, cams, curr2adj, image_hw);
+    Tensor::from_data(TensorData::new(data, [cams.len(), nd * nh, nw, 2]), device)
+}
+
+/// The values of [`stereo_grid`] on the host, row-major; cameras in parallel.
+pub fn stereo_grid_values(
+    frustum: &Frustum,
+    cams: &[CameraGeometry],
+    curr2adj: &[[[f64; 4]; 4]],
+    image_hw: [usize; 2],
+) -> Vec<f32> {
     assert_eq!(
         cams.len(),
         curr2adj.len(),
         "stereo_grid: one curr2adj per camera"
     );
-    let [nd, nh, nw] = frustum.dims();
     let (hi, wi) = (image_hw[0] as f64, image_hw[1] as f64);
-    let mut data = Vec::with_capacity(cams.len() * frustum.num_points() * 2);
-    for (cam, k2s) in cams.iter().zip(curr2adj) {
-        let post_rot = mat3(&cam.post_rot);
-        let inv_post = post_rot.inverse();
-        let post_t = DVec3::from_array(cam.post_tran);
-        let k = mat3(&cam.intrins);
-        let rot = mat3(&[
-            [k2s[0][0], k2s[0][1], k2s[0][2]],
-            [k2s[1][0], k2s[1][1], k2s[1][2]],
-            [k2s[2][0], k2s[2][1], k2s[2][2]],
-        ]);
-        let trans = DVec3::new(k2s[0][3], k2s[1][3], k2s[2][3]);
-        let combine: DMat3 = rot * k.inverse();
-        for &d in &frustum.depths {
-            for &v in &frustum.vs {
-                for &u in &frustum.us {
-                    let p = inv_post * (DVec3::new(u, v, d) - post_t);
-                    let p = DVec3::new(p.x * p.z, p.y * p.z, p.z);
-                    let p = combine * p + trans;
-                    if p.z < MIN_WARP_DEPTH_M {
-                        data.extend_from_slice(&[-2.0f32, -2.0]);
-                        continue;
+    let per_cam: Vec<Vec<f32>> = cams
+        .par_iter()
+        .zip(curr2adj)
+        .map(|(cam, k2s)| {
+            let mut data = Vec::with_capacity(frustum.num_points() * 2);
+            let post_rot = mat3(&cam.post_rot);
+            let inv_post = post_rot.inverse();
+            let post_t = DVec3::from_array(cam.post_tran);
+            let k = mat3(&cam.intrins);
+            let rot = mat3(&[
+                [k2s[0][0], k2s[0][1], k2s[0][2]],
+                [k2s[1][0], k2s[1][1], k2s[1][2]],
+                [k2s[2][0], k2s[2][1], k2s[2][2]],
+            ]);
+            let trans = DVec3::new(k2s[0][3], k2s[1][3], k2s[2][3]);
+            let combine: DMat3 = rot * k.inverse();
+            for &d in &frustum.depths {
+                for &v in &frustum.vs {
+                    for &u in &frustum.us {
+                        let p = inv_post * (DVec3::new(u, v, d) - post_t);
+                        let p = DVec3::new(p.x * p.z, p.y * p.z, p.z);
+                        let p = combine * p + trans;
+                        if p.z < MIN_WARP_DEPTH_M {
+                            data.extend_from_slice(&[-2.0f32, -2.0]);
+                            continue;
+                        }
+                        let q = k * p;
+                        let uv = DVec2::new(q.x / q.z, q.y / q.z);
+                        let uv = DVec2::new(
+                            post_rot.x_axis.x * uv.x + post_rot.y_axis.x * uv.y + post_t.x,
+                            post_rot.x_axis.y * uv.x + post_rot.y_axis.y * uv.y + post_t.y,
+                        );
+                        let gx = uv.x / (wi - 1.0) * 2.0 - 1.0;
+                        let gy = uv.y / (hi - 1.0) * 2.0 - 1.0;
+                        data.extend_from_slice(&[gx as f32, gy as f32]);
                     }
-                    let q = k * p;
-                    let uv = DVec2::new(q.x / q.z, q.y / q.z);
-                    let uv = DVec2::new(
-                        post_rot.x_axis.x * uv.x + post_rot.y_axis.x * uv.y + post_t.x,
-                        post_rot.x_axis.y * uv.x + post_rot.y_axis.y * uv.y + post_t.y,
-                    );
-                    let gx = uv.x / (wi - 1.0) * 2.0 - 1.0;
-                    let gy = uv.y / (hi - 1.0) * 2.0 - 1.0;
-                    data.extend_from_slice(&[gx as f32, gy as f32]);
                 }
             }
-        }
-    }
-    Tensor::from_data(TensorData::new(data, [cams.len(), nd * nh, nw, 2]), device)
+            data
+        })
+        .collect();
+    per_cam.concat()
 }
 
 /// The cost volume.
