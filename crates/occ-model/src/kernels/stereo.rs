@@ -165,31 +165,25 @@ impl pulp::WithSimd for CostPlane<'_> {
                 corner(x1, y1),
             ];
             let here = &cur[p * c..][..c];
+            let warp = |ch: usize| {
+                wts[0] * src[0][ch]
+                    + wts[1] * src[1][ch]
+                    + wts[2] * src[2][ch]
+                    + wts[3] * src[3][ch]
+            };
             let mut acc = [0.0f32; LANES];
             let full = c / LANES * LANES;
             for c0 in (0..full).step_by(LANES) {
-                for k in 0..LANES {
+                for (k, a) in acc.iter_mut().enumerate() {
                     let ch = c0 + k;
-                    let warped = wts[0] * src[0][ch]
-                        + wts[1] * src[1][ch]
-                        + wts[2] * src[2][ch]
-                        + wts[3] * src[3][ch];
-                    acc[k] += (here[ch] - warped).abs();
+                    *a += (here[ch] - warp(ch)).abs();
                 }
             }
             let mut total: f32 = acc.iter().sum();
             for ch in full..c {
-                let warped = wts[0] * src[0][ch]
-                    + wts[1] * src[1][ch]
-                    + wts[2] * src[2][ch]
-                    + wts[3] * src[3][ch];
-                total += (here[ch] - warped).abs();
+                total += (here[ch] - warp(ch)).abs();
             }
-            let probe_warped = wts[0] * src[0][probe]
-                + wts[1] * src[1][probe]
-                + wts[2] * src[2][probe]
-                + wts[3] * src[3][probe];
-            if probe_warped == 0.0 {
+            if warp(probe) == 0.0 {
                 total += bias;
             }
             *o = total;
