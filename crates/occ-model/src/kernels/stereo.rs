@@ -180,8 +180,8 @@ impl pulp::WithSimd for CostPlane<'_> {
                 }
             }
             let mut total: f32 = acc.iter().sum();
-            for ch in full..c {
-                total += (here[ch] - warp(ch)).abs();
+            for (ch, h) in here.iter().enumerate().skip(full) {
+                total += (h - warp(ch)).abs();
             }
             if warp(probe) == 0.0 {
                 total += bias;
