@@ -43,10 +43,11 @@ use super::volume::ClVolume;
 
 /// Winograd domain points per tile (4 per axis).
 const POINTS: usize = 64;
-/// Tiles per task (the `m` of each of the 64 GEMMs); whole tile rows are taken, so a task holds
-/// `ceil(TARGET_TILES / tiles_per_row)` rows.
+/// Tiles per task (the unit of parallel work); whole tile rows are taken, so a task holds
+/// `ceil(TARGET_TILES / tiles_per_row)` rows. A task runs in blocks of [`BLOCK_TILES`].
 pub const TARGET_TILES: usize = 96;
-/// Tiles transformed and multiplied together inside a task: their `V` and `M` blocks
+/// Tiles transformed and multiplied together inside a task (the `m` of each of the 64 GEMMs):
+/// their `V` and `M` blocks
 /// (`64 * (c_in + c_out)` values a tile) should stay in the core's L2 cache.
 pub const BLOCK_TILES: usize = 32;
 /// Padding (f32 values, one cache line) after each tile's block of `V` and `M`.
@@ -258,6 +259,18 @@ struct TaskGeometry {
     px: usize,
 }
 
+impl TaskGeometry {
+    /// The block's tiles as `(k, ty, tx)`: index inside the block, tile row inside the task's
+    /// band, tile column.
+    #[inline(always)]
+    fn each_tile(&self) -> impl Iterator<Item = (usize, usize, usize)> {
+        let (first, tiles_x) = (self.tiles.start, self.tiles_x);
+        self.tiles
+            .clone()
+            .map(move |t| (t - first, t / tiles_x, t % tiles_x))
+    }
+}
+
 /// Step 1 of a task (a `pulp::WithSimd` op so that its loops get the dispatched target features).
 struct InputTransform<'a> {
     x: &'a ClVolume,
@@ -273,19 +286,12 @@ impl pulp::WithSimd for InputTransform<'_> {
     fn with_simd<S: pulp::Simd>(self, _: S) {
         let Self { x, v, vb, geo } = self;
         let TaskGeometry {
-            tz,
-            ty0,
-            tiles,
-            tiles_x,
-            py,
-            px,
+            tz, ty0, py, px, ..
         } = geo;
         let cin = x.channels;
-        let first = tiles.start;
         let mut d = [[0.0f32; LANES]; POINTS];
-        for t in tiles {
-            let (ty, tx) = (t / tiles_x, t % tiles_x);
-            let tile = &mut v[(t - first) * vb..][..POINTS * cin];
+        for (k, ty, tx) in geo.each_tile() {
+            let tile = &mut v[k * vb..][..POINTS * cin];
             let (z0, y0, x0) = (2 * tz, 2 * (ty0 + ty), 2 * tx);
             let full = cin / LANES * LANES;
             for c0 in (0..full).step_by(LANES) {
@@ -356,18 +362,11 @@ impl pulp::WithSimd for OutputTransform<'_, '_> {
             planes: [out0, out1],
         } = self;
         let TaskGeometry {
-            tz,
-            ty0,
-            tiles,
-            tiles_x,
-            py,
-            px,
+            tz, ty0, py, px, ..
         } = geo;
-        let first = tiles.start;
         let mut d = [[0.0f32; LANES]; POINTS];
-        for t in tiles {
-            let (ty, tx) = (t / tiles_x, t % tiles_x);
-            let tile = &m[(t - first) * mb..][..POINTS * cout];
+        for (k, ty, tx) in geo.each_tile() {
+            let tile = &m[k * mb..][..POINTS * cout];
             let full = cout / LANES * LANES;
             let at = OutputAt {
                 tz,
