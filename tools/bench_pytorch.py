@@ -24,8 +24,8 @@ voxel geometry + scatter-add pooling), `pre_process` (`pre_process_net` on 2 + h
 
 Variants: `official` runs the 3D encoder / neck / head on 4 batch slots as the official code does
 (current time + 3 horizons; the current slot is discarded at test time); `--skip-current-slot`
-also runs the Rust inference layout (3 horizon slots only; the previous frame is still lifted and
-pre-processed, as in Rust). Each timed variant runs in its own child process so its peak RSS
+also runs the Rust inference layout (3 horizon slots only, and frame t-1, which feeds only the
+current slot, is neither lifted nor pre-processed, as in Rust). Each timed variant runs in its own child process so its peak RSS
 (VmHWM, what the Rust side reports) is its own.
 
 FLOPs: FlopCounterMode counts convolutions (incl. transposed / grouped / dilated), mm / addmm /
@@ -165,6 +165,9 @@ def timed_forward(m, imgs, geo, clock, slots):
         clock.switch('forecaster')
         past = torch.cat([neck[f] for f in range(F_ - 1, 0, -1)], 0)[None]
         per_layer = m.forecast_head(past, neck[0][None])
+        nh = per_layer[-1].shape[0]
+        # frame t-1 feeds only the current-time slot: the Rust inference path skips it too
+        with_prev = slots == nh + 1
         # 3. pooling geometry of frames t-1 and t (the Rust pool_index)
         clock.switch('pooling')
         fh, fw = neck.shape[-2:]
@@ -179,7 +182,7 @@ def timed_forward(m, imgs, geo, clock, slots):
             return R.get_mlp_input(s2k[0:1], intrins[f:f + 1], post_rots[f:f + 1],
                                    post_trans[f:f + 1], bda[None])
 
-        coor_prev, coor_cur = coor(1), coor(0)
+        coor_prev, coor_cur = (coor(1) if with_prev else None), coor(0)
 
         def depth(out):  # DepthNet output -> (softmax depth, context), as the Rust DepthNet
             ctx = out[:, D:]
@@ -193,20 +196,20 @@ def timed_forward(m, imgs, geo, clock, slots):
         # 4. depth of t-1 and t with their cost volumes
         clock.switch('depth_net')
         outs = []
-        for f in (1, 0):
+        for f in ((1, 0) if with_prev else (0,)):
             metas = {'post_trans': post_trans[f:f + 1], 'post_rots': post_rots[f:f + 1],
                      'intrins': intrins[f:f + 1], 'k2s_sensor': curr2adj[f:f + 1],
                      'frustum': cv_frustum, 'cv_feat_list': [stereo[f + 1], stereo[f]]}
             outs.append(depth(dn(neck[f], mlp(f), metas)[0]))
         clock.switch('pooling')
-        vol_prev, vol_cur = pool(outs[0], coor_prev), pool(outs[1], coor_cur)
+        vol_prev = pool(outs[0], coor_prev) if with_prev else None
+        vol_cur = pool(outs[-1], coor_cur)
         clock.switch('pre_process')
-        bev_prev = m.pre_process_net(vol_prev)[0]
+        bev_prev = m.pre_process_net(vol_prev)[0] if with_prev else None
         bev_cur = m.pre_process_net(vol_cur)[0]
         # 5. lift the forecasts with the current geometry and a zero cost volume
         clock.switch('depth_net')
         fut = per_layer[-1]
-        nh = fut.shape[0]
         fut_out = depth(dn(fut.reshape(nh * N, *fut.shape[2:]), mlp(0).repeat(nh, 1, 1),
                            {'cv_feat_list': [None]})[0])
         clock.switch('pooling')
@@ -215,7 +218,7 @@ def timed_forward(m, imgs, geo, clock, slots):
         fut_bev = m.pre_process_net(vol)[0]
         # 6. fusion, 3D encoder, 3D neck, head
         clock.switch('encoder_3d_backbone')
-        pairs = [torch.cat([bev_prev, bev_cur], 1)] if slots == nh + 1 else []
+        pairs = [torch.cat([bev_prev, bev_cur], 1)] if with_prev else []
         pairs += [torch.cat([bev_cur, fut_bev[h:h + 1]], 1) for h in range(nh)]
         feats = m.img_bev_encoder_backbone(torch.cat(pairs, 0))
         clock.switch('encoder_3d_neck')

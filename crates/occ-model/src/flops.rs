@@ -44,8 +44,9 @@ pub struct FlopOptions {
     /// Samples per batch.
     pub batch: usize,
     /// Also run the current-time slot (`[prev, current]`) through the 3D encoder, 3D neck and
-    /// head, as the official code does (and discards at test time). Everything else stays the
-    /// Rust inference path (`ForwardMode::Inference`, incl. the official-compat deduplication).
+    /// head, and lift frame t-1 for it (its DepthNet and `pre_process_net`), as the official code
+    /// does (and discards at test time). Everything else stays the Rust inference path
+    /// (`ForwardMode::Inference`, incl. the official-compat deduplication).
     pub include_current_slot: bool,
     /// Encode only the newest frame's images (the older frames' features come from a cache).
     pub streaming: bool,
@@ -307,14 +308,17 @@ pub fn estimate(cfg: &ForecastOccConfig, opts: FlopOptions) -> FlopEstimate {
         image_encoder(&cfg.img_backbone, &cfg.img_neck, images, vt.image_size);
     // 2. forecaster on [b, n] current queries
     let forecaster = forecaster(&cfg.forecast_head, b, n, neck_hw, c);
-    // 3. DepthNet: frames t-1 and t (cost volumes), then the horizons (zero cost volumes)
-    let depth_net = depth_net(&vt.depth_net, (2 + nh) * b * n, neck_hw, stereo_hw);
-    // 4. pre_process_net: prev + current + the lifted horizons (official-compat inference
+    // 3. DepthNet: frame t (and t-1 for the current slot) with cost volumes, then the horizons
+    //    (zero cost volumes)
+    let prev = usize::from(opts.include_current_slot);
+    let depth_net = depth_net(&vt.depth_net, (1 + prev + nh) * b * n, neck_hw, stereo_hw);
+    // 4. pre_process_net: (prev +) current + the lifted horizons (official-compat inference
     //    computes +1 s and the shared zero volume once)
     let dedupe = !cfg.lift_all_horizons && nh > 1;
     let distinct = if dedupe { 2 } else { nh };
     let [gx, gy, gz] = vt.grid_dims;
-    let (pre_process, _) = resnet3d_flop(&cfg.pre_process_net, (2 + distinct) * b, [gz, gy, gx]);
+    let volumes = (1 + prev + distinct) * b;
+    let (pre_process, _) = resnet3d_flop(&cfg.pre_process_net, volumes, [gz, gy, gx]);
     // 5. 3D encoder, 3D FPN and head on the fused slots
     let slots = (distinct + usize::from(opts.include_current_slot)) * b;
     let (encoder, stage_dims) = resnet3d_flop(&cfg.img_bev_encoder_backbone, slots, [gz, gy, gx]);
@@ -463,7 +467,7 @@ mod tests {
     }
 
     #[test]
-    fn current_slot_adds_exactly_one_slot_of_encoder_neck_and_head() {
+    fn current_slot_adds_one_slot_of_encoder_neck_and_head_and_the_lifting_of_t_minus_1() {
         for name in [
             "official_nuscenes",
             "official_compat",
@@ -484,16 +488,20 @@ mod tests {
             } else {
                 2
             };
-            let slot_stages = ["encoder_3d_backbone", "encoder_3d_neck", "head"];
+            // frame t-1: one more DepthNet frame (of 1 + horizons) and pre_process_net volume
+            // (of 1 + distinct horizons)
+            let nh = cfg.num_horizons();
             for s in STAGE_NAMES {
                 let (a, b) = (inf.stage(s).unwrap(), off.stage(s).unwrap());
-                if slot_stages.contains(&s) {
-                    assert!(
-                        rel(b - a, a / slots as f64) < 1e-12,
-                        "{name} {s}: {a} -> {b}"
-                    );
-                } else {
-                    assert_eq!(a, b, "{name} {s}");
+                let share = match s {
+                    "encoder_3d_backbone" | "encoder_3d_neck" | "head" => Some(slots),
+                    "depth_net" => Some(1 + nh),
+                    "pre_process" => Some(1 + slots),
+                    _ => None,
+                };
+                match share {
+                    Some(k) => assert!(rel(b - a, a / k as f64) < 1e-12, "{name} {s}: {a} -> {b}"),
+                    None => assert_eq!(a, b, "{name} {s}"),
                 }
             }
         }
@@ -525,9 +533,9 @@ mod tests {
             &ForecastOccConfig::official_compat(),
             FlopOptions::default(),
         );
-        // 5 vs 4 pre-processed volumes, 3 vs 2 encoder slots
+        // 4 vs 3 pre-processed volumes (current + horizons), 3 vs 2 encoder slots
         let pre = |e: &FlopEstimate| e.stage("pre_process").unwrap();
-        assert!(rel(pre(&b), pre(&a) * 4.0 / 5.0) < 1e-12);
+        assert!(rel(pre(&b), pre(&a) * 3.0 / 4.0) < 1e-12);
         let enc = |e: &FlopEstimate| e.stage("encoder_3d_backbone").unwrap();
         assert!(rel(enc(&b), enc(&a) * 2.0 / 3.0) < 1e-12);
         assert_eq!(a.stage("depth_net"), b.stage("depth_net"));
@@ -662,7 +670,8 @@ mod tests {
             "total {}",
             est.total() / t
         );
-        // the Rust inference path skips one of the 4 slots
+        // the Rust inference path skips one of the 4 slots and frame t-1's lifting (1 of the 5
+        // pre_process_net volumes, 6 of the 6 x (2 + 3) DepthNet images)
         let inf = estimate(
             &cfg,
             FlopOptions {
@@ -670,12 +679,19 @@ mod tests {
                 ..FlopOptions::default()
             },
         );
-        let per_slot = est.total() - inf.total();
-        let slot_share = ["encoder_3d_backbone", "encoder_3d_neck", "head"]
-            .iter()
-            .map(|s| est.stage(s).unwrap() / 4.0)
-            .sum::<f64>();
-        assert!(rel(per_slot, slot_share) < 1e-12);
+        let saved = |s: &str| est.stage(s).unwrap() - inf.stage(s).unwrap();
+        for (stage, share) in [
+            ("encoder_3d_backbone", 4.0),
+            ("encoder_3d_neck", 4.0),
+            ("head", 4.0),
+            ("pre_process", 5.0),
+            ("depth_net", 5.0),
+        ] {
+            let expected = est.stage(stage).unwrap() / share;
+            assert!(rel(saved(stage), expected) < 1e-12, "{stage}");
+        }
+        assert_eq!(saved("image_encoder"), 0.0);
+        assert_eq!(saved("forecaster"), 0.0);
     }
 
     #[test]

@@ -8,7 +8,10 @@
 //!
 //! Behaviour switches: [`ForecastOccConfig::lift_all_horizons`] (default on; off reproduces §1.7);
 //! [`ForwardMode::Inference`] skips the current-time encoder slot (the official code computes and
-//! discards it) and, in official-compat mode, encodes the identical +2 s / +3 s inputs once.
+//! discards it) together with the lifting of frame t-1, which feeds only that slot (its stereo
+//! cost volume, DepthNet, pooling and `pre_process_net`), and, in official-compat mode, encodes
+//! the identical +2 s / +3 s inputs once. On the CPU at inference the 3D half (pooling to
+//! logits) runs on channels-last volumes ([`crate::kernels::occ3d`]).
 
 use std::time::Instant;
 
@@ -20,8 +23,11 @@ use crate::common::ConvModule3d;
 use crate::config::ForecastOccConfig;
 use crate::forecast::Forecaster;
 use crate::head::occ_head_forward;
+use crate::kernels::occ3d::{EncodeTimes, Occ3dKernels, pool_volumes};
+use crate::kernels::volume::ClVolume;
 use crate::neck::second_fpn::SecondFpn;
-use crate::view::{CameraGeometry, MLP_INPUT_DIM, ViewTransformer, mlp_input};
+use crate::view::voxel_pool::PoolIndexHost;
+use crate::view::{CameraGeometry, DepthNetOutput, MLP_INPUT_DIM, ViewTransformer, mlp_input};
 use crate::voxel::fpn3d::LssFpn3d;
 use crate::voxel::resnet3d::CustomResNet3d;
 
@@ -397,6 +403,125 @@ impl ForecastOcc {
         })
     }
 
+    /// Pools, runs `pre_process_net` and returns the per-slot fused pairs' logits on the stock
+    /// ops: `[slots * b, x, y, z, classes]`, slots in the order of [`Lifted::slot_pairs`].
+    fn fuse_and_encode(&self, l: &Lifted<'_>, times: &mut StageTimes) -> Tensor<5> {
+        let mut clock = Instant::now();
+        let mut lap = |slot: &mut f64| {
+            let now = Instant::now();
+            *slot += (now - clock).as_secs_f64();
+            clock = now;
+        };
+        let vt = &self.img_view_transformer;
+        let (b, nh) = (l.batch, self.num_horizons);
+        let device = l.fut.depth.device();
+        let prev = l.prev.map(|(out, idx)| {
+            let vol = vt.pool(out, &idx.to_device(&device), b).detach();
+            lap(&mut times.pooling_s);
+            let bev = self.pre_process(vol).detach();
+            lap(&mut times.pre_process_s);
+            bev
+        });
+        let (cur_out, index_cur) = l.cur;
+        let index_cur_dev = index_cur.to_device(&device);
+        let vol_cur = vt.pool(cur_out, &index_cur_dev, b);
+        lap(&mut times.pooling_s);
+        let bev_cur = self.pre_process(vol_cur);
+        lap(&mut times.pre_process_s);
+        let (index, out_batch) = l.fut_index(self);
+        let index = index.map_or(index_cur_dev, |i| i.to_device(&device));
+        let vol = vt.pool(l.fut, &index, out_batch);
+        lap(&mut times.pooling_s);
+        let pre = self.pre_process(vol);
+        lap(&mut times.pre_process_s);
+        let mut slots = Vec::new();
+        if let Some(bev_prev) = prev {
+            slots.push(Tensor::cat(vec![bev_prev, bev_cur.clone()], 1));
+        }
+        for k in 0..l.distinct_horizons(nh) {
+            let fb = pre.clone().narrow(0, k * b, b);
+            slots.push(Tensor::cat(vec![bev_cur.clone(), fb], 1));
+        }
+        let stages = self
+            .img_bev_encoder_backbone
+            .forward(Tensor::cat(slots, 0))
+            .stages;
+        lap(&mut times.encoder_3d_backbone_s);
+        let v = self.img_bev_encoder_neck.forward(stages);
+        lap(&mut times.encoder_3d_neck_s);
+        let logits = occ_head_forward(&self.final_conv, &self.predicter, v);
+        lap(&mut times.head_s);
+        logits
+    }
+
+    /// [`Self::fuse_and_encode`] on the CPU kernels: channels-last from the pooling to the
+    /// logits ([`crate::kernels::occ3d`]).
+    fn fuse_and_encode_kernels(
+        &self,
+        k: &Occ3dKernels,
+        l: &Lifted<'_>,
+        times: &mut StageTimes,
+    ) -> Tensor<5> {
+        let mut clock = Instant::now();
+        let mut lap = |slot: &mut f64| {
+            let now = Instant::now();
+            *slot += (now - clock).as_secs_f64();
+            clock = now;
+        };
+        let (b, nh) = (l.batch, self.num_horizons);
+        let host = |t: &Tensor<4>| -> Vec<f32> {
+            t.clone()
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("f32 tensor data")
+        };
+        // pooled volumes, then pre_process_net on each; items the index does not cover are
+        // zero volumes with identical outputs, computed once
+        let mut lift = |out: &DepthNetOutput, index: &PoolIndexHost, out_batch: usize| {
+            let vols = pool_volumes(
+                &host(&out.depth),
+                &host(&out.context),
+                out.context.dims(),
+                index,
+                out_batch,
+            );
+            lap(&mut times.pooling_s);
+            let mut zero: Option<ClVolume> = None;
+            let pre: Vec<ClVolume> = vols
+                .into_iter()
+                .enumerate()
+                .map(|(i, v)| {
+                    if i < index.batch {
+                        k.pre_process.forward_last(v)
+                    } else {
+                        zero.get_or_insert_with(|| k.pre_process.forward_last(v))
+                            .clone()
+                    }
+                })
+                .collect();
+            lap(&mut times.pre_process_s);
+            pre
+        };
+        let prev = l.prev.map(|(out, idx)| lift(out, idx, b));
+        let cur = lift(l.cur.0, l.cur.1, b);
+        let (index, out_batch) = l.fut_index(self);
+        let fut = lift(l.fut, index.as_ref().unwrap_or(l.cur.1), out_batch);
+        let mut pairs: Vec<(&ClVolume, &ClVolume)> = Vec::new();
+        if let Some(prev) = &prev {
+            pairs.extend(prev.iter().zip(&cur));
+        }
+        for h in 0..l.distinct_horizons(nh) {
+            pairs.extend(cur.iter().zip(&fut[h * b..(h + 1) * b]));
+        }
+        let mut t = EncodeTimes::default();
+        let logits = k.encode(&pairs, &l.fut.depth.device(), &mut t);
+        times.encoder_3d_backbone_s += t.encoder_s;
+        times.encoder_3d_neck_s += t.fpn_s;
+        times.head_s += t.head_s;
+        logits
+    }
+
     /// The forward pass.
     ///
     /// # Shapes
@@ -517,41 +642,38 @@ impl ForecastOcc {
         });
         lap(&mut times.image_encoder_s);
 
-        // 4. pooling indices: per frame geometry, computed once and reused (BEVPool-v2)
+        // 4. pooling indices: per frame geometry, computed once and reused (BEVPool-v2); frame
+        // t-1 feeds only the current-time slot, which inference skips (its stereo, depth, pooling
+        // and pre_process_net would be discarded)
+        let with_current = mode == ForwardMode::Train;
         let frustum_dims = vt.frustum().dims();
         let rig = |k: usize| -> Vec<&[CameraGeometry]> {
             geometry.iter().map(|g| g.cams[k].as_slice()).collect()
         };
         let bdas: Vec<[[f64; 3]; 3]> = geometry.iter().map(|g| g.bda).collect();
-        let index_cur_host = vt.pool_index(&rig(0), &bdas);
-        let index_prev = vt.pool_index(&rig(1), &bdas).to_device(&device);
-        let index_cur = index_cur_host.to_device(&device);
-
+        let index_cur = vt.pool_index(&rig(0), &bdas);
+        let index_prev = with_current.then(|| vt.pool_index(&rig(1), &bdas));
         lap(&mut times.pooling_s);
 
-        // 5. previous BEV (no grad) and current BEV
-        let cv_prev = self.observed_cost_volume(1, frame_stereo(1), frame_stereo(2), geometry);
+        // 5. depth and context of t-1 (train only) and t with their cost volumes
+        let cv_prev = with_current
+            .then(|| self.observed_cost_volume(1, frame_stereo(1), frame_stereo(2), geometry));
         let cv_cur = self.observed_cost_volume(0, frame_stereo(0), frame_stereo(1), geometry);
         lap(&mut times.stereo_s);
-        let prev_out = vt.depth(
-            frame_neck(1).reshape([b * n, c, h, w]),
-            self.mlp_inputs(geometry, 1, &device),
-            cv_prev,
-        );
+        let prev_out = cv_prev.map(|cv| {
+            vt.depth(
+                frame_neck(1).reshape([b * n, c, h, w]),
+                self.mlp_inputs(geometry, 1, &device),
+                cv,
+            )
+        });
         let cur_out = vt.depth(
             current.reshape([b * n, c, h, w]),
             self.mlp_inputs(geometry, 0, &device),
             cv_cur,
         );
-        lap(&mut times.depth_net_s);
-        let vol_prev = vt.pool(&prev_out, &index_prev, b).detach();
-        let vol_cur = vt.pool(&cur_out, &index_cur, b);
-        lap(&mut times.pooling_s);
-        let bev_prev = self.pre_process(vol_prev).detach();
-        let bev_cur = self.pre_process(vol_cur);
-        lap(&mut times.pre_process_s);
 
-        // 6. lift the forecasts with the current geometry and a zero cost volume (§1.7)
+        // 6. the forecasts with the current geometry and a zero cost volume (§1.7)
         let futures = forecast.futures.clone().reshape([nh * b * n, c, h, w]);
         let mlp_cur = self.mlp_inputs(geometry, 0, &device).repeat_dim(0, nh);
         let depth_bins = vt.config.depth_net.depth_channels;
@@ -562,55 +684,34 @@ impl ForecastOcc {
             .then(|| Tensor::zeros([nh * b * n, depth_bins, hs, ws], &device));
         let fut_out = vt.depth(futures, mlp_cur, zero_cv);
         lap(&mut times.depth_net_s);
-        let dedupe = mode == ForwardMode::Inference && !self.lift_all_horizons && nh > 1;
-        let fut_bev: Vec<Tensor<5>> = if self.lift_all_horizons {
-            let idx = index_cur_host
-                .repeat_batches(nh, n, frustum_dims)
-                .to_device(&device);
-            let vol = vt.pool(&fut_out, &idx, nh * b);
-            lap(&mut times.pooling_s);
-            let pre = self.pre_process(vol);
-            lap(&mut times.pre_process_s);
-            (0..nh).map(|k| pre.clone().narrow(0, k * b, b)).collect()
-        } else if dedupe {
-            // +1 s lifted, later horizons share one zero volume: compute both once
-            let vol = vt.pool(&fut_out, &index_cur, 2 * b);
-            lap(&mut times.pooling_s);
-            let pre = self.pre_process(vol);
-            lap(&mut times.pre_process_s);
-            let first = pre.clone().narrow(0, 0, b);
-            let zero = pre.narrow(0, b, b);
-            std::iter::once(first)
-                .chain(std::iter::repeat_n(zero, nh - 1))
-                .collect()
-        } else {
-            // official batch: the geometry covers batch block 0 only, the rest stays zero
-            let vol = vt.pool(&fut_out, &index_cur, nh * b);
-            lap(&mut times.pooling_s);
-            let pre = self.pre_process(vol);
-            lap(&mut times.pre_process_s);
-            (0..nh).map(|k| pre.clone().narrow(0, k * b, b)).collect()
-        };
 
-        // 7. 3D fusion + encoder + head
-        let with_current = mode == ForwardMode::Train;
-        let mut slots = Vec::new();
-        if with_current {
-            slots.push(Tensor::cat(vec![bev_prev, bev_cur.clone()], 1));
-        }
-        let num_distinct = if dedupe { 2 } else { nh };
-        for fb in fut_bev.iter().take(num_distinct) {
-            slots.push(Tensor::cat(vec![bev_cur.clone(), fb.clone()], 1));
-        }
-        let stages = self
-            .img_bev_encoder_backbone
-            .forward(Tensor::cat(slots, 0))
-            .stages;
-        lap(&mut times.encoder_3d_backbone_s);
-        let v = self.img_bev_encoder_neck.forward(stages);
-        lap(&mut times.encoder_3d_neck_s);
-        let logits = occ_head_forward(&self.final_conv, &self.predicter, v);
-        lap(&mut times.head_s);
+        // 7. pooling, pre_process_net, 3D fusion, encoder, head
+        let dedupe = mode == ForwardMode::Inference && !self.lift_all_horizons && nh > 1;
+        let lifted = Lifted {
+            prev: prev_out.as_ref().zip(index_prev.as_ref()),
+            cur: (&cur_out, &index_cur),
+            fut: &fut_out,
+            batch: b,
+            frustum_dims,
+            dedupe,
+        };
+        let kernels = crate::kernels::enabled(&device)
+            .then(|| {
+                let [gx, gy, gz] = vt.config.grid().dims;
+                Occ3dKernels::fold(
+                    &self.pre_process_net,
+                    &self.img_bev_encoder_backbone,
+                    &self.img_bev_encoder_neck,
+                    &self.final_conv,
+                    &self.predicter,
+                    [gz, gy, gx],
+                )
+            })
+            .flatten();
+        let logits = match &kernels {
+            Some(k) => self.fuse_and_encode_kernels(k, &lifted, times),
+            None => self.fuse_and_encode(&lifted, times),
+        };
         let off = if with_current { b } else { 0 };
         let current_logits = with_current.then(|| logits.clone().narrow(0, 0, b));
         let future_logits = if dedupe {
@@ -634,6 +735,48 @@ impl ForecastOcc {
             depth,
             num_horizons: nh,
         }
+    }
+}
+
+/// What the 3D half of the forward pass starts from: the DepthNet outputs and pooling indices.
+struct Lifted<'a> {
+    /// t-1 (only with the current-time slot).
+    prev: Option<(&'a DepthNetOutput, &'a PoolIndexHost)>,
+    /// t.
+    cur: (&'a DepthNetOutput, &'a PoolIndexHost),
+    /// The forecasts, `[horizon * b * n, ..]`, pooled with the current geometry.
+    fut: &'a DepthNetOutput,
+    /// Samples.
+    batch: usize,
+    /// Frustum `[d, h, w]`.
+    frustum_dims: [usize; 3],
+    /// Official-compat inference: +2 s / +3 s share one input, encoded once.
+    dedupe: bool,
+}
+
+impl Lifted<'_> {
+    /// The pooling index of the forecasts (`None`: the current frame's index) and the number of
+    /// volumes pooled: every horizon lifted, or (official-compat, §1.7) the geometry covering
+    /// batch block 0 only and the rest zero (two blocks when deduplicated).
+    fn fut_index(&self, model: &ForecastOcc) -> (Option<PoolIndexHost>, usize) {
+        let (b, nh) = (self.batch, model.num_horizons);
+        if model.lift_all_horizons {
+            let idx = self
+                .cur
+                .1
+                .repeat_batches(nh, model.num_cams, self.frustum_dims);
+            (Some(idx), nh * b)
+        } else if self.dedupe {
+            (None, 2 * b)
+        } else {
+            (None, nh * b)
+        }
+    }
+
+    /// Distinct forecast slots encoded: 2 when deduplicated (+1 s and the shared later input),
+    /// else one per horizon.
+    fn distinct_horizons(&self, nh: usize) -> usize {
+        if self.dedupe { 2 } else { nh }
     }
 }
 

@@ -113,6 +113,16 @@ impl FoldedConv3d {
         })
     }
 
+    /// The folded weight, `[k, k, k, cin]` x `cout` row-major.
+    pub fn weight(&self) -> &[f32] {
+        &self.weight
+    }
+
+    /// The folded bias (BN shift), `[cout]`.
+    pub fn bias(&self) -> &[f32] {
+        &self.bias
+    }
+
     /// Output dims for input dims (PyTorch: `(d + 2p - k) / s + 1`).
     pub fn out_dims(&self, dims: [usize; 3]) -> [usize; 3] {
         let p = self.kernel / 2;

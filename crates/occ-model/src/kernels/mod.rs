@@ -28,6 +28,8 @@
 //!
 //! - [`stereo`]: the BEVStereo cost volume fused (bilinear warp, `|curr - warped|` sum, invalid
 //!   bias, softmax) instead of one `grid_sample` per channel group.
+//! - [`occ3d`]: the 3D half of the model (pooling to logits) on channels-last volumes, with the
+//!   3D FPN and the head's MLP fused.
 //! - [`winograd`]: the stride-1 3x3x3 convolutions (94 % of the 3D FLOPs of the official model)
 //!   as Winograd F(2x2x2, 3x3x3): 64 GEMMs per tile block instead of 27 taps' worth.
 //!
@@ -49,6 +51,7 @@ pub mod conv3d;
 pub mod efficientnet;
 mod fold;
 mod gemm;
+pub mod occ3d;
 pub mod resnet3d;
 pub mod stereo;
 pub mod volume;

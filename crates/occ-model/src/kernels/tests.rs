@@ -596,3 +596,154 @@ fn fused_stereo_cost_volume_matches_stock() {
     let e = max_rel_diff(fused, stock);
     assert!(e < 1e-5, "rel diff {e}");
 }
+
+#[test]
+fn fused_pooling_matches_the_stock_scatter_add() {
+    use crate::view::voxel_pool::{PoolIndexHost, voxel_pool};
+    use glam::DVec3;
+    let g = occ_core::VoxelGridSpec {
+        lower_m: [-2.0, -2.0, -1.0],
+        voxel_size_m: 0.5,
+        dims: [8, 6, 4],
+    };
+    let (b, n, fd, c) = (2usize, 2usize, [3usize, 4, 5], 7usize);
+    let np = b * n * fd[0] * fd[1] * fd[2];
+    // pseudo-random points in and around the grid, several per voxel
+    let pts: Vec<DVec3> = (0..np)
+        .map(|i| {
+            let f = |k: u64| (((i as u64 * 2654435761 + k * 40503) % 1000) as f64) / 1000.0;
+            DVec3::new(-2.3 + 4.6 * f(1), -1.8 + 3.6 * f(2), -1.2 + 2.4 * f(3))
+        })
+        .collect();
+    let d = Device::flex();
+    let depth = Tensor::<4>::random([b * n, fd[0], fd[1], fd[2]], Distribution::Default, &d);
+    let ctx = Tensor::<4>::random([b * n, c, fd[1], fd[2]], Distribution::Default, &d);
+    let idx = PoolIndexHost::from_points(&pts, b, n, fd, &g);
+    // one block more than the index covers: it must stay zero
+    let out_batch = b + 1;
+    let stock = voxel_pool(depth.clone(), ctx.clone(), &idx.to_device(&d), out_batch);
+    let host = |t: Tensor<4>| -> Vec<f32> { t.into_data().try_into_vec().expect("f32") };
+    let vols = super::occ3d::pool_volumes(
+        &host(depth),
+        &host(ctx),
+        [b * n, c, fd[1], fd[2]],
+        &idx,
+        out_batch,
+    );
+    assert_eq!(vols.len(), out_batch);
+    vols.iter().for_each(assert_zero_border);
+    let fused = volumes_to_tensor(&vols, &d);
+    // the same products summed in the same order
+    assert_eq!(max_rel_diff(fused, stock.clone()), 0.0);
+    assert!(stock.abs().sum().into_scalar::<f32>() > 0.0);
+}
+
+#[test]
+fn channel_concatenation_keeps_both_volumes() {
+    let d = Device::flex();
+    let a = Tensor::<5>::random([1, 3, 2, 3, 4], Distribution::Default, &d);
+    let b = Tensor::<5>::random([1, 5, 2, 3, 4], Distribution::Default, &d);
+    let va = volumes_from_tensor(a.clone()).remove(0);
+    let vb = volumes_from_tensor(b.clone()).remove(0);
+    let cat = ClVolume::concat_channels(&va, &vb);
+    assert_zero_border(&cat);
+    let got = volumes_to_tensor(&[cat], &d);
+    assert_eq!(max_rel_diff(got, Tensor::cat(vec![a, b], 1)), 0.0);
+}
+
+#[test]
+fn fused_fpn3d_matches_stock() {
+    use super::occ3d::FoldedFpn3d;
+    use crate::voxel::fpn3d::LssFpn3dConfig;
+    let d = Device::flex();
+    let neck = randomized(LssFpn3dConfig::new(4 + 8 + 16, 8).init(&d));
+    let dims = [[4, 8, 6], [2, 4, 3], [1, 2, 2]];
+    // the last stage is 1x2x2 -> 4x8x8 misses 4x8x6: only the first two stages are a single resize
+    assert!(FoldedFpn3d::fold(&neck, &[4, 8, 16], &dims).is_none());
+    let dims = [[4, 8, 12], [2, 4, 6], [1, 2, 3]];
+    let stages: Vec<Tensor<5>> = [4usize, 8, 16]
+        .iter()
+        .zip(dims)
+        .map(|(&c, [z, y, x])| {
+            Tensor::random([2, c, z, y, x], Distribution::Uniform(-1.0, 1.0), &d)
+        })
+        .collect();
+    let stock = with_kernels(false, || neck.forward(stages.clone()));
+    let fpn = FoldedFpn3d::fold(&neck, &[4, 8, 16], &dims).expect("foldable");
+    let per_stage: Vec<Vec<ClVolume>> = stages.into_iter().map(volumes_from_tensor).collect();
+    let items: Vec<ClVolume> = (0..2)
+        .map(|i| {
+            let s: Vec<ClVolume> = per_stage.iter().map(|v| v[i].clone()).collect();
+            fpn.forward(&s)
+        })
+        .collect();
+    items.iter().for_each(assert_zero_border);
+    let fused = volumes_to_tensor(&items, &d);
+    let err = max_rel_diff(fused, stock);
+    assert!(err < 1e-5, "fpn: {err}");
+}
+
+#[test]
+fn fused_head_matches_stock_on_even_and_odd_dims() {
+    use super::occ3d::FoldedHead;
+    use crate::head::{OccHeadConfig, occ_head_forward};
+    let d = Device::flex();
+    let cfg = OccHeadConfig::new()
+        .with_in_channels(8)
+        .with_conv_channels(8)
+        .with_hidden_channels(16);
+    let conv = randomized(cfg.init_final_conv(&d));
+    // weights large enough that some pre-activations pass the Softplus threshold of 20
+    let predicter: Vec<_> = cfg
+        .init_predicter(&d)
+        .into_iter()
+        .map(|l| randomized(l).map(&mut Scale(12.0)))
+        .collect();
+    let head = FoldedHead::fold(&conv, &predicter).expect("foldable");
+    for dims in [[4, 6, 8], [3, 5, 7]] {
+        let [z, y, x] = dims;
+        let input = Tensor::<5>::random([2, 8, z, y, x], Distribution::Uniform(-1.0, 1.0), &d);
+        let stock = with_kernels(false, || occ_head_forward(&conv, &predicter, input.clone()));
+        let item = x * y * z * 18;
+        let mut out = vec![0.0f32; 2 * item];
+        for (v, o) in volumes_from_tensor(input).iter().zip(out.chunks_mut(item)) {
+            head.forward(v, o);
+        }
+        let fused = Tensor::<5>::from_data(TensorData::new(out, [2, x, y, z, 18]), &d);
+        let err = max_rel_diff(fused, stock);
+        assert!(err < 1e-5, "{dims:?}: {err}");
+    }
+}
+
+/// Multiplies every float parameter by a constant.
+struct Scale(f32);
+
+impl ModuleMapper for Scale {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, t, mapper) = param.consume();
+        Param::from_mapped_value(id, t.mul_scalar(self.0), mapper)
+    }
+}
+
+#[test]
+fn fused_3d_half_of_the_model_matches_stock_in_every_mode() {
+    use crate::{ForecastOccConfig, ForwardMode, synthetic_input};
+    let d = Device::flex();
+    let cfg = ForecastOccConfig::tiny();
+    let input = synthetic_input(&cfg, 2, false, &d);
+    let mut model = randomized(cfg.init(&d));
+    for lift_all in [true, false] {
+        model.lift_all_horizons = lift_all;
+        for mode in [ForwardMode::Inference, ForwardMode::Train] {
+            let stock = with_kernels(false, || model.forward(&input, mode));
+            let fused = model.forward(&input, mode);
+            let err = max_rel_diff(fused.future_logits.clone(), stock.future_logits.clone());
+            assert!(err < 1e-4, "lift_all {lift_all} {mode:?}: future {err}");
+            assert_eq!(fused.current_logits.is_some(), mode == ForwardMode::Train);
+            if let (Some(a), Some(b)) = (fused.current_logits, stock.current_logits) {
+                let err = max_rel_diff(a, b);
+                assert!(err < 1e-4, "lift_all {lift_all}: current {err}");
+            }
+        }
+    }
+}

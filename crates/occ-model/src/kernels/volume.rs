@@ -114,6 +114,27 @@ impl ClVolume {
             });
     }
 
+    /// `[a, b]` along channels (same dims): one pass over the rows, borders and margins
+    /// included (they are zero in both).
+    pub fn concat_channels(a: &ClVolume, b: &ClVolume) -> ClVolume {
+        assert_eq!(a.dims, b.dims, "ClVolume::concat_channels: dims differ");
+        let (ca, cb) = (a.channels, b.channels);
+        let mut out = Self::zeros(a.dims, ca + cb);
+        const ROWS: usize = 4096;
+        out.data
+            .par_chunks_mut(ROWS * (ca + cb))
+            .enumerate()
+            .for_each(|(t, dst)| {
+                let r0 = t * ROWS;
+                for (i, row) in dst.chunks_mut(ca + cb).enumerate() {
+                    let r = r0 + i;
+                    row[..ca].copy_from_slice(&a.data[r * ca..(r + 1) * ca]);
+                    row[ca..].copy_from_slice(&b.data[r * cb..(r + 1) * cb]);
+                }
+            });
+        out
+    }
+
     /// Sets the border rows to zero (after a computation wrote all rows).
     pub fn zero_border_rows(rows: &mut [f32], first_row: usize, padded: [usize; 3], c: usize) {
         let [pz, py, px] = padded;
