@@ -1,7 +1,8 @@
 //! Multi-head attention at inference on the CPU: burn's `MultiHeadAttention` projections (burn
-//! `Linear`), then per (sample, head) one GEMM for the scores, a row softmax with a vectorisable
-//! `exp`, and one GEMM for the context, all on strided views of the projected tensors, in
-//! parallel over (sample, head). burn-flex's module materialises per-head copies and runs the
+//! `Linear`), then per (sample, head, block of 64 query rows) one GEMM for the scores, a row
+//! softmax with a vectorised `exp` (compiled for AVX2 / AVX-512 by pulp's run-time dispatch), and
+//! one GEMM for the context, all on strided views of the projected tensors, in parallel over the
+//! blocks (the block's scores stay in cache between the three steps). burn-flex's module materialises per-head copies and runs the
 //! K = 16 batched matmuls and the softmax as separate tensor ops (burn-notes.md §1.1: MHA fwd
 //! 2.5x PyTorch).
 //!
@@ -42,9 +43,32 @@ pub fn exp_f32(x: f32) -> f32 {
     y * f32::from_bits(ni.wrapping_add(127) << 23)
 }
 
+/// Query rows per attention task (a `[64, 704]` block of scores is 176 KiB).
+const QUERY_ROWS: usize = 64;
+
+/// [`softmax_scaled`] on every `len`-value row (a `pulp::WithSimd` op so that the loops get the
+/// dispatched target features: AVX2 + FMA, or AVX-512).
+struct SoftmaxRows<'a> {
+    scores: &'a mut [f32],
+    len: usize,
+    scale: f32,
+}
+
+impl pulp::WithSimd for SoftmaxRows<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        for row in self.scores.chunks_mut(self.len) {
+            softmax_scaled(row, self.scale);
+        }
+    }
+}
+
 /// In-place `softmax(row * scale)`. Written as separate max / exp / sum / scale passes with
 /// 16 independent lanes so that each pass vectorises (a running sum inside the exp loop would
 /// serialise it).
+#[inline(always)]
 fn softmax_scaled(row: &mut [f32], scale: f32) {
     const L: usize = 16;
     let mut lanes = [f32::NEG_INFINITY; L];
@@ -107,28 +131,37 @@ pub fn mha_forward(
     let k = host(mha.key.forward(key));
     let v = host(mha.value.forward(value));
     let scale = 1.0 / (dk as f32).sqrt();
-    let per_head: Vec<Vec<f32>> = (0..b * heads)
+    // one task per (sample, head, block of query rows): the block's scores stay in cache from
+    // the scores GEMM through the softmax to the context GEMM
+    let blocks = l.div_ceil(QUERY_ROWS);
+    let arch = pulp::Arch::new();
+    let parts: Vec<Vec<f32>> = (0..b * heads * blocks)
         .into_par_iter()
-        .map(|bh| {
+        .map(|t| {
+            let (bh, blk) = (t / blocks, t % blocks);
             let (bi, hi) = (bh / heads, bh % heads);
-            let mut scores = vec![0.0f32; l * s];
-            // scores[i][j] = q[bi, i, hi*dk + c] * k[bi, j, hi*dk + c]
+            let r0 = blk * QUERY_ROWS;
+            let m = QUERY_ROWS.min(l - r0);
+            let mut scores = vec![0.0f32; m * s];
+            // scores[i][j] = q[bi, r0 + i, hi*dk + c] * k[bi, j, hi*dk + c]
             gemm_strided(
-                [l, s, dk],
+                [m, s, dk],
                 &mut scores,
                 s,
                 false,
                 &q,
-                [bi * l * d + hi * dk, d, 1],
+                [(bi * l + r0) * d + hi * dk, d, 1],
                 &k,
                 [bi * s * d + hi * dk, 1, d],
             );
-            for row in scores.chunks_mut(s) {
-                softmax_scaled(row, scale);
-            }
-            let mut ctx = vec![0.0f32; l * dk];
+            arch.dispatch(SoftmaxRows {
+                scores: &mut scores,
+                len: s,
+                scale,
+            });
+            let mut ctx = vec![0.0f32; m * dk];
             gemm_strided(
-                [l, dk, s],
+                [m, dk, s],
                 &mut ctx,
                 dk,
                 false,
@@ -141,10 +174,11 @@ pub fn mha_forward(
         })
         .collect();
     let mut ctx = vec![0.0f32; b * l * d];
-    for (bh, part) in per_head.iter().enumerate() {
+    for (t, part) in parts.iter().enumerate() {
+        let (bh, blk) = (t / blocks, t % blocks);
         let (bi, hi) = (bh / heads, bh % heads);
         for (i, src) in part.chunks(dk).enumerate() {
-            let o = (bi * l + i) * d + hi * dk;
+            let o = (bi * l + blk * QUERY_ROWS + i) * d + hi * dk;
             ctx[o..o + dk].copy_from_slice(src);
         }
     }
@@ -176,13 +210,20 @@ mod tests {
     fn matches_the_stock_module_for_cross_and_self_attention() {
         let d = Device::flex();
         let mha = MultiHeadAttentionConfig::new(32, 4).init(&d);
-        let q = Tensor::<3>::random([3, 11, 32], Distribution::Uniform(-2.0, 2.0), &d);
-        let kv = Tensor::<3>::random([3, 7, 32], Distribution::Uniform(-2.0, 2.0), &d);
+        // one block of query rows, and three with a partial last block
+        for (l, s) in [(11, 7), (2 * QUERY_ROWS + 22, 90)] {
+            let q = Tensor::<3>::random([3, l, 32], Distribution::Uniform(-2.0, 2.0), &d);
+            let kv = Tensor::<3>::random([3, s, 32], Distribution::Uniform(-2.0, 2.0), &d);
+            check_against_stock(&mha, q, kv);
+        }
+    }
+
+    fn check_against_stock(mha: &MultiHeadAttention, q: Tensor<3>, kv: Tensor<3>) {
         for (key, value) in [(kv.clone(), kv.clone() * 0.5), (q.clone(), q.clone())] {
             let stock = mha
                 .forward(MhaInput::new(q.clone(), key.clone(), value.clone()))
                 .context;
-            let fast = mha_forward(&mha, q.clone(), key, value).expect("plain softmax");
+            let fast = mha_forward(mha, q.clone(), key, value).expect("plain softmax");
             assert_eq!(fast.dims(), stock.dims());
             let scale = stock.clone().abs().max().into_scalar::<f32>();
             let err = (fast - stock).abs().max().into_scalar::<f32>();
