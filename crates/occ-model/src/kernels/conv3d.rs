@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use super::fold::{fold_batch_norm, values_f64};
 use super::gemm::gemm_rowmajor;
 use super::volume::ClVolume;
-use super::winograd::WinogradWeights;
+use super::winograd::{SharedInput, WinogradWeights};
 use super::{KernelMode, mode};
 use crate::common::{Act, ConvModule3d};
 
@@ -176,6 +176,29 @@ impl FoldedConv3d {
                 self.tile_epilogue(dst, r0, padded, &ep);
             });
         out
+    }
+
+    /// `(a(x), b(x))` for two convolutions of the same input (a block's `conv1` and
+    /// `downsample`), each with its own activation: when both take the Winograd path for `x`,
+    /// one input transform feeds both ([`WinogradWeights::forward_shared`]).
+    pub fn forward_pair(a: &Self, b: &Self, x: &ClVolume) -> (ClVolume, ClVolume) {
+        if let (Some(wa), Some(wb)) = (&a.winograd, &b.winograd)
+            && WinogradWeights::tiles(x.dims)
+        {
+            let shared = [(a, wa), (b, wb)].map(|(c, w)| SharedInput {
+                weights: w,
+                bias: &c.bias,
+                ep: Epilogue::act(c.relu),
+            });
+            let mut outs = WinogradWeights::forward_shared(x, &shared);
+            let ob = outs.pop().expect("two outputs");
+            let oa = outs.pop().expect("two outputs");
+            return (oa, ob);
+        }
+        (
+            a.forward(x, Epilogue::act(a.relu)),
+            b.forward(x, Epilogue::act(b.relu)),
+        )
     }
 
     /// Stride 1: output row `r` = sum over taps of `x[r + off(tap)] W_tap`; for each `(kz, ky)`

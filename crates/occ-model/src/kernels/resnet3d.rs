@@ -72,6 +72,23 @@ impl FoldedBlock {
     }
 
     fn forward(&self, x: &ClVolume) -> ClVolume {
+        if let Self::Basic {
+            conv1,
+            conv2,
+            downsample: Some(ds),
+        } = self
+        {
+            // conv1 and the downsample read the same input: one Winograd input transform
+            let (y, identity) = FoldedConv3d::forward_pair(conv1, ds, x);
+            return conv2.forward(
+                &y,
+                Epilogue {
+                    relu: conv2.relu,
+                    residual: Some(&identity),
+                    relu_after_residual: true,
+                },
+            );
+        }
         let (last, body, downsample) = match self {
             Self::Basic {
                 conv1,

@@ -19,8 +19,25 @@ use crate::view::depth_net::{DepthNetConfig, MLP_INPUT_DIM};
 use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
 
 /// Replaces every float parameter by random values; running variances and BN gammas positive.
+/// With `seed`, the values come from a generator of its own (the same model on every run,
+/// whatever other tests draw from burn's shared one).
 struct Randomize {
     path: Vec<String>,
+    seed: Option<u64>,
+}
+
+/// `n` uniform values in `[lo, hi)` from a splitmix64 stream.
+fn seeded_uniform(state: &mut u64, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = *state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            lo + (hi - lo) * ((z >> 40) as f32 / (1u64 << 24) as f32)
+        })
+        .collect()
 }
 
 impl ModuleMapper for Randomize {
@@ -33,17 +50,38 @@ impl ModuleMapper for Randomize {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let last = self.path.last().map_or("", |s| s.as_str());
         let (id, t, mapper) = param.consume();
-        let dist = match last {
-            "running_var" | "gamma" => Distribution::Uniform(0.5, 1.5),
-            _ => Distribution::Uniform(-0.5, 0.5),
+        let (lo, hi) = match last {
+            "running_var" | "gamma" => (0.5, 1.5),
+            _ => (-0.5, 0.5),
         };
-        let r = Tensor::random(t.dims(), dist, &t.device());
+        let r = match &mut self.seed {
+            Some(state) => {
+                let dims = t.dims();
+                let v = seeded_uniform(state, dims.iter().product(), lo, hi);
+                Tensor::from_data(TensorData::new(v, dims), &t.device())
+            }
+            None => Tensor::random(
+                t.dims(),
+                Distribution::Uniform(lo as f64, hi as f64),
+                &t.device(),
+            ),
+        };
         Param::from_mapped_value(id, r, mapper)
     }
 }
 
 fn randomized<M: Module>(m: M) -> M {
-    m.map(&mut Randomize { path: Vec::new() })
+    m.map(&mut Randomize {
+        path: Vec::new(),
+        seed: None,
+    })
+}
+
+fn seeded_randomized<M: Module>(m: M, seed: u64) -> M {
+    m.map(&mut Randomize {
+        path: Vec::new(),
+        seed: Some(seed),
+    })
 }
 
 fn max_rel_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
@@ -599,8 +637,7 @@ fn fused_stereo_cost_volume_matches_stock() {
 
 #[test]
 fn fused_pooling_matches_the_stock_scatter_add() {
-    use crate::view::voxel_pool::{PoolIndexHost, voxel_pool};
-    use glam::DVec3;
+    use crate::view::voxel_pool::{PoolIndexHost, scattered_points, voxel_pool};
     let g = occ_core::VoxelGridSpec {
         lower_m: [-2.0, -2.0, -1.0],
         voxel_size_m: 0.5,
@@ -609,12 +646,7 @@ fn fused_pooling_matches_the_stock_scatter_add() {
     let (b, n, fd, c) = (2usize, 2usize, [3usize, 4, 5], 7usize);
     let np = b * n * fd[0] * fd[1] * fd[2];
     // pseudo-random points in and around the grid, several per voxel
-    let pts: Vec<DVec3> = (0..np)
-        .map(|i| {
-            let f = |k: u64| (((i as u64 * 2654435761 + k * 40503) % 1000) as f64) / 1000.0;
-            DVec3::new(-2.3 + 4.6 * f(1), -1.8 + 3.6 * f(2), -1.2 + 2.4 * f(3))
-        })
-        .collect();
+    let pts = scattered_points(np, [-2.3, -1.8, -1.2], [4.6, 3.6, 2.4]);
     let d = Device::flex();
     let depth = Tensor::<4>::random([b * n, fd[0], fd[1], fd[2]], Distribution::Default, &d);
     let ctx = Tensor::<4>::random([b * n, c, fd[1], fd[2]], Distribution::Default, &d);
@@ -730,20 +762,66 @@ fn fused_3d_half_of_the_model_matches_stock_in_every_mode() {
     use crate::{ForecastOccConfig, ForwardMode, synthetic_input};
     let d = Device::flex();
     let cfg = ForecastOccConfig::tiny();
-    let input = synthetic_input(&cfg, 2, false, &d);
-    let mut model = randomized(cfg.init(&d));
+    // a fixed model and input: every kernel differs from the stock ops by rounding, amplified
+    // through the whole random model, and random draws would make the size of that vary (with
+    // this model 5.5e-6 relative)
+    let mut input = synthetic_input(&cfg, 2, false, &d);
+    let dims = input.images.dims();
+    let pixels = seeded_uniform(&mut 7, dims.iter().product(), -2.0, 2.0);
+    input.images = Tensor::from_data(TensorData::new(pixels, dims), &d);
+    let mut model = seeded_randomized(cfg.init(&d), 11);
+    let tol = 1e-4;
     for lift_all in [true, false] {
         model.lift_all_horizons = lift_all;
         for mode in [ForwardMode::Inference, ForwardMode::Train] {
             let stock = with_kernels(false, || model.forward(&input, mode));
             let fused = model.forward(&input, mode);
-            let err = max_rel_diff(fused.future_logits.clone(), stock.future_logits.clone());
-            assert!(err < 1e-4, "lift_all {lift_all} {mode:?}: future {err}");
+            let nh = stock.num_horizons;
+            for h in 0..nh {
+                let err = max_rel_diff(fused.horizon_logits(h), stock.horizon_logits(h));
+                assert!(err < tol, "lift_all {lift_all} {mode:?} +{h}: {err}");
+                // each horizon is its own slot: closer to its stock twin than to any other
+                // horizon that differs
+                for other in (0..nh).filter(|&o| o != h) {
+                    let apart = max_rel_diff(stock.horizon_logits(other), stock.horizon_logits(h));
+                    if apart > tol {
+                        let cross =
+                            max_rel_diff(fused.horizon_logits(h), stock.horizon_logits(other));
+                        assert!(err < cross, "lift_all {lift_all} {mode:?} +{h} vs +{other}");
+                    }
+                }
+            }
             assert_eq!(fused.current_logits.is_some(), mode == ForwardMode::Train);
             if let (Some(a), Some(b)) = (fused.current_logits, stock.current_logits) {
                 let err = max_rel_diff(a, b);
-                assert!(err < 1e-4, "lift_all {lift_all}: current {err}");
+                assert!(err < tol, "lift_all {lift_all}: current {err}");
             }
         }
+    }
+}
+
+#[test]
+fn shared_input_transform_gives_the_outputs_of_two_separate_convolutions() {
+    let d = Device::flex();
+    let conv = |cout, act| {
+        let m = ConvModule3d::new([6, cout], 3, 1, false, Some(1e-5), act, &d);
+        FoldedConv3d::fold(&randomized(m)).expect("foldable")
+    };
+    let (a, b) = (conv(5, Act::Relu), conv(9, Act::Identity));
+    // 16 wide, 26 high: several bands with a partial last one; and one without Winograd
+    for dims in [[2, 26, 16], [3, 4, 6]] {
+        let x = Tensor::<5>::random([1, 6, dims[0], dims[1], dims[2]], Distribution::Default, &d);
+        let x = volumes_from_tensor(x).remove(0);
+        let (ya, yb) = FoldedConv3d::forward_pair(&a, &b, &x);
+        assert_zero_border(&ya);
+        assert_zero_border(&yb);
+        // the same arithmetic in the same order: equal to the last bit
+        assert_eq!(ya.data, a.forward(&x, Epilogue::act(true)).data, "{dims:?}");
+        assert_eq!(
+            yb.data,
+            b.forward(&x, Epilogue::act(false)).data,
+            "{dims:?}"
+        );
+        assert!(ya.data.iter().any(|&v| v > 0.0) && yb.data.iter().any(|&v| v < 0.0));
     }
 }

@@ -31,6 +31,10 @@
 //! 200x200x16, 100x100x8, 50x50x4); [`super::conv3d::FoldedConv3d`] takes its direct path
 //! otherwise.
 //!
+//! A residual block's `conv1` and `downsample` read the same input
+//! ([`WinogradWeights::forward_shared`]): each tile block is transformed once and multiplied
+//! with both kernels.
+//!
 //! Measured (criterion `conv3d/k3s1_64to64`, `[1, 64, 8, 100, 100]`, 2 threads, AMD EPYC
 //! without AVX-512): 57 ms against 106 ms for the direct implicit GEMM; the GEMMs take about
 //! half of it, the transforms about a third.
@@ -137,70 +141,105 @@ impl WinogradWeights {
     /// # Panics
     /// When the dims are not all even ([`Self::tiles`]) or the channels do not match.
     pub fn forward(&self, x: &ClVolume, bias: &[f32], ep: Epilogue<'_>) -> ClVolume {
+        Self::forward_shared(
+            x,
+            &[SharedInput {
+                weights: self,
+                bias,
+                ep,
+            }],
+        )
+        .pop()
+        .expect("one convolution")
+    }
+
+    /// Several convolutions of the same input (a residual block's `conv1` and `downsample`):
+    /// each tile block's input transform runs once and feeds every convolution's GEMMs and
+    /// output transform. One output volume per convolution, in order.
+    ///
+    /// # Panics
+    /// When the dims are not all even ([`Self::tiles`]), the channels do not match, or `convs`
+    /// is empty.
+    pub fn forward_shared(x: &ClVolume, convs: &[SharedInput<'_>]) -> Vec<ClVolume> {
         assert!(Self::tiles(x.dims), "Winograd: dims must be even");
-        assert_eq!(x.channels, self.cin, "Winograd: input channels");
-        assert_eq!(bias.len(), self.cout, "Winograd: bias size");
-        if let Some(r) = ep.residual {
-            assert!(
-                r.dims == x.dims && r.channels == self.cout,
-                "Winograd: residual shape"
-            );
+        assert!(!convs.is_empty(), "Winograd: no convolution");
+        for conv in convs {
+            assert_eq!(x.channels, conv.weights.cin, "Winograd: input channels");
+            assert_eq!(conv.bias.len(), conv.weights.cout, "Winograd: bias size");
+            if let Some(r) = conv.ep.residual {
+                assert!(
+                    r.dims == x.dims && r.channels == conv.weights.cout,
+                    "Winograd: residual shape"
+                );
+            }
         }
-        let mut out = ClVolume::zeros(x.dims, self.cout);
-        let [pz, py, px] = out.padded();
-        let c = self.cout;
+        let mut outs: Vec<ClVolume> = convs
+            .iter()
+            .map(|conv| ClVolume::zeros(x.dims, conv.weights.cout))
+            .collect();
+        let [pz, py, px] = outs[0].padded();
         let [_, h, w] = x.dims;
         let tiles_x = w / 2;
         let rows_per_task = TARGET_TILES.div_ceil(tiles_x).clamp(1, h / 2);
-        let plane = py * px * c;
-        let start = out.margin * c;
-        // padded planes 1..=d are the output planes; plane pairs (2tz + 1, 2tz + 2) per tile z
-        let interior = &mut out.data[start + plane..start + (pz - 1) * plane];
+        // per output: padded planes 1..=d are the output planes, plane pairs (2tz + 1, 2tz + 2)
+        // per tile z, bands of `2 * rows_per_task` padded rows 1..=h; the same bands in every
+        // output, so task k holds band k of each
+        let mut bands: Vec<std::vec::IntoIter<(usize, usize, [&mut [f32]; 2])>> = outs
+            .iter_mut()
+            .map(|out| {
+                let c = out.channels;
+                let plane = py * px * c;
+                let start = out.margin * c;
+                let interior = &mut out.data[start + plane..start + (pz - 1) * plane];
+                let mut list = Vec::new();
+                for (tz, pair) in interior.chunks_mut(2 * plane).enumerate() {
+                    let (p0, p1) = pair.split_at_mut(plane);
+                    let band = 2 * rows_per_task * px * c;
+                    let b0 = p0[px * c..(py - 1) * px * c].chunks_mut(band);
+                    let b1 = p1[px * c..(py - 1) * px * c].chunks_mut(band);
+                    for (k, (s0, s1)) in b0.zip(b1).enumerate() {
+                        list.push((tz, k * rows_per_task, [s0, s1]));
+                    }
+                }
+                list.into_iter()
+            })
+            .collect();
         let mut tasks = Vec::new();
-        for (tz, pair) in interior.chunks_mut(2 * plane).enumerate() {
-            let (p0, p1) = pair.split_at_mut(plane);
-            // padded rows 1..=h of each plane, bands of `2 * rows_per_task` rows
-            let band = 2 * rows_per_task * px * c;
-            let b0 = p0[px * c..(py - 1) * px * c].chunks_mut(band);
-            let b1 = p1[px * c..(py - 1) * px * c].chunks_mut(band);
-            for (k, (s0, s1)) in b0.zip(b1).enumerate() {
-                tasks.push(Task {
-                    tz,
-                    ty0: k * rows_per_task,
-                    planes: [s0, s1],
-                });
+        while let Some((tz, ty0, first)) = bands[0].next() {
+            let mut planes = vec![first];
+            for other in &mut bands[1..] {
+                planes.push(other.next().expect("equal bands per output").2);
             }
+            tasks.push(Task { tz, ty0, planes });
         }
+        drop(bands);
         tasks
             .into_par_iter()
             .for_each_init(Scratch::default, |scratch, task| {
-                self.run_task(x, bias, &ep, [py, px], task, scratch);
+                Self::run_task(x, convs, [py, px], task, scratch);
             });
-        out
+        outs
     }
 
     fn run_task(
-        &self,
         x: &ClVolume,
-        bias: &[f32],
-        ep: &Epilogue<'_>,
+        convs: &[SharedInput<'_>],
         [py, px]: [usize; 2],
         task: Task<'_>,
         s: &mut Scratch,
     ) {
-        let (cin, cout) = (self.cin, self.cout);
+        let cin = x.channels;
         let tiles_x = (px - 2) / 2;
-        let rows = task.planes[0].len() / (2 * px * cout);
+        let rows = task.planes[0][0].len() / (2 * px * convs[0].weights.cout);
         let n = rows * tiles_x;
         // tile-major blocks `[64, c]` per tile, padded by one cache line so that the GEMMs'
         // rows (one per tile, a block apart) do not all map to the same cache sets
-        let (vb, mb) = (POINTS * cin + PAD, POINTS * cout + PAD);
+        let vb = POINTS * cin + PAD;
         let block = BLOCK_TILES.min(n);
         s.v.resize(block * vb, 0.0);
-        s.m.resize(block * mb, 0.0);
         // the element-wise loops are compiled for the CPU's SIMD width by pulp's dispatch
         let arch = pulp::Arch::new();
-        let [out0, out1] = task.planes;
+        let mut planes = task.planes;
         let mut t0 = 0;
         while t0 < n {
             let t1 = (t0 + block).min(n);
@@ -219,32 +258,48 @@ impl WinogradWeights {
                 vb,
                 geo: geo.clone(),
             });
-            // 2. one GEMM per domain point, over the tiles (rows a block apart)
-            for xi in 0..POINTS {
-                gemm_strided(
-                    [t1 - t0, cout, cin],
-                    &mut s.m[xi * cout..],
+            for (conv, [out0, out1]) in convs.iter().zip(planes.iter_mut()) {
+                let wg = conv.weights;
+                let cout = wg.cout;
+                let mb = POINTS * cout + PAD;
+                s.m.resize(block * mb, 0.0);
+                // 2. one GEMM per domain point, over the tiles (rows a block apart)
+                for xi in 0..POINTS {
+                    gemm_strided(
+                        [t1 - t0, cout, cin],
+                        &mut s.m[xi * cout..],
+                        mb,
+                        false,
+                        &s.v,
+                        [xi * cin, vb, 1],
+                        &wg.u[xi * cin * cout..][..cin * cout],
+                        [0, cout, 1],
+                    );
+                }
+                // 3. output transform Y = A^T M A, then bias, activation, residual
+                arch.dispatch(OutputTransform {
+                    m: &mut s.m,
                     mb,
-                    false,
-                    &s.v,
-                    [xi * cin, vb, 1],
-                    &self.u[xi * cin * cout..][..cin * cout],
-                    [0, cout, 1],
-                );
+                    cout,
+                    geo: geo.clone(),
+                    bias: conv.bias,
+                    ep: &conv.ep,
+                    planes: [&mut **out0, &mut **out1],
+                });
             }
-            // 3. output transform Y = A^T M A, then bias, activation, residual
-            arch.dispatch(OutputTransform {
-                m: &mut s.m,
-                mb,
-                cout,
-                geo,
-                bias,
-                ep,
-                planes: [&mut *out0, &mut *out1],
-            });
             t0 = t1;
         }
     }
+}
+
+/// One convolution of [`WinogradWeights::forward_shared`]: its weights, bias and epilogue.
+pub struct SharedInput<'a> {
+    /// The transformed kernel.
+    pub weights: &'a WinogradWeights,
+    /// `[c_out]`.
+    pub bias: &'a [f32],
+    /// Bias is added first, then the epilogue.
+    pub ep: Epilogue<'a>,
 }
 
 /// Where a block of a task's tiles lies: tile z `tz`, tiles `tiles` counted row by row from
@@ -562,7 +617,8 @@ fn epilogue(v: &Lane, bias: &Lane, ep: &Epilogue<'_>, res: Option<&Lane>) -> Lan
 struct Task<'a> {
     tz: usize,
     ty0: usize,
-    planes: [&'a mut [f32]; 2],
+    /// Per output volume, its bands of the two output planes.
+    planes: Vec<[&'a mut [f32]; 2]>,
 }
 
 /// Per-thread buffers, reused across tasks.

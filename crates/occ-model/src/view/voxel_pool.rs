@@ -194,6 +194,21 @@ pub fn voxel_pool_naive(
     out
 }
 
+/// `n` deterministic pseudo-random points in the box `lower + [0, extent)` (tests).
+#[cfg(test)]
+pub(crate) fn scattered_points(n: usize, lower: [f64; 3], extent: [f64; 3]) -> Vec<DVec3> {
+    (0..n)
+        .map(|i| {
+            let f = |k: u64| (((i as u64 * 2654435761 + k * 40503) % 1000) as f64) / 1000.0;
+            DVec3::new(
+                lower[0] + extent[0] * f(1),
+                lower[1] + extent[1] * f(2),
+                lower[2] + extent[2] * f(3),
+            )
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -267,12 +282,7 @@ mod tests {
         let (b, n, fd, c) = (2usize, 2usize, [3usize, 2, 4], 3usize);
         let np = b * n * fd[0] * fd[1] * fd[2];
         // deterministic pseudo-random points in and around the grid
-        let pts: Vec<DVec3> = (0..np)
-            .map(|i| {
-                let f = |k: u64| (((i as u64 * 2654435761 + k * 40503) % 1000) as f64) / 1000.0;
-                DVec3::new(-2.3 + 4.6 * f(1), -2.3 + 4.6 * f(2), -1.2 + 2.4 * f(3))
-            })
-            .collect();
+        let pts = scattered_points(np, [-2.3, -2.3, -1.2], [4.6, 4.6, 2.4]);
         let d = Device::flex();
         let depth = Tensor::<4>::random([b * n, fd[0], fd[1], fd[2]], Distribution::Default, &d);
         let ctx = Tensor::<4>::random([b * n, c, fd[1], fd[2]], Distribution::Default, &d);
