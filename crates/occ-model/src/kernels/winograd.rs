@@ -184,7 +184,7 @@ impl WinogradWeights {
         // per output: padded planes 1..=d are the output planes, plane pairs (2tz + 1, 2tz + 2)
         // per tile z, bands of `2 * rows_per_task` padded rows 1..=h; the same bands in every
         // output, so task k holds band k of each
-        let mut bands: Vec<std::vec::IntoIter<(usize, usize, [&mut [f32]; 2])>> = outs
+        let mut bands: Vec<std::vec::IntoIter<Band<'_>>> = outs
             .iter_mut()
             .map(|out| {
                 let c = out.channels;
@@ -612,6 +612,9 @@ fn epilogue(v: &Lane, bias: &Lane, ep: &Epilogue<'_>, res: Option<&Lane>) -> Lan
     }
     y
 }
+
+/// A task's place and its two output plane bands in one output volume: `(tz, ty0, bands)`.
+type Band<'a> = (usize, usize, [&'a mut [f32]; 2]);
 
 /// One task: output tile z `tz`, tile rows `ty0..` and the two output plane bands they write.
 struct Task<'a> {
