@@ -403,8 +403,9 @@ impl ForecastOcc {
         })
     }
 
-    /// Pools, runs `pre_process_net` and returns the per-slot fused pairs' logits on the stock
-    /// ops: `[slots * b, x, y, z, classes]`, slots in the order of [`Lifted::slot_pairs`].
+    /// Pools, runs `pre_process_net` and returns the fused pairs' logits on the stock ops:
+    /// `[slots * b, x, y, z, classes]`, slots (of `b` samples each) the current-time pair
+    /// `[t-1, t]` when `l.prev` is given, then `[t, horizon]` per distinct horizon.
     fn fuse_and_encode(&self, l: &Lifted<'_>, times: &mut StageTimes) -> Tensor<5> {
         let mut clock = Instant::now();
         let mut lap = |slot: &mut f64| {
