@@ -1,6 +1,6 @@
 //! Building blocks shared by several modules: mmcv `ConvModule` (conv, optional BatchNorm,
 //! optional activation) in 2D and 3D, the activation enum and a parameter counter that tells
-//! learnable parameters from BatchNorm running statistics.
+//! learnable parameters from BatchNorm running statistics; a stage clock for per-stage timings.
 //!
 //! Spec: official-spec.md §2.1 (ConvModule with norm has no conv bias), §6.1 (3D ConvModule names
 //! `conv`, `bn`), §12 (state-dict layout; running stats are buffers, not parameters).
@@ -10,6 +10,25 @@ use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid, silu};
+
+/// Wall-clock time per stage: each [`Self::lap`] adds the time since the previous one (or since
+/// [`Self::start`]) to a stage's slot.
+#[derive(Debug, Clone, Copy)]
+pub struct StageClock(std::time::Instant);
+
+impl StageClock {
+    /// Starts the clock.
+    pub fn start() -> Self {
+        Self(std::time::Instant::now())
+    }
+
+    /// Adds the seconds since the last lap to `slot` and starts the next lap.
+    pub fn lap(&mut self, slot: &mut f64) {
+        let now = std::time::Instant::now();
+        *slot += (now - self.0).as_secs_f64();
+        self.0 = now;
+    }
+}
 
 /// Activation applied after a conv/BN pair.
 #[derive(Config, Debug, Copy, PartialEq)]

@@ -13,18 +13,17 @@
 //! the identical +2 s / +3 s inputs once. On the CPU at inference the 3D half (pooling to
 //! logits) runs on channels-last volumes ([`crate::kernels::occ3d`]).
 
-use std::time::Instant;
-
 use burn::nn::Linear;
 use burn::prelude::*;
 
 use crate::backbone::efficientnet::EfficientNet;
-use crate::common::ConvModule3d;
+use crate::common::{ConvModule3d, StageClock};
 use crate::config::ForecastOccConfig;
 use crate::forecast::Forecaster;
 use crate::head::occ_head_forward;
+use crate::kernels::fold::values_f32;
 use crate::kernels::occ3d::{EncodeTimes, Occ3dKernels, pool_volumes};
-use crate::kernels::volume::ClVolume;
+use crate::kernels::volume::{ClVolume, channels_last};
 use crate::neck::second_fpn::SecondFpn;
 use crate::view::voxel_pool::PoolIndexHost;
 use crate::view::{CameraGeometry, DepthNetOutput, MLP_INPUT_DIM, ViewTransformer, mlp_input};
@@ -407,34 +406,29 @@ impl ForecastOcc {
     /// `[slots * b, x, y, z, classes]`, slots (of `b` samples each) the current-time pair
     /// `[t-1, t]` when `l.prev` is given, then `[t, horizon]` per distinct horizon.
     fn fuse_and_encode(&self, l: &Lifted<'_>, times: &mut StageTimes) -> Tensor<5> {
-        let mut clock = Instant::now();
-        let mut lap = |slot: &mut f64| {
-            let now = Instant::now();
-            *slot += (now - clock).as_secs_f64();
-            clock = now;
-        };
+        let mut clock = StageClock::start();
         let vt = &self.img_view_transformer;
         let (b, nh) = (l.batch, self.num_horizons);
         let device = l.fut.depth.device();
         let prev = l.prev.map(|(out, idx)| {
             let vol = vt.pool(out, &idx.to_device(&device), b).detach();
-            lap(&mut times.pooling_s);
+            clock.lap(&mut times.pooling_s);
             let bev = self.pre_process(vol).detach();
-            lap(&mut times.pre_process_s);
+            clock.lap(&mut times.pre_process_s);
             bev
         });
         let (cur_out, index_cur) = l.cur;
         let index_cur_dev = index_cur.to_device(&device);
         let vol_cur = vt.pool(cur_out, &index_cur_dev, b);
-        lap(&mut times.pooling_s);
+        clock.lap(&mut times.pooling_s);
         let bev_cur = self.pre_process(vol_cur);
-        lap(&mut times.pre_process_s);
+        clock.lap(&mut times.pre_process_s);
         let (index, out_batch) = l.fut_index(self);
         let index = index.map_or(index_cur_dev, |i| i.to_device(&device));
         let vol = vt.pool(l.fut, &index, out_batch);
-        lap(&mut times.pooling_s);
+        clock.lap(&mut times.pooling_s);
         let pre = self.pre_process(vol);
-        lap(&mut times.pre_process_s);
+        clock.lap(&mut times.pre_process_s);
         let mut slots = Vec::new();
         if let Some(bev_prev) = prev {
             slots.push(Tensor::cat(vec![bev_prev, bev_cur.clone()], 1));
@@ -447,11 +441,11 @@ impl ForecastOcc {
             .img_bev_encoder_backbone
             .forward(Tensor::cat(slots, 0))
             .stages;
-        lap(&mut times.encoder_3d_backbone_s);
+        clock.lap(&mut times.encoder_3d_backbone_s);
         let v = self.img_bev_encoder_neck.forward(stages);
-        lap(&mut times.encoder_3d_neck_s);
+        clock.lap(&mut times.encoder_3d_neck_s);
         let logits = occ_head_forward(&self.final_conv, &self.predicter, v);
-        lap(&mut times.head_s);
+        clock.lap(&mut times.head_s);
         logits
     }
 
@@ -463,31 +457,19 @@ impl ForecastOcc {
         l: &Lifted<'_>,
         times: &mut StageTimes,
     ) -> Tensor<5> {
-        let mut clock = Instant::now();
-        let mut lap = |slot: &mut f64| {
-            let now = Instant::now();
-            *slot += (now - clock).as_secs_f64();
-            clock = now;
-        };
+        let mut clock = StageClock::start();
         let (b, nh) = (l.batch, self.num_horizons);
-        let host = |t: &Tensor<4>| -> Vec<f32> {
-            t.clone()
-                .into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .expect("f32 tensor data")
-        };
         // pooled volumes, then pre_process_net on each; items the index does not cover are
         // zero volumes with identical outputs, computed once
         let mut lift = |out: &DepthNetOutput, index: &PoolIndexHost, out_batch: usize| {
             let vols = pool_volumes(
-                &host(&out.depth),
-                &host(&out.context),
-                out.context.dims(),
+                &values_f32(out.depth.clone()),
+                &channels_last(out.context.clone()),
+                out.context.dims()[1],
                 index,
                 out_batch,
             );
-            lap(&mut times.pooling_s);
+            clock.lap(&mut times.pooling_s);
             let mut zero: Option<ClVolume> = None;
             let pre: Vec<ClVolume> = vols
                 .into_iter()
@@ -501,7 +483,7 @@ impl ForecastOcc {
                     }
                 })
                 .collect();
-            lap(&mut times.pre_process_s);
+            clock.lap(&mut times.pre_process_s);
             pre
         };
         let prev = l.prev.map(|(out, idx)| lift(out, idx, b));
@@ -548,7 +530,7 @@ impl ForecastOcc {
         mode: ForwardMode,
         times: &mut StageTimes,
     ) -> ForecastOccOutput {
-        let clock = Instant::now();
+        let mut clock = StageClock::start();
         let [b, f, n, _, hi, wi] = input.images.dims();
         assert!(
             f == self.num_context,
@@ -566,7 +548,7 @@ impl ForecastOcc {
         let [_, cs, hs, ws] = enc.stereo.dims();
         let neck = enc.neck.reshape([b, f, n, c, h, w]);
         let stereo = enc.stereo.reshape([b, f, n, cs, hs, ws]);
-        times.image_encoder_s += clock.elapsed().as_secs_f64();
+        clock.lap(&mut times.image_encoder_s);
         self.forward_features(
             EncodedFrames { neck, stereo },
             input.future_images.as_ref(),
@@ -591,12 +573,7 @@ impl ForecastOcc {
         mode: ForwardMode,
         times: &mut StageTimes,
     ) -> ForecastOccOutput {
-        let mut clock = Instant::now();
-        let mut lap = |slot: &mut f64| {
-            let now = Instant::now();
-            *slot += (now - clock).as_secs_f64();
-            clock = now;
-        };
+        let mut clock = StageClock::start();
         let EncodedFrames { neck, stereo } = frames;
         let [b, f, n, c, h, w] = neck.dims();
         let [_, _, _, cs, hs, ws] = stereo.dims();
@@ -630,7 +607,7 @@ impl ForecastOcc {
         let past = Tensor::cat((1..f).rev().map(frame_neck).collect(), 1); // [b, (f-1) n, c, h, w]
         let current = frame_neck(0);
         let forecast = self.forecast_head.forward(past, current.clone());
-        lap(&mut times.forecaster_s);
+        clock.lap(&mut times.forecaster_s);
 
         // 3. alignment targets
         let future_targets = future_images.map(|fi| {
@@ -641,7 +618,7 @@ impl ForecastOcc {
                 .detach()
                 .reshape([nhf * b, n, c, h, w])
         });
-        lap(&mut times.image_encoder_s);
+        clock.lap(&mut times.image_encoder_s);
 
         // 4. pooling indices: per frame geometry, computed once and reused (BEVPool-v2); frame
         // t-1 feeds only the current-time slot, which inference skips (its stereo, depth, pooling
@@ -654,13 +631,13 @@ impl ForecastOcc {
         let bdas: Vec<[[f64; 3]; 3]> = geometry.iter().map(|g| g.bda).collect();
         let index_cur = vt.pool_index(&rig(0), &bdas);
         let index_prev = with_current.then(|| vt.pool_index(&rig(1), &bdas));
-        lap(&mut times.pooling_s);
+        clock.lap(&mut times.pooling_s);
 
         // 5. depth and context of t-1 (train only) and t with their cost volumes
         let cv_prev = with_current
             .then(|| self.observed_cost_volume(1, frame_stereo(1), frame_stereo(2), geometry));
         let cv_cur = self.observed_cost_volume(0, frame_stereo(0), frame_stereo(1), geometry);
-        lap(&mut times.stereo_s);
+        clock.lap(&mut times.stereo_s);
         let prev_out = cv_prev.map(|cv| {
             vt.depth(
                 frame_neck(1).reshape([b * n, c, h, w]),
@@ -684,7 +661,7 @@ impl ForecastOcc {
             .stereo
             .then(|| Tensor::zeros([nh * b * n, depth_bins, hs, ws], &device));
         let fut_out = vt.depth(futures, mlp_cur, zero_cv);
-        lap(&mut times.depth_net_s);
+        clock.lap(&mut times.depth_net_s);
 
         // 7. pooling, pre_process_net, 3D fusion, encoder, head
         let dedupe = mode == ForwardMode::Inference && !self.lift_all_horizons && nh > 1;

@@ -15,6 +15,7 @@ use burn::nn::attention::MultiHeadAttention;
 use burn::prelude::*;
 use rayon::prelude::*;
 
+use super::fold::values_f32;
 use super::gemm::gemm_strided;
 
 /// `e^x` for `x <= 88.7` to about 2 ulp (Cephes `expf`: `x = n ln 2 + r`, degree-5 polynomial on
@@ -101,13 +102,6 @@ fn softmax_scaled(row: &mut [f32], scale: f32) {
     }
 }
 
-fn host(t: Tensor<3>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor data")
-}
-
 /// `mha.forward(MhaInput::new(query, key, value)).context`; `None` when the module uses quiet
 /// softmax (the caller then takes the stock path).
 ///
@@ -127,9 +121,9 @@ pub fn mha_forward(
     let (heads, dk) = (mha.n_heads, mha.d_k);
     assert_eq!(heads * dk, d, "mha_forward: heads x d_k must be d_model");
     let device = query.device();
-    let q = host(mha.query.forward(query));
-    let k = host(mha.key.forward(key));
-    let v = host(mha.value.forward(value));
+    let q = values_f32(mha.query.forward(query));
+    let k = values_f32(mha.key.forward(key));
+    let v = values_f32(mha.value.forward(value));
     let scale = 1.0 / (dk as f32).sqrt();
     // one task per (sample, head, block of query rows): the block's scores stay in cache from
     // the scores GEMM through the softmax to the context GEMM

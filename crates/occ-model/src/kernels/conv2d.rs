@@ -25,7 +25,7 @@ use burn::prelude::*;
 use rayon::prelude::*;
 
 use super::attention::exp_f32;
-use super::fold::{fold_batch_norm, values_f64};
+use super::fold::{fold_batch_norm, values_f32, values_f64};
 use super::gemm::gemm_rowmajor;
 use crate::common::{Act, ConvModule2d};
 
@@ -358,11 +358,7 @@ pub(crate) fn per_image<R: Send>(
 /// The images of a `[n, c, h, w]` tensor as maps.
 pub(crate) fn split_maps(x: Tensor<4>) -> Vec<Map> {
     let [_, c, h, w] = x.dims();
-    let data = x
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor data");
+    let data = values_f32(x);
     data.chunks_exact((c * h * w).max(1))
         .map(|d| Map {
             c,

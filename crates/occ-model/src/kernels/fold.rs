@@ -1,5 +1,6 @@
 //! Eval-mode BatchNorm folded into the preceding convolution, shared by the 2D and 3D kernels.
-//! The running statistics are read with `value()` as burn's own inference BatchNorm does.
+//! The running statistics are read with `value()` as burn's own inference BatchNorm does. Also
+//! the host copies of tensor values the kernels start from.
 //! Spec: official-spec.md §2.1, §6.1 (ConvModule = conv, BN, activation; BN in eval mode).
 
 use burn::module::Param;
@@ -12,6 +13,14 @@ pub(crate) fn values_f64<const D: usize>(t: Tensor<D>) -> Vec<f64> {
         .convert::<f64>()
         .try_into_vec::<f64>()
         .expect("f64 tensor data")
+}
+
+/// The values of a tensor, row-major, as f32 (what the kernels compute on).
+pub(crate) fn values_f32<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor data")
 }
 
 /// Eval-mode BatchNorm after a convolution as a per-channel `(scale, shift)`:

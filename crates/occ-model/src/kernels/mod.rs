@@ -49,7 +49,7 @@ pub mod attention;
 pub mod conv2d;
 pub mod conv3d;
 pub mod efficientnet;
-mod fold;
+pub(crate) mod fold;
 mod gemm;
 pub mod occ3d;
 pub mod resnet3d;

@@ -23,11 +23,11 @@ use rayon::prelude::*;
 
 use super::attention::exp_f32;
 use super::conv3d::{Epilogue, FoldedConv3d};
-use super::fold::values_f64;
+use super::fold::values_f32;
 use super::gemm::gemm_rowmajor;
 use super::resnet3d::FoldedResNet3d;
 use super::volume::ClVolume;
-use crate::common::ConvModule3d;
+use crate::common::{ConvModule3d, StageClock};
 use crate::view::voxel_pool::PoolIndexHost;
 use crate::voxel::fpn3d::LssFpn3d;
 use crate::voxel::resnet3d::CustomResNet3d;
@@ -42,29 +42,15 @@ const SOFTPLUS_THRESHOLD: f32 = 20.0;
 /// Splats `depth x context` into `out_batch` volumes (`[z, y, x, c]`); items the index does not
 /// cover stay zero (the official-compat batch, official-spec.md §1.7).
 ///
-/// - `depth`: `[b' n, d, h, w]` row-major, `context`: `[b' n, c, h, w]` row-major
-///   (`ctx_dims = [b' n, c, h, w]`).
+/// - `depth`: `[b' n, d, h, w]` row-major, `rows`: the context channels-last, `[b' n, h, w, c]`
+///   ([`super::volume::channels_last`]).
 pub fn pool_volumes(
     depth: &[f32],
-    context: &[f32],
-    ctx_dims: [usize; 4],
+    rows: &[f32],
+    c: usize,
     index: &PoolIndexHost,
     out_batch: usize,
 ) -> Vec<ClVolume> {
-    let [bn, c, h, w] = ctx_dims;
-    assert_eq!(context.len(), bn * c * h * w, "pool_volumes: context size");
-    // context rows [b' n * h * w, c]
-    let hw = h * w;
-    let mut rows = vec![0.0f32; bn * hw * c];
-    rows.par_chunks_mut(hw * c)
-        .zip(context.par_chunks(c * hw))
-        .for_each(|(dst, src)| {
-            for ch in 0..c {
-                for (p, &v) in src[ch * hw..(ch + 1) * hw].iter().enumerate() {
-                    dst[p * c + ch] = v;
-                }
-            }
-        });
     let [gx, gy, gz] = index.grid_dims;
     let plane = gx * gy;
     let per_item = plane * gz;
@@ -282,12 +268,11 @@ pub struct FoldedHead {
 
 fn linear_parts(l: &Linear) -> (Vec<f32>, Vec<f32>, [usize; 2]) {
     let [i, o] = l.weight.dims();
-    let w = values_f64(l.weight.val()).into_iter().map(|v| v as f32);
-    let b = l.bias.as_ref().map_or_else(
-        || vec![0.0; o],
-        |b| values_f64(b.val()).into_iter().map(|v| v as f32).collect(),
-    );
-    (w.collect(), b, [i, o])
+    let b = l
+        .bias
+        .as_ref()
+        .map_or_else(|| vec![0.0; o], |b| values_f32(b.val()));
+    (values_f32(l.weight.val()), b, [i, o])
 }
 
 impl FoldedHead {
@@ -488,22 +473,16 @@ impl Occ3dKernels {
         let nc = self.head.classes();
         let item = w * h * d * nc;
         let mut logits = vec![0.0f32; pairs.len() * item];
-        let last = self.encoder.num_stages() - 1;
         for ((a, b), out) in pairs.iter().zip(logits.chunks_mut(item)) {
-            let mut clock = std::time::Instant::now();
-            let mut lap = |slot: &mut f64| {
-                let now = std::time::Instant::now();
-                *slot += (now - clock).as_secs_f64();
-                clock = now;
-            };
+            let mut clock = StageClock::start();
             let x = ClVolume::concat_channels(a, b);
-            let stages = self.encoder.forward_stages(x, |s| s < last);
-            lap(&mut times.encoder_s);
+            let stages = self.encoder.forward_stages(x, |_| true);
+            clock.lap(&mut times.encoder_s);
             let v = self.fpn.forward(&stages);
             drop(stages);
-            lap(&mut times.fpn_s);
+            clock.lap(&mut times.fpn_s);
             self.head.forward(&v, out);
-            lap(&mut times.head_s);
+            clock.lap(&mut times.head_s);
         }
         Tensor::from_data(TensorData::new(logits, [pairs.len(), w, h, d, nc]), device)
     }

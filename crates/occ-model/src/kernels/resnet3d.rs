@@ -72,45 +72,31 @@ impl FoldedBlock {
     }
 
     fn forward(&self, x: &ClVolume) -> ClVolume {
-        if let Self::Basic {
-            conv1,
-            conv2,
-            downsample: Some(ds),
-        } = self
-        {
-            // conv1 and the downsample read the same input: one Winograd input transform
-            let (y, identity) = FoldedConv3d::forward_pair(conv1, ds, x);
-            return conv2.forward(
-                &y,
-                Epilogue {
-                    relu: conv2.relu,
-                    residual: Some(&identity),
-                    relu_after_residual: true,
-                },
-            );
-        }
-        let (last, body, downsample) = match self {
+        let (first, rest, last, downsample) = match self {
             Self::Basic {
                 conv1,
                 conv2,
                 downsample,
-            } => (conv2, vec![conv1], downsample),
+            } => (conv1, &[][..], conv2, downsample),
             Self::Bottleneck {
                 conv1,
                 conv2,
                 conv3,
                 downsample,
-            } => (conv3, vec![conv1, conv2], downsample),
+            } => (conv1, std::slice::from_ref(conv2), conv3, downsample),
         };
-        let identity = downsample
-            .as_ref()
-            .map(|ds| ds.forward(x, Epilogue::act(ds.relu)));
-        let mut y: Option<ClVolume> = None;
-        for conv in body {
-            let input = y.as_ref().unwrap_or(x);
-            y = Some(conv.forward(input, Epilogue::act(conv.relu)));
+        // the first conv and the downsample read the same input: with Winograd they share its
+        // input transform
+        let (mut y, identity) = match downsample {
+            Some(ds) => {
+                let (y, identity) = FoldedConv3d::forward_pair(first, ds, x);
+                (y, Some(identity))
+            }
+            None => (first.forward(x, Epilogue::act(first.relu)), None),
+        };
+        for conv in rest {
+            y = conv.forward(&y, Epilogue::act(conv.relu));
         }
-        let y = y.expect("a block has at least one conv before the last");
         last.forward(
             &y,
             Epilogue {

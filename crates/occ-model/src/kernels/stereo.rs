@@ -14,26 +14,7 @@
 use burn::prelude::*;
 use rayon::prelude::*;
 
-/// Values of a `[n, c, h, w]` tensor as channels-last `[n, h, w, c]`.
-fn channels_last(x: Tensor<4>) -> Vec<f32> {
-    let [_, c, h, w] = x.dims();
-    let v: Vec<f32> = x
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor data");
-    let mut out = vec![0.0f32; v.len()];
-    out.par_chunks_mut(h * w * c)
-        .zip(v.par_chunks(c * h * w))
-        .for_each(|(dst, src)| {
-            for ch in 0..c {
-                for p in 0..h * w {
-                    dst[p * c + ch] = src[ch * h * w + p];
-                }
-            }
-        });
-    out
-}
+use super::volume::channels_last;
 
 /// The cost volume `softmax(-cost)` over depth.
 ///

@@ -9,7 +9,7 @@ use burn::nn::PaddingConfig2d;
 use super::conv2d::FoldedConv2d;
 use super::conv3d::{Epilogue, FoldedConv3d};
 use super::efficientnet::FoldedEfficientNet;
-use super::fold::{fold_batch_norm, values_f64};
+use super::fold::{fold_batch_norm, values_f32, values_f64};
 use super::volume::{ClVolume, volumes_from_tensor, volumes_to_tensor};
 use super::winograd::TARGET_TILES;
 use super::{KernelMode, with_kernels, with_mode};
@@ -654,11 +654,10 @@ fn fused_pooling_matches_the_stock_scatter_add() {
     // one block more than the index covers: it must stay zero
     let out_batch = b + 1;
     let stock = voxel_pool(depth.clone(), ctx.clone(), &idx.to_device(&d), out_batch);
-    let host = |t: Tensor<4>| -> Vec<f32> { t.into_data().try_into_vec().expect("f32") };
     let vols = super::occ3d::pool_volumes(
-        &host(depth),
-        &host(ctx),
-        [b * n, c, fd[1], fd[2]],
+        &values_f32(depth),
+        &super::volume::channels_last(ctx),
+        c,
         &idx,
         out_batch,
     );

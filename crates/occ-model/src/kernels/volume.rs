@@ -4,6 +4,8 @@
 use burn::prelude::*;
 use rayon::prelude::*;
 
+use super::fold::values_f32;
+
 /// A `[z, y, x, c]` volume stored with a one-voxel zero border on every side (padded dims
 /// `[z + 2, y + 2, x + 2]`) and `margin` zero rows before and after the padded volume, so that
 /// any row index `r + o` with `r` a padded row and `|o| <= margin` is inside the buffer.
@@ -150,14 +152,27 @@ impl ClVolume {
     }
 }
 
+/// Values of a `[n, c, h, w]` tensor as channels-last `[n, h, w, c]` (rows of `c` values).
+pub(crate) fn channels_last(x: Tensor<4>) -> Vec<f32> {
+    let [_, c, h, w] = x.dims();
+    let v = values_f32(x);
+    let mut out = vec![0.0f32; v.len()];
+    out.par_chunks_mut(h * w * c)
+        .zip(v.par_chunks(c * h * w))
+        .for_each(|(dst, src)| {
+            for ch in 0..c {
+                for p in 0..h * w {
+                    dst[p * c + ch] = src[ch * h * w + p];
+                }
+            }
+        });
+    out
+}
+
 /// Splits `[n, c, z, y, x]` into `n` channels-last volumes.
 pub fn volumes_from_tensor(x: Tensor<5>) -> Vec<ClVolume> {
     let [n, c, d, h, w] = x.dims();
-    let data: Vec<f32> = x
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor data");
+    let data = values_f32(x);
     let item = c * d * h * w;
     (0..n)
         .map(|b| ClVolume::from_czyx(&data[b * item..(b + 1) * item], c, [d, h, w]))

@@ -177,42 +177,28 @@ impl WinogradWeights {
             .iter()
             .map(|conv| ClVolume::zeros(x.dims, conv.weights.cout))
             .collect();
-        let [pz, py, px] = outs[0].padded();
-        let [_, h, w] = x.dims;
+        let [_, py, px] = outs[0].padded();
+        let [d, h, w] = x.dims;
         let tiles_x = w / 2;
         let rows_per_task = TARGET_TILES.div_ceil(tiles_x).clamp(1, h / 2);
-        // per output: padded planes 1..=d are the output planes, plane pairs (2tz + 1, 2tz + 2)
-        // per tile z, bands of `2 * rows_per_task` padded rows 1..=h; the same bands in every
-        // output, so task k holds band k of each
-        let mut bands: Vec<std::vec::IntoIter<Band<'_>>> = outs
+        // task k: tile z `k / bands`, tile rows from `(k % bands) * rows_per_task`, and that
+        // band of every output
+        let bands = (h / 2).div_ceil(rows_per_task);
+        let mut per_out: Vec<_> = outs
             .iter_mut()
-            .map(|out| {
-                let c = out.channels;
-                let plane = py * px * c;
-                let start = out.margin * c;
-                let interior = &mut out.data[start + plane..start + (pz - 1) * plane];
-                let mut list = Vec::new();
-                for (tz, pair) in interior.chunks_mut(2 * plane).enumerate() {
-                    let (p0, p1) = pair.split_at_mut(plane);
-                    let band = 2 * rows_per_task * px * c;
-                    let b0 = p0[px * c..(py - 1) * px * c].chunks_mut(band);
-                    let b1 = p1[px * c..(py - 1) * px * c].chunks_mut(band);
-                    for (k, (s0, s1)) in b0.zip(b1).enumerate() {
-                        list.push((tz, k * rows_per_task, [s0, s1]));
-                    }
-                }
-                list.into_iter()
+            .map(|out| plane_bands(out, rows_per_task).into_iter())
+            .collect();
+        let tasks: Vec<Task<'_>> = (0..d / 2 * bands)
+            .map(|k| Task {
+                tz: k / bands,
+                ty0: (k % bands) * rows_per_task,
+                planes: per_out
+                    .iter_mut()
+                    .map(|b| b.next().expect("equal bands per output"))
+                    .collect(),
             })
             .collect();
-        let mut tasks = Vec::new();
-        while let Some((tz, ty0, first)) = bands[0].next() {
-            let mut planes = vec![first];
-            for other in &mut bands[1..] {
-                planes.push(other.next().expect("equal bands per output").2);
-            }
-            tasks.push(Task { tz, ty0, planes });
-        }
-        drop(bands);
+        drop(per_out);
         tasks
             .into_par_iter()
             .for_each_init(Scratch::default, |scratch, task| {
@@ -613,8 +599,25 @@ fn epilogue(v: &Lane, bias: &Lane, ep: &Epilogue<'_>, res: Option<&Lane>) -> Lan
     y
 }
 
-/// A task's place and its two output plane bands in one output volume: `(tz, ty0, bands)`.
-type Band<'a> = (usize, usize, [&'a mut [f32]; 2]);
+/// The output bands of `out`'s tasks, tile z major: padded planes 1..=d are the output planes,
+/// plane pairs `(2 tz + 1, 2 tz + 2)` per tile z, and in each pair bands of `2 * rows_per_task`
+/// of the padded rows 1..=h.
+fn plane_bands(out: &mut ClVolume, rows_per_task: usize) -> Vec<[&mut [f32]; 2]> {
+    let [pz, py, px] = out.padded();
+    let c = out.channels;
+    let plane = py * px * c;
+    let band = 2 * rows_per_task * px * c;
+    let start = out.margin * c;
+    let interior = &mut out.data[start + plane..start + (pz - 1) * plane];
+    let mut list = Vec::new();
+    for pair in interior.chunks_mut(2 * plane) {
+        let (p0, p1) = pair.split_at_mut(plane);
+        let b0 = p0[px * c..(py - 1) * px * c].chunks_mut(band);
+        let b1 = p1[px * c..(py - 1) * px * c].chunks_mut(band);
+        list.extend(b0.zip(b1).map(|(s0, s1)| [s0, s1]));
+    }
+    list
+}
 
 /// One task: output tile z `tz`, tile rows `ty0..` and the two output plane bands they write.
 struct Task<'a> {
