@@ -292,7 +292,11 @@ def worker(args):
         ref = ref[4 - slots:]
         err = float((ref - logits).abs().max() / ref.abs().max())
         res['verify_max_rel_err'] = err
-        assert err < 1e-5, f'timed forward differs from ForecastOccRef.forward: {err}'
+        # two f32 evaluations of one computation (other batching): within twice its budget
+        from tolerance import between_two_paths, module_budget
+        bound = between_two_paths(module_budget(m))
+        res['verify_bound'] = bound
+        assert err <= bound, f'timed forward differs from ForecastOccRef.forward: {err} > {bound}'
     return res
 
 

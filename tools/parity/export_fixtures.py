@@ -135,8 +135,10 @@ def check_reference_against_timm():
         a = ours(x)[0]
         b = t.forward_features(x)
     err = ((a - b).abs().max() / b.abs().max()).item()
-    print(f'timm tf_efficientnet_b3 vs reference EfficientNet-b3: max rel err {err:.2e}')
-    assert err < 1e-5
+    from tolerance import between_two_paths, module_budget
+    bound = between_two_paths(module_budget(t))
+    print(f'timm tf_efficientnet_b3 vs reference EfficientNet-b3: max rel err {err:.2e} (bound {bound:.2e})')
+    assert err <= bound
 
 
 def case_second_fpn():

@@ -281,3 +281,16 @@ pub fn is_running_stat(path: &[String]) -> bool {
     path.last()
         .is_some_and(|p| RUNNING_STAT_NAMES.contains(&p.as_str()))
 }
+
+/// `t` in the float dtype of `like` (a no-op when they agree). Tensors the model builds from
+/// host data (camera geometry for the DepthNet MLP, the stereo sampling grid, positional
+/// encodings, zero cost volumes) follow the dtype of the activations they meet, so the same
+/// forward runs in f32 or in f64 (the f64 reference of the kernel tests, `crate::tolerance`).
+pub fn in_dtype_of<const D: usize, const E: usize>(t: Tensor<D>, like: &Tensor<E>) -> Tensor<D> {
+    let dtype = like.dtype();
+    if t.dtype() == dtype {
+        t
+    } else {
+        t.cast(burn::tensor::FloatDType::from(dtype))
+    }
+}

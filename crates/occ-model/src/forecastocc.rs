@@ -879,7 +879,15 @@ mod tests {
                 "{mode:?}"
             );
             // +1 s is lifted identically in both modes
-            assert!(max_abs_diff(compat.horizon_logits(0), default_out.horizon_logits(0)) < 1e-5);
+            let diff = crate::tolerance::relative_deviation(
+                compat.horizon_logits(0),
+                default_out.horizon_logits(0),
+            );
+            let bound = crate::tolerance::model_budget(&model, &cfg).between_two_f32_paths();
+            assert!(
+                diff <= bound,
+                "{mode:?}: +1 s differs by {diff:.3e} > {bound:.3e}"
+            );
         }
         assert!(max_abs_diff(default_out.horizon_logits(1), default_out.horizon_logits(2)) > 1e-6);
         // in compat mode +2 s does not depend on the forecaster

@@ -26,6 +26,7 @@ pub mod neck {
 }
 pub mod streaming;
 pub mod summary;
+pub mod tolerance;
 pub mod view;
 pub mod voxel {
     //! 3D blocks (official-spec.md §6).

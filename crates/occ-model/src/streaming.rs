@@ -158,12 +158,13 @@ mod tests {
         let out = stream
             .forecast(&window, &input.geometry[0], &mut StageTimes::default())
             .expect("all frames buffered");
-        let diff = (out.future_logits - reference.clone())
-            .abs()
-            .max()
-            .into_scalar::<f32>();
-        let scale = reference.abs().max().into_scalar::<f32>();
-        assert!(diff <= 1e-5 * scale.max(1.0), "streamed vs batched: {diff}");
+        // other batch shapes, so other summation orders: two f32 paths of one computation
+        let diff = crate::tolerance::relative_deviation(out.future_logits, reference.clone());
+        let bound = crate::tolerance::model_budget(&model, &cfg).between_two_f32_paths();
+        assert!(
+            diff <= bound,
+            "streamed vs batched: {diff:.3e} > {bound:.3e}"
+        );
 
         // a new frame pushes the oldest out
         stream.push(

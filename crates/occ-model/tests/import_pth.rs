@@ -26,6 +26,7 @@ use occ_model::import::pth::{
 use occ_model::import::timm::{TIMM_DROPPED_PREFIXES, timm_b3_key};
 use occ_model::import::{TensorMap, check_layout};
 use occ_model::neck::second_fpn::{SecondFpn, SecondFpnConfig};
+use occ_model::tolerance::ErrorBudget;
 
 /// Official-prefixed parts: the neck and the head of the detector.
 #[derive(Module, Debug)]
@@ -148,7 +149,12 @@ fn mmcv_container_imports_and_equals_the_npz_weights() {
     // and the head still computes the PyTorch output
     let io = Io::open("head");
     let out = occ_head_forward(&model.final_conv, &model.predicter, io.tensor("input", &d));
-    assert_close("head from .pth", out, io.tensor("out", &d));
+    assert_close(
+        "head from .pth",
+        out,
+        io.tensor("out", &d),
+        &ErrorBudget::of_module(&imported_head),
+    );
 
     // burnpack round trip (atomic write over an existing file)
     let dir = std::env::temp_dir().join(format!("occ-import-test-{}", std::process::id()));

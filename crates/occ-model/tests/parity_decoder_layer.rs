@@ -9,6 +9,7 @@ use burn::prelude::*;
 use common::{Io, assert_close, load};
 use occ_model::forecast::decoder_layer::DetrDecoderLayerConfig;
 use occ_model::import::forecast::DECODER_LAYER_KEYS;
+use occ_model::tolerance::ErrorBudget;
 
 #[test]
 fn decoder_layer_matches_mmcv() {
@@ -19,11 +20,16 @@ fn decoder_layer_matches_mmcv() {
         .with_ffn_dims(64);
     let layer = load(cfg.init(&d), "decoder_layer", DECODER_LAYER_KEYS);
     let io = Io::open("decoder_layer");
+    let keys = io.tensor::<3>("key_value", &d).dims()[1];
+    let budget = ErrorBudget::of_module(&layer)
+        .reduction("softmax over keys", keys)
+        .reduction("context over keys", keys)
+        .reduction("layer norms", 32);
     let out = layer.forward(
         io.tensor("query", &d),
         io.tensor("key_value", &d),
         io.tensor("query_pos", &d),
         io.tensor("key_pos", &d),
     );
-    assert_close("out", out, io.tensor("out", &d));
+    assert_close("out", out, io.tensor("out", &d), &budget);
 }

@@ -10,6 +10,7 @@ mod common;
 use burn::prelude::*;
 use common::{Io, assert_close, load};
 use occ_model::import::view::DEPTH_NET_KEYS;
+use occ_model::tolerance::ErrorBudget;
 use occ_model::view::{CameraGeometry, DepthNetConfig, IDENTITY4, ViewTransformerConfig};
 
 #[test]
@@ -39,18 +40,27 @@ fn depth_net_with_stereo_cost_volume_matches_bevstereo() {
             sensor2keyego: IDENTITY4,
         })
         .collect();
+    let budget = ErrorBudget::of_module(&vt.depth_net)
+        .reduction("bilinear warp", 4)
+        .reduction("cost over channels", 16)
+        .reduction("depth softmax", 8);
     let cv = vt.cost_volume(
         io.tensor("curr", &d),
         io.tensor("prev", &d),
         &cams,
         &curr2adj,
     );
-    assert_close("cost volume", cv.clone(), io.tensor("cost_volume", &d));
+    assert_close(
+        "cost volume",
+        cv.clone(),
+        io.tensor("cost_volume", &d),
+        &budget,
+    );
     let x = io.tensor::<4>("x", &d);
     let mlp = io.tensor::<2>("mlp_input", &d);
     let out = vt.depth(x.clone(), mlp.clone(), Some(cv));
-    assert_close("depth", out.depth, io.tensor("depth", &d));
-    assert_close("context", out.context, io.tensor("context", &d));
+    assert_close("depth", out.depth, io.tensor("depth", &d), &budget);
+    assert_close("context", out.context, io.tensor("context", &d), &budget);
 
     let zero = Tensor::zeros([2, 8, 8, 16], &d);
     let out0 = vt.depth(x, mlp, Some(zero));
@@ -58,10 +68,12 @@ fn depth_net_with_stereo_cost_volume_matches_bevstereo() {
         "depth (zero cost volume)",
         out0.depth,
         io.tensor("depth_zero_cv", &d),
+        &budget,
     );
     assert_close(
         "context (zero cost volume)",
         out0.context,
         io.tensor("context_zero_cv", &d),
+        &budget,
     );
 }

@@ -10,6 +10,7 @@ use burn::prelude::*;
 use common::{Io, assert_close, load};
 use occ_model::forecast::ForecastConfig;
 use occ_model::import::forecast::FORECASTING_MODULE_KEYS;
+use occ_model::tolerance::ErrorBudget;
 
 fn check(case: &str, schedule: Vec<usize>) {
     let d = Device::flex();
@@ -23,17 +24,26 @@ fn check(case: &str, schedule: Vec<usize>) {
         .with_context_schedule(schedule);
     let m = load(cfg.init(&d), case, FORECASTING_MODULE_KEYS);
     let io = Io::open(case);
-    let out = m.forward(io.tensor("past", &d), io.tensor("current", &d));
+    let past = io.tensor::<5>("past", &d);
+    let [_, _, _, ph, pw] = past.dims();
+    let budget = ErrorBudget::of_module(&m)
+        .reduction(
+            "attention over keys",
+            2 * n_layers * ph * pw * past.dims()[1],
+        )
+        .reduction("layer norms", 16);
+    let out = m.forward(past, io.tensor("current", &d));
     assert_eq!(out.per_layer.len(), n_layers);
     for (i, p) in out.per_layer.into_iter().enumerate() {
         let key = format!("layer{i}");
-        assert_close(&format!("{case} {key}"), p, io.tensor(&key, &d));
+        assert_close(&format!("{case} {key}"), p, io.tensor(&key, &d), &budget);
     }
     let last = format!("layer{}", n_layers - 1);
     assert_close(
         &format!("{case} futures"),
         out.futures,
         io.tensor(&last, &d),
+        &budget,
     );
 }
 

@@ -84,6 +84,7 @@ fn input(io: &Io, d: &Device) -> ForecastOccInput {
 
 fn check_mode(model: &ForecastOcc, io: &Io, input: &ForecastOccInput, key: &str, d: &Device) {
     let expected = io.tensor::<5>(key, d); // [current, +1 s, +2 s, +3 s]
+    let budget = occ_model::tolerance::model_budget(model, &config());
     let train = model.forward(input, ForwardMode::Train);
     let current = train
         .current_logits
@@ -92,24 +93,33 @@ fn check_mode(model: &ForecastOcc, io: &Io, input: &ForecastOccInput, key: &str,
         &format!("{key} current"),
         current,
         expected.clone().narrow(0, 0, 1),
+        &budget,
     );
     assert_close(
         &format!("{key} future (train)"),
         train.future_logits,
         expected.clone().narrow(0, 1, 3),
+        &budget,
     );
-    assert_close(&format!("{key} depth"), train.depth, io.tensor("depth", d));
+    assert_close(
+        &format!("{key} depth"),
+        train.depth,
+        io.tensor("depth", d),
+        &budget,
+    );
     let last = train.forecast_per_layer.last().cloned().expect("layers");
     assert_close(
         &format!("{key} forecast"),
         last,
         io.tensor("forecast_last", d),
+        &budget,
     );
     let inference = model.forward(input, ForwardMode::Inference);
     assert_close(
         &format!("{key} future (inference)"),
         inference.future_logits,
         expected.narrow(0, 1, 3),
+        &budget,
     );
 }
 

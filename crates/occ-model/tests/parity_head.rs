@@ -11,6 +11,7 @@ use common::{Io, assert_close, load};
 use occ_model::common::ConvModule3d;
 use occ_model::head::{OccHeadConfig, occ_head_forward};
 use occ_model::import::head::HEAD_KEYS;
+use occ_model::tolerance::ErrorBudget;
 
 /// The two head fields of the detector, under their official names.
 #[derive(Module, Debug)]
@@ -33,5 +34,10 @@ fn head_matches_official() {
     let head = load(head, "head", HEAD_KEYS);
     let io = Io::open("head");
     let out = occ_head_forward(&head.final_conv, &head.predicter, io.tensor("input", &d));
-    assert_close("logits", out, io.tensor("out", &d));
+    assert_close(
+        "logits",
+        out,
+        io.tensor("out", &d),
+        &ErrorBudget::of_module(&head).elementwise("softplus", 4),
+    );
 }

@@ -9,6 +9,7 @@ use burn::prelude::*;
 use common::{Io, assert_close, load_map, weights};
 use occ_model::import::sub_map;
 use occ_model::import::voxel::{FPN3D_KEYS, RESNET3D_KEYS};
+use occ_model::tolerance::ErrorBudget;
 use occ_model::voxel::fpn3d::LssFpn3dConfig;
 use occ_model::voxel::resnet3d::CustomResNet3dConfig;
 
@@ -33,13 +34,31 @@ fn resnet3d_and_fpn3d_match_bevdet() {
     );
     let io = Io::open("resnet3d_fpn3d");
     let pre_out = pre.forward(io.tensor("pre_in", &d)).stages.remove(0);
-    assert_close("pre_process_net", pre_out, io.tensor("pre_out", &d));
+    assert_close(
+        "pre_process_net",
+        pre_out,
+        io.tensor("pre_out", &d),
+        &ErrorBudget::of_module(&pre),
+    );
     let stages = enc.forward(io.tensor("enc_in", &d)).stages;
     for (i, s) in stages.iter().enumerate() {
         let key = format!("stage{i}");
-        assert_close(&key, s.clone(), io.tensor(&key, &d));
+        assert_close(
+            &key,
+            s.clone(),
+            io.tensor(&key, &d),
+            &ErrorBudget::of_module(&enc),
+        );
     }
-    assert_close("lssfpn3d", neck.forward(stages), io.tensor("out", &d));
+    let budget = ErrorBudget::of_module(&enc)
+        .then(ErrorBudget::of_module(&neck))
+        .reduction("trilinear upsampling", 8);
+    assert_close(
+        "lssfpn3d",
+        neck.forward(stages),
+        io.tensor("out", &d),
+        &budget,
+    );
 }
 
 /// LSSFPN3D on a 5x7x9 volume: the official x2 / x4 upsampling (6x8x10, 8x8x12) misses the finest
@@ -64,5 +83,8 @@ fn fpn3d_two_step_upsampling_on_odd_sizes_matches_bevdet() {
         "lssfpn3d (odd sizes)",
         neck.forward(stages),
         io.tensor("odd_out", &d),
+        &ErrorBudget::of_module(&enc)
+            .then(ErrorBudget::of_module(&neck))
+            .reduction("two trilinear resizes", 16),
     );
 }

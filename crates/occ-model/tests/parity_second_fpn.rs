@@ -8,6 +8,7 @@ use burn::prelude::*;
 use common::{Io, assert_close, load};
 use occ_model::import::neck::SECOND_FPN_KEYS;
 use occ_model::neck::second_fpn::SecondFpnConfig;
+use occ_model::tolerance::ErrorBudget;
 
 #[test]
 fn second_fpn_matches_mmdet3d() {
@@ -18,5 +19,6 @@ fn second_fpn_matches_mmdet3d() {
     let inputs = (0..4)
         .map(|i| io.tensor::<4>(&format!("in{i}"), &d))
         .collect();
-    assert_close("out", neck.forward(inputs), io.tensor("out", &d));
+    let budget = ErrorBudget::of_module(&neck).elementwise("upsampling and concatenation", 4);
+    assert_close("out", neck.forward(inputs), io.tensor("out", &d), &budget);
 }

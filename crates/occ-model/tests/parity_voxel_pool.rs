@@ -11,6 +11,7 @@ mod common;
 
 use burn::prelude::*;
 use common::{Io, assert_close};
+use occ_model::tolerance::ErrorBudget;
 use occ_model::view::{CameraGeometry, DepthNetConfig, ViewTransformerConfig, voxel_pool};
 
 #[test]
@@ -50,7 +51,12 @@ fn voxel_pooling_matches_bevpool_v2_with_trunc_indices() {
 
     let index = vt.pool_index(&rigs, &bdas).to_device(&d);
     let out = voxel_pool(depth.clone(), context.clone(), &index, b);
-    assert_close("pooled", out, io.tensor("out", &d));
+    // a sum over the frustum points of each voxel: at most every point of a sample
+    let [bn, nd, nh, nw] = depth.dims();
+    let budget = ErrorBudget::new()
+        .elementwise("depth x context", 1)
+        .reduction("points per voxel", bn * nd * nh * nw);
+    assert_close("pooled", out, io.tensor("out", &d), &budget);
 
     // official-compat quirk: geometry of sample 0 only, output batch 2
     let index0 = vt.pool_index(&rigs[..1], &bdas[..1]).to_device(&d);
@@ -59,5 +65,6 @@ fn voxel_pooling_matches_bevpool_v2_with_trunc_indices() {
         "pooled (geometry batch 1)",
         out0,
         io.tensor("out_geometry_batch1", &d),
+        &budget,
     );
 }

@@ -191,6 +191,7 @@ impl ForecastingModule {
         let device = current.device();
         let l = h * w;
         let pos = sine_positional_encoding(h, w, c / 2, &device).unsqueeze_dim::<3>(0); // [1, l, c]
+        let pos = crate::common::in_dtype_of(pos, &current);
         // Queries from the raw current features: [b, n, c, h, w] -> [b*n, l, c]
         let query0 = current.clone().reshape([b * n, c, l]).swap_dims(1, 2);
         let num_layers = self.context_schedule.len();

@@ -128,7 +128,7 @@ pub fn mha_forward(
     // one task per (sample, head, block of query rows): the block's scores stay in cache from
     // the scores GEMM through the softmax to the context GEMM
     let blocks = l.div_ceil(QUERY_ROWS);
-    let arch = pulp::Arch::new();
+    let arch = super::simd_arch();
     let parts: Vec<Vec<f32>> = (0..b * heads * blocks)
         .into_par_iter()
         .map(|t| {
@@ -183,6 +183,7 @@ pub fn mha_forward(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tolerance::{ErrorBudget, relative_deviation};
     use burn::nn::attention::{MhaInput, MultiHeadAttentionConfig};
     use burn::tensor::Distribution;
 
@@ -219,9 +220,16 @@ mod tests {
                 .context;
             let fast = mha_forward(mha, q.clone(), key, value).expect("plain softmax");
             assert_eq!(fast.dims(), stock.dims());
-            let scale = stock.clone().abs().max().into_scalar::<f32>();
-            let err = (fast - stock).abs().max().into_scalar::<f32>();
-            assert!(err <= 1e-5 * scale, "max abs diff {err} (scale {scale})");
+            // the projections, the scores over the head dim, the softmax and the context sum
+            // over the keys (`crate::tolerance`)
+            let keys = kv.dims()[1].max(q.dims()[1]);
+            let budget = ErrorBudget::of_module(mha)
+                .reduction("softmax over keys", keys)
+                .reduction("context over keys", keys)
+                .elementwise("exp and scale", 4);
+            let err = relative_deviation(fast, stock);
+            let bound = budget.between_two_f32_paths();
+            assert!(err <= bound, "rel diff {err:.3e} > {bound:.3e}");
         }
     }
 }

@@ -162,5 +162,82 @@ pub fn enabled(device: &Device) -> bool {
     switched_on() && !device.is_autodiff() && *device == Device::flex()
 }
 
+/// The SIMD level of the kernels' element-wise loops (the Winograd transforms, the stereo cost
+/// volume, the attention softmax, the head's Softplus): the best one the CPU has (AVX-512, else
+/// AVX2 + FMA, else scalar), capped by `FORECASTOCC_SIMD=scalar|avx2` or [`cap_simd_level`].
+/// The loops are written so that the compiler may vectorise but not reorder them, so every level
+/// gives the same bits (tested); the cap exists to prove that on any machine. gemm, which the
+/// kernels and burn-flex call for the reductions, picks its microkernel itself and offers no
+/// such switch.
+pub(crate) fn simd_arch() -> pulp::Arch {
+    let cap = match SIMD_CAP.load(Ordering::Relaxed) {
+        0 => *SIMD_ENV_CAP.get_or_init(|| {
+            match std::env::var("FORECASTOCC_SIMD")
+                .ok()
+                .as_deref()
+                .map(str::trim)
+            {
+                Some("scalar") => SimdLevel::Scalar,
+                Some("avx2") => SimdLevel::Avx2,
+                _ => SimdLevel::Best,
+            }
+        }),
+        1 => SimdLevel::Scalar,
+        2 => SimdLevel::Avx2,
+        _ => SimdLevel::Best,
+    };
+    match cap {
+        SimdLevel::Scalar => pulp::Arch::Scalar,
+        #[cfg(target_arch = "x86_64")]
+        SimdLevel::Avx2 => pulp::x86::V3::try_new().map_or(pulp::Arch::Scalar, pulp::Arch::V3),
+        _ => pulp::Arch::new(),
+    }
+}
+
+/// A cap on [`simd_arch`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SimdLevel {
+    /// No SIMD target features.
+    Scalar,
+    /// AVX2 + FMA at most.
+    Avx2,
+    /// The best the CPU has.
+    Best,
+}
+
+impl SimdLevel {
+    /// The levels this CPU runs, lowest first.
+    pub fn available() -> Vec<SimdLevel> {
+        let mut v = vec![SimdLevel::Scalar];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if pulp::x86::V3::try_new().is_some() {
+                v.push(SimdLevel::Avx2);
+            }
+            if pulp::x86::V4::try_new().is_some() {
+                v.push(SimdLevel::Best);
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        v.push(SimdLevel::Best);
+        v
+    }
+}
+
+static SIMD_CAP: AtomicU8 = AtomicU8::new(0);
+static SIMD_ENV_CAP: OnceLock<SimdLevel> = OnceLock::new();
+
+/// Caps the kernels' SIMD level for the whole process (`None`: back to `FORECASTOCC_SIMD` or
+/// the best level).
+pub fn cap_simd_level(level: Option<SimdLevel>) {
+    let code = match level {
+        None => 0,
+        Some(SimdLevel::Scalar) => 1,
+        Some(SimdLevel::Avx2) => 2,
+        Some(SimdLevel::Best) => 3,
+    };
+    SIMD_CAP.store(code, Ordering::Relaxed);
+}
+
 #[cfg(test)]
 mod tests;

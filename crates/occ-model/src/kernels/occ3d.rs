@@ -319,7 +319,7 @@ impl FoldedHead {
                 let mut lhs = vec![0.0f32; m * c];
                 let mut hidden = vec![0.0f32; m * hid];
                 let mut logits = vec![0.0f32; m * nc];
-                let arch = pulp::Arch::new();
+                let arch = super::simd_arch();
                 for yy in 0..h {
                     // rows (z, xi) of this y line
                     for z in 0..d {

@@ -46,7 +46,7 @@ pub fn cost_volume(
     let bias = invalid_bias as f32;
     let plane = h * w;
     let mut cost = vec![0.0f32; n * d * plane];
-    let arch = pulp::Arch::new();
+    let arch = super::simd_arch();
     // one task per (camera, depth) plane
     cost.par_chunks_mut(plane)
         .enumerate()

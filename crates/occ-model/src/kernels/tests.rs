@@ -15,6 +15,7 @@ use super::winograd::TARGET_TILES;
 use super::{KernelMode, with_kernels, with_mode};
 use crate::backbone::efficientnet::EfficientNetConfig;
 use crate::common::{Act, ConvModule2dSpec, ConvModule3d};
+use crate::tolerance::{ErrorBudget, relative_deviation};
 use crate::view::depth_net::{DepthNetConfig, MLP_INPUT_DIM};
 use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
 
@@ -84,6 +85,26 @@ fn seeded_randomized<M: Module>(m: M, seed: u64) -> M {
     })
 }
 
+/// Asserts that the kernel output `fast` and the stock output agree within the difference two
+/// f32 evaluations of `budget` may have (`crate::tolerance`); returns the relative difference.
+fn assert_agree<const D: usize>(
+    label: &str,
+    fast: Tensor<D>,
+    stock: Tensor<D>,
+    budget: &ErrorBudget,
+) -> f64 {
+    assert_eq!(fast.dims(), stock.dims(), "{label}: shape");
+    let e = relative_deviation(fast, stock);
+    let bound = budget.between_two_f32_paths();
+    eprintln!("{label}: rel diff {e:.2e}, bound {bound:.2e}");
+    assert!(
+        e <= bound,
+        "{label}: rel diff {e:.3e} > {bound:.3e} ({})",
+        budget.describe()
+    );
+    e
+}
+
 fn max_rel_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
     let scale = b.clone().abs().max().into_scalar::<f32>().max(1e-6);
     (a - b).abs().max().into_scalar::<f32>() / scale
@@ -123,12 +144,8 @@ fn check_module(
         .collect();
     vols.iter().for_each(assert_zero_border);
     let fast = volumes_to_tensor(&vols, &d);
-    assert_eq!(fast.dims(), stock.dims(), "k{k} s{s} {dims:?}");
-    let e = max_rel_diff(fast, stock);
-    assert!(
-        e < 1e-5,
-        "k{k} s{s} cin{cin} cout{cout} {dims:?}: rel diff {e}"
-    );
+    let label = format!("k{k} s{s} cin{cin} cout{cout} {dims:?}");
+    assert_agree(&label, fast, stock, &ErrorBudget::of_module(&m));
 }
 
 /// The [`ClVolume`] invariant: border rows and margins hold zeros.
@@ -191,12 +208,7 @@ fn unsupported_modules_are_not_folded() {
 /// `relu(relu(bn(conv(x))) + res)` (a BasicBlock's second half) through the stock ops and
 /// through the folded module in `mode`; returns the max relative difference and whether the
 /// folded module took the Winograd path.
-fn check_residual_block(
-    mode: KernelMode,
-    cin: usize,
-    cout: usize,
-    dims: [usize; 3],
-) -> (f32, bool) {
+fn check_residual_block(mode: KernelMode, cin: usize, cout: usize, dims: [usize; 3]) -> bool {
     let d = Device::flex();
     let m = randomized(ConvModule3d::new(
         [cin, cout],
@@ -232,7 +244,10 @@ fn check_residual_block(
         .collect();
     vols.iter().for_each(assert_zero_border);
     let fast = volumes_to_tensor(&vols, &d);
-    (max_rel_diff(fast, stock), folded.uses_winograd(dims))
+    let budget = ErrorBudget::of_module(&m).elementwise("residual and ReLU", 2);
+    let label = format!("{mode:?} {cin}->{cout} {dims:?}");
+    assert_agree(&label, fast, stock, &budget);
+    folded.uses_winograd(dims)
 }
 
 #[test]
@@ -241,20 +256,20 @@ fn winograd_conv_with_residual_matches_stock() {
     // tile rows do not divide evenly (16 wide: 8 tiles a row, 12 rows a band, 13 rows)
     assert_eq!(TARGET_TILES.div_ceil(8), 12, "band size this test assumes");
     for (cin, cout, dims) in [(5, 7, [2, 26, 16]), (16, 8, [4, 6, 8]), (3, 4, [2, 2, 2])] {
-        let (e, wino) = check_residual_block(KernelMode::Fast, cin, cout, dims);
+        let wino = check_residual_block(KernelMode::Fast, cin, cout, dims);
         assert!(wino, "{dims:?}: Winograd path expected");
-        assert!(e < 1e-5, "{cin}->{cout} {dims:?}: rel diff {e}");
     }
     // odd dims and the direct mode take the implicit GEMM
-    let (e, wino) = check_residual_block(KernelMode::Fast, 6, 5, [3, 4, 6]);
-    assert!(!wino && e < 1e-5, "odd dims: wino {wino}, rel diff {e}");
-    let (e, wino) = check_residual_block(KernelMode::Direct, 6, 5, [4, 4, 6]);
-    assert!(!wino && e < 1e-5, "direct mode: wino {wino}, rel diff {e}");
+    let wino = check_residual_block(KernelMode::Fast, 6, 5, [3, 4, 6]);
+    assert!(!wino, "odd dims: Winograd not expected");
+    let wino = check_residual_block(KernelMode::Direct, 6, 5, [4, 4, 6]);
+    assert!(!wino, "direct mode: Winograd not expected");
 }
 
 #[test]
 fn winograd_error_stays_near_the_direct_sum() {
-    // against an f64 reference: the Winograd transforms add a little rounding (measured ~2x)
+    // against an f64 reference: each path's own error inside the budget of the direct sum,
+    // which covers the Winograd transforms too (`crate::tolerance`)
     let d = Device::flex();
     let (cin, cout, dims) = (32usize, 8usize, [4usize, 6usize, 8usize]);
     let m = randomized(ConvModule3d::new(
@@ -326,11 +341,10 @@ fn winograd_error_stays_near_the_direct_sum() {
     };
     let (ew, ed) = (err(&fast), err(&direct));
     eprintln!("max rel error vs f64: winograd {ew:.3e}, direct {ed:.3e}");
-    assert!(ed < 1e-6, "direct path error {ed}");
-    assert!(
-        ew < 4.0 * ed.max(1e-7),
-        "winograd error {ew} vs direct {ed}"
-    );
+    let own = ErrorBudget::of_module(&m).relative();
+    assert!(ed <= own, "direct path error {ed:.3e} > {own:.3e}");
+    assert!(ew <= own, "winograd error {ew:.3e} > {own:.3e}");
+    assert!(ew > 0.0 && ed > 0.0, "an f32 path should round somewhere");
 }
 
 #[test]
@@ -353,9 +367,7 @@ fn check_network(cfg: CustomResNet3dConfig, cin: usize, dims: [usize; 3]) {
     let fast = with_kernels(true, || net.forward(x.clone())).stages;
     assert_eq!(stock.len(), fast.len());
     for (i, (s, f)) in stock.into_iter().zip(fast).enumerate() {
-        assert_eq!(s.dims(), f.dims());
-        let e = max_rel_diff(f, s);
-        assert!(e < 1e-4, "stage {i}: rel diff {e}");
+        assert_agree(&format!("stage {i}"), f, s, &ErrorBudget::of_module(&net));
     }
 }
 
@@ -400,9 +412,7 @@ fn check_conv2d(spec: ConvModule2dSpec, dims: [usize; 2]) {
     let fast = FoldedConv2d::fold(&m)
         .expect("foldable")
         .forward_batch(x, None);
-    assert_eq!(fast.dims(), stock.dims(), "{label}");
-    let e = max_rel_diff(fast, stock);
-    assert!(e < 1e-5, "{label}: rel diff {e}");
+    assert_agree(&label, fast, stock, &ErrorBudget::of_module(&m));
 }
 
 #[test]
@@ -530,8 +540,12 @@ fn one_image_splits_channels_over_threads_with_the_same_result() {
             let fast = FoldedConv2d::fold(&m)
                 .expect("foldable")
                 .forward_batch(x, None);
-            let e = max_rel_diff(fast, stock);
-            assert!(e < 1e-5, "{dims:?}: rel diff {e}");
+            assert_agree(
+                &format!("{dims:?}"),
+                fast,
+                stock,
+                &ErrorBudget::of_module(&m),
+            );
         }
     });
 }
@@ -555,9 +569,7 @@ fn efficientnet_matches_stock() {
     let fast = with_kernels(true, || net.forward(x.clone())).features;
     assert_eq!(stock.len(), 4);
     for (i, (s, f)) in stock.into_iter().zip(fast).enumerate() {
-        assert_eq!(s.dims(), f.dims(), "output {i}");
-        let e = max_rel_diff(f, s);
-        assert!(e < 1e-4, "output {i}: rel diff {e}");
+        assert_agree(&format!("output {i}"), f, s, &ErrorBudget::of_module(&net));
     }
 }
 
@@ -601,10 +613,9 @@ fn depth_net_matches_stock() {
     let cv = Tensor::<4>::random([3, 6, 20, 36], Distribution::Uniform(0.0, 1.0), &d);
     let run = |on: bool| with_kernels(on, || net.forward(x.clone(), mlp.clone(), Some(cv.clone())));
     let (stock, fast) = (run(false), run(true));
-    let e = max_rel_diff(fast.depth, stock.depth);
-    assert!(e < 1e-4, "depth: rel diff {e}");
-    let e = max_rel_diff(fast.context, stock.context);
-    assert!(e < 1e-4, "context: rel diff {e}");
+    let budget = ErrorBudget::of_module(&net).reduction("depth softmax", 6);
+    assert_agree("depth", fast.depth, stock.depth, &budget);
+    assert_agree("context", fast.context, stock.context, &budget);
 }
 
 #[test]
@@ -630,9 +641,14 @@ fn fused_stereo_cost_volume_matches_stock() {
     let grid_t = Tensor::<4>::from_data(TensorData::new(grid.clone(), [n, dd * h, w, 2]), &d);
     let stock = crate::view::stereo::cost_volume(curr.clone(), prev.clone(), grid_t, dd, 4, 5.0);
     let fused = super::stereo::cost_volume(curr, prev, &grid, dd, 4, 5.0);
-    assert_eq!(fused.dims(), stock.dims());
-    let e = max_rel_diff(fused, stock);
-    assert!(e < 1e-5, "rel diff {e}");
+    // bilinear weights over 4 pixels, |curr - warped| summed over the channels, the invalid
+    // bias, the softmax over depth
+    let budget = ErrorBudget::new()
+        .reduction("bilinear warp", 4)
+        .reduction("channel sum", c)
+        .elementwise("difference and bias", 3)
+        .reduction("depth softmax", dd);
+    assert_agree("cost volume", fused, stock, &budget);
 }
 
 #[test]
@@ -710,8 +726,8 @@ fn fused_fpn3d_matches_stock() {
         .collect();
     items.iter().for_each(assert_zero_border);
     let fused = volumes_to_tensor(&items, &d);
-    let err = max_rel_diff(fused, stock);
-    assert!(err < 1e-5, "fpn: {err}");
+    let budget = ErrorBudget::of_module(&neck).reduction("trilinear upsampling", 8);
+    assert_agree("fpn", fused, stock, &budget);
 }
 
 #[test]
@@ -741,8 +757,12 @@ fn fused_head_matches_stock_on_even_and_odd_dims() {
             head.forward(v, o);
         }
         let fused = Tensor::<5>::from_data(TensorData::new(out, [2, x, y, z, 18]), &d);
-        let err = max_rel_diff(fused, stock);
-        assert!(err < 1e-5, "{dims:?}: {err}");
+        let budget = predicter
+            .iter()
+            .fold(ErrorBudget::of_module(&conv), |b, l| {
+                b.then(ErrorBudget::of_module(l)).elementwise("softplus", 4)
+            });
+        assert_agree(&format!("{dims:?}"), fused, stock, &budget);
     }
 }
 
@@ -758,42 +778,76 @@ impl ModuleMapper for Scale {
 
 #[test]
 fn fused_3d_half_of_the_model_matches_stock_in_every_mode() {
+    use crate::tolerance::{relative_deviation, to_f64};
     use crate::{ForecastOccConfig, ForwardMode, synthetic_input};
     let d = Device::flex();
     let cfg = ForecastOccConfig::tiny();
-    // a fixed model and input: every kernel differs from the stock ops by rounding, amplified
-    // through the whole random model, and random draws would make the size of that vary (with
-    // this model 5.5e-6 relative)
+    // a fixed model and input, so that every run checks the same numbers
     let mut input = synthetic_input(&cfg, 2, false, &d);
     let dims = input.images.dims();
     let pixels = seeded_uniform(&mut 7, dims.iter().product(), -2.0, 2.0);
     input.images = Tensor::from_data(TensorData::new(pixels, dims), &d);
     let mut model = seeded_randomized(cfg.init(&d), 11);
-    let tol = 1e-4;
+    // the exact reference: the stock forward in f64 (a fresh copy: burn shares running stats
+    // between clones)
+    let mut model64 = to_f64(seeded_randomized(cfg.init(&d), 11));
+    let mut input64 = input.clone();
+    input64.images = input64.images.cast(burn::tensor::FloatDType::F64);
+    let budget = crate::tolerance::model_budget(&model, &cfg);
+    let own = budget.relative();
+    let between = budget.between_two_f32_paths();
+    let f32_of = |t: Tensor<5>| t.cast(burn::tensor::FloatDType::F32);
     for lift_all in [true, false] {
         model.lift_all_horizons = lift_all;
+        model64.lift_all_horizons = lift_all;
         for mode in [ForwardMode::Inference, ForwardMode::Train] {
             let stock = with_kernels(false, || model.forward(&input, mode));
             let fused = model.forward(&input, mode);
+            let exact = with_kernels(false, || model64.forward(&input64, mode));
             let nh = stock.num_horizons;
             for h in 0..nh {
-                let err = max_rel_diff(fused.horizon_logits(h), stock.horizon_logits(h));
-                assert!(err < tol, "lift_all {lift_all} {mode:?} +{h}: {err}");
-                // each horizon is its own slot: closer to its stock twin than to any other
-                // horizon that differs
+                let reference = exact.horizon_logits(h);
+                let tag = format!("lift_all {lift_all} {mode:?} +{h}");
+                // each path's own error against the exact result, and their difference
+                let es = relative_deviation(stock.horizon_logits(h), reference.clone());
+                let ef = relative_deviation(fused.horizon_logits(h), reference.clone());
+                let sf = relative_deviation(fused.horizon_logits(h), stock.horizon_logits(h));
+                eprintln!(
+                    "{tag}: stock {es:.2e}, fused {ef:.2e}, fused-stock {sf:.2e} ({})",
+                    budget.describe()
+                );
+                assert!(es <= own, "{tag}: stock path error {es:.3e} > {own:.3e}");
+                assert!(ef <= own, "{tag}: fused path error {ef:.3e} > {own:.3e}");
+                assert!(
+                    sf <= between,
+                    "{tag}: fused vs stock {sf:.3e} > {between:.3e}"
+                );
+                // the mutation check: each horizon is its own slot, and feeding another
+                // horizon's volume (a real mistake) would break the own-error bound above. In
+                // compat mode +2 s is lifted like +1 s (official-spec §1.7), so those two agree.
                 for other in (0..nh).filter(|&o| o != h) {
-                    let apart = max_rel_diff(stock.horizon_logits(other), stock.horizon_logits(h));
-                    if apart > tol {
-                        let cross =
-                            max_rel_diff(fused.horizon_logits(h), stock.horizon_logits(other));
-                        assert!(err < cross, "lift_all {lift_all} {mode:?} +{h} vs +{other}");
+                    let cross = relative_deviation(
+                        fused.horizon_logits(h),
+                        f32_of(exact.horizon_logits(other)),
+                    );
+                    if lift_all || h == 0 || other == 0 {
+                        assert!(
+                            cross > 2.0 * own,
+                            "{tag} vs +{other}: {cross:.3e} in budget"
+                        );
+                    } else {
+                        assert!(cross <= own, "{tag} vs +{other}: compat horizons differ");
                     }
                 }
             }
             assert_eq!(fused.current_logits.is_some(), mode == ForwardMode::Train);
-            if let (Some(a), Some(b)) = (fused.current_logits, stock.current_logits) {
-                let err = max_rel_diff(a, b);
-                assert!(err < tol, "lift_all {lift_all}: current {err}");
+            if let (Some(a), Some(b), Some(x)) = (
+                fused.current_logits,
+                stock.current_logits,
+                exact.current_logits,
+            ) {
+                assert!(relative_deviation(a, x.clone()) <= own, "current, fused");
+                assert!(relative_deviation(b, x) <= own, "current, stock");
             }
         }
     }
@@ -822,5 +876,37 @@ fn shared_input_transform_gives_the_outputs_of_two_separate_convolutions() {
             "{dims:?}"
         );
         assert!(ya.data.iter().any(|&v| v > 0.0) && yb.data.iter().any(|&v| v < 0.0));
+    }
+}
+
+#[test]
+fn every_simd_level_gives_the_same_bits() {
+    // the kernels' element-wise loops (Winograd transforms, stereo cost volume, attention
+    // softmax, Softplus) at every pulp level this CPU runs: the compiler vectorises them but
+    // may not reorder them, so the whole forward is bit-identical. Capping is process-wide, and
+    // other tests running meanwhile get the same bits at any level, which is what this checks.
+    use super::{SimdLevel, cap_simd_level};
+    use crate::{ForecastOccConfig, ForwardMode, synthetic_input};
+    let d = Device::flex();
+    let cfg = ForecastOccConfig::tiny();
+    let input = synthetic_input(&cfg, 1, false, &d);
+    let model = seeded_randomized(cfg.init(&d), 5);
+    let levels = SimdLevel::available();
+    let outputs: Vec<Vec<f32>> = levels
+        .iter()
+        .map(|&level| {
+            cap_simd_level(Some(level));
+            let out = model.forward(&input, ForwardMode::Inference);
+            values_f32(out.future_logits)
+        })
+        .collect();
+    cap_simd_level(None);
+    eprintln!("SIMD levels run: {levels:?}");
+    assert!(
+        levels.len() >= 2 || !cfg!(target_arch = "x86_64"),
+        "{levels:?}"
+    );
+    for (level, out) in levels.iter().zip(&outputs).skip(1) {
+        assert!(out == &outputs[0], "{level:?} differs from scalar");
     }
 }

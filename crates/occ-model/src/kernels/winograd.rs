@@ -224,7 +224,7 @@ impl WinogradWeights {
         let block = BLOCK_TILES.min(n);
         s.v.resize(block * vb, 0.0);
         // the element-wise loops are compiled for the CPU's SIMD width by pulp's dispatch
-        let arch = pulp::Arch::new();
+        let arch = super::simd_arch();
         let mut planes = task.planes;
         let mut t0 = 0;
         while t0 < n {

@@ -259,6 +259,7 @@ impl ViewTransformer {
             self.config.image_size,
             &curr.device(),
         );
+        let grid = crate::common::in_dtype_of(grid, &curr);
         stereo::cost_volume(
             curr,
             prev,
@@ -279,6 +280,8 @@ impl ViewTransformer {
         mlp_input: Tensor<2>,
         cost_volume: Option<Tensor<4>>,
     ) -> DepthNetOutput {
+        let mlp_input = crate::common::in_dtype_of(mlp_input, &x);
+        let cost_volume = cost_volume.map(|cv| crate::common::in_dtype_of(cv, &x));
         self.depth_net.forward(x, mlp_input, cost_volume)
     }
 

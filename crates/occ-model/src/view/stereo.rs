@@ -116,7 +116,10 @@ pub fn cost_volume(
             .with_padding_mode(GridSamplePaddingMode::Zeros)
             .with_align_corners(true)
     };
-    let mut cost = Tensor::<4>::zeros([n, num_depth, h, w], &curr.device());
+    let mut cost = crate::common::in_dtype_of(
+        Tensor::<4>::zeros([n, num_depth, h, w], &curr.device()),
+        &curr,
+    );
     let mut last_first_channel = None;
     for g in 0..c / group_size {
         let p = prev.clone().narrow(1, g * group_size, group_size);
@@ -135,8 +138,11 @@ pub fn cost_volume(
     }
     if let Some(first) = last_first_channel {
         let invalid = first.equal_elem(0.0);
-        let bias = Tensor::<4>::zeros([n, num_depth, h, w], &cost.device())
-            .mask_fill(invalid, invalid_bias);
+        let bias = crate::common::in_dtype_of(
+            Tensor::<4>::zeros([n, num_depth, h, w], &cost.device()),
+            &cost,
+        )
+        .mask_fill(invalid, invalid_bias);
         cost = cost + bias;
     }
     softmax(cost.neg(), 1)

@@ -142,7 +142,7 @@ pub fn voxel_pool(
     let [gx, gy, gz] = index.grid_dims;
     let device = depth.device();
     let num_voxels = out_batch * gz * gy * gx;
-    let grid = Tensor::<2>::zeros([num_voxels, c], &device);
+    let grid = crate::common::in_dtype_of(Tensor::<2>::zeros([num_voxels, c], &device), &context);
     if index.num_points == 0 {
         return grid
             .reshape([out_batch, gz, gy, gx, c])

@@ -7,9 +7,9 @@ use std::path::PathBuf;
 
 use burn::module::Module;
 use burn::prelude::*;
-use burn::tensor::Tolerance;
 use occ_data::npz::{Dtype, NpyArray, read_npz};
 use occ_model::import::{KeyRule, RawTensor, TensorMap, load_strict};
+use occ_model::tolerance::{ErrorBudget, relative_deviation};
 
 /// Directory of one fixture case.
 pub fn fixture_dir(case: &str) -> PathBuf {
@@ -130,29 +130,24 @@ impl Io {
     }
 }
 
-/// The fp32 parity tolerance: `|a - b| < max(1e-4 |a + b|, 1e-5)` element-wise.
-pub fn tolerance() -> Tolerance<f32> {
-    Tolerance::rel_abs(1e-4, 1e-5)
-}
-
-/// Asserts parity and returns the max relative error (max |a - b| / max |b|), which is printed.
-pub fn assert_close<const D: usize>(name: &str, got: Tensor<D>, expected: Tensor<D>) -> f32 {
+/// Asserts parity with a PyTorch fixture: both are f32 evaluations of one computation, so they
+/// differ by at most twice its error budget (`occ_model::tolerance`: the reduction lengths of
+/// every weight tensor, norm-wise against `max |expected|`), whatever order either summed in.
+/// Prints and returns the relative error.
+pub fn assert_close<const D: usize>(
+    name: &str,
+    got: Tensor<D>,
+    expected: Tensor<D>,
+    budget: &ErrorBudget,
+) -> f64 {
     assert_eq!(got.dims(), expected.dims(), "{name}: shape");
-    let g = got.into_data();
-    let e = expected.into_data();
-    let gv: Vec<f32> = g.clone().try_into_vec().expect("f32");
-    let ev: Vec<f32> = e.clone().try_into_vec().expect("f32");
-    let max_ref = ev.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let max_abs = gv
-        .iter()
-        .zip(&ev)
-        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
-    let rel = if max_ref > 0.0 {
-        max_abs / max_ref
-    } else {
-        max_abs
-    };
-    eprintln!("{name}: max abs err {max_abs:.3e}, max rel err {rel:.3e} (max |ref| {max_ref:.3e})");
-    g.assert_approx_eq::<f32>(&e, tolerance());
+    let rel = relative_deviation(got, expected);
+    let bound = budget.between_two_f32_paths();
+    eprintln!("{name}: max rel err {rel:.3e} (bound {bound:.3e})");
+    assert!(
+        rel <= bound,
+        "{name}: rel err {rel:.3e} > {bound:.3e} ({})",
+        budget.describe()
+    );
     rel
 }
