@@ -154,6 +154,7 @@ fn rerun_with_huge_pages() {
 }
 
 fn main() -> ExitCode {
+    exit_quietly_on_broken_pipe();
     rerun_with_huge_pages();
     let args = Args::parse();
     let level = match args.verbose {
@@ -166,11 +167,39 @@ fn main() -> ExitCode {
         .init();
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(err) if is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::from(2)
         }
     }
+}
+
+/// A closed stdout or stderr (`forecastocc inspect D | head`) ends the program quietly with
+/// status 0, as ripgrep does, instead of the panic `println!` raises on `EPIPE` (Rust ignores
+/// `SIGPIPE`, and restoring it needs `unsafe`). Every other panic goes to the default hook.
+fn exit_quietly_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to std") && msg.contains("Broken pipe") {
+            std::process::exit(0);
+        }
+        default(info);
+    }));
+}
+
+/// True when `err` comes from writing to a closed pipe.
+fn is_broken_pipe(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
