@@ -31,6 +31,12 @@ pub const PRESET_NAMES: [&str; 7] = [
     "demo",
 ];
 
+const GIB: u64 = 1 << 30;
+
+/// Largest voxel tensor a model config may ask for (bytes, per sample): 64 GiB. A bigger grid
+/// is refused when the config is loaded instead of aborting on an allocation failure.
+pub const MAX_VOXEL_TENSOR_BYTES: u64 = 64 * GIB;
+
 /// Configuration of [`crate::ForecastOcc`]; field names follow the official state-dict prefixes.
 #[derive(Config, Debug)]
 pub struct ForecastOccConfig {
@@ -225,6 +231,177 @@ impl ForecastOccConfig {
     /// Context frames (encoded images per sample per camera).
     pub fn num_context(&self) -> usize {
         self.forecast_head.num_context()
+    }
+
+    /// Estimated bytes of the largest voxel tensor: grid voxels x the widest 3D channel count
+    /// x 4 bytes (f32), per sample. Saturates instead of overflowing.
+    pub fn voxel_tensor_bytes(&self) -> u128 {
+        let voxels = self
+            .img_view_transformer
+            .grid_dims
+            .iter()
+            .fold(1u128, |acc, &d| acc.saturating_mul(d as u128));
+        voxels
+            .saturating_mul(self.widest_voxel_channels() as u128)
+            .saturating_mul(4)
+    }
+
+    /// The widest channel count of any full-resolution voxel tensor (lifted context, 3D
+    /// pre-process and encoder, the 3D FPN's concatenation, the head).
+    fn widest_voxel_channels(&self) -> usize {
+        let pre = &self.pre_process_net;
+        let enc = &self.img_bev_encoder_backbone;
+        let h = &self.head;
+        [
+            self.img_view_transformer.depth_net.context_channels,
+            pre.in_channels,
+            enc.in_channels,
+            self.img_bev_encoder_neck.in_channels,
+            self.img_bev_encoder_neck.out_channels,
+            h.conv_channels,
+            h.hidden_channels,
+            h.num_classes,
+        ]
+        .into_iter()
+        .chain(pre.channels.iter().copied())
+        .chain(enc.channels.iter().copied())
+        .max()
+        .unwrap_or(0)
+    }
+
+    /// Checks values by meaning (finite, positive, in range, the largest voxel tensor within
+    /// [`MAX_VOXEL_TENSOR_BYTES`]) before anything is allocated. `Err((key, reason))` names the
+    /// model-file key (`img_view_transformer.voxel_size_m`) and the bad value.
+    pub(crate) fn check_values(&self) -> Result<(), (String, String)> {
+        fn fail(key: &str, reason: String) -> Result<(), (String, String)> {
+            Err((key.to_string(), reason))
+        }
+        fn positive_f(key: &str, v: f64) -> Result<(), (String, String)> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                fail(key, format!("must be finite and > 0 (got {v})"))
+            }
+        }
+        fn unit_f(key: &str, v: f64) -> Result<(), (String, String)> {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                fail(key, format!("must be in [0, 1] (got {v})"))
+            }
+        }
+        fn nonzero(key: &str, v: usize) -> Result<(), (String, String)> {
+            if v > 0 {
+                Ok(())
+            } else {
+                fail(key, "must be positive (got 0)".into())
+            }
+        }
+        fn nonzero_all(key: &str, v: &[usize]) -> Result<(), (String, String)> {
+            if v.iter().all(|&c| c > 0) {
+                Ok(())
+            } else {
+                fail(key, format!("every entry must be positive (got {v:?})"))
+            }
+        }
+
+        nonzero("num_cams", self.num_cams)?;
+        let b = &self.img_backbone;
+        positive_f("img_backbone.width_mult", b.width_mult)?;
+        positive_f("img_backbone.depth_mult", b.depth_mult)?;
+        positive_f("img_backbone.bn_eps", b.bn_eps)?;
+        nonzero("img_backbone.in_channels", b.in_channels)?;
+        let n = &self.img_neck;
+        nonzero_all("img_neck.out_channels", &n.out_channels)?;
+        positive_f("img_neck.bn_eps", n.bn_eps)?;
+        unit_f("img_neck.bn_momentum", n.bn_momentum)?;
+        match &self.forecast_head {
+            ForecasterConfig::Transformer(f) => {
+                nonzero("forecast_head.mlp_ratio", f.mlp_ratio)?;
+            }
+            ForecasterConfig::Naive(f) => nonzero("forecast_head.proj_dims", f.proj_dims)?,
+        }
+
+        let v = &self.img_view_transformer;
+        let [start, stop, step] = v.depth_bins_m;
+        if !(v.depth_bins_m.iter().all(|x| x.is_finite()) && start >= 0.0 && step > 0.0)
+            || stop <= start
+        {
+            fail(
+                "img_view_transformer.depth_bins_m",
+                format!(
+                    "needs finite 0 <= start < stop and step > 0 (got {:?})",
+                    v.depth_bins_m
+                ),
+            )?;
+        }
+        nonzero_all("img_view_transformer.image_size", &v.image_size)?;
+        if !v.grid_lower_m.iter().all(|x| x.is_finite()) {
+            fail(
+                "img_view_transformer.grid_lower_m",
+                format!("must be finite (got {:?})", v.grid_lower_m),
+            )?;
+        }
+        positive_f("img_view_transformer.voxel_size_m", v.voxel_size_m)?;
+        nonzero_all("img_view_transformer.grid_dims", &v.grid_dims)?;
+        if !v.stereo_invalid_bias.is_finite() {
+            fail(
+                "img_view_transformer.stereo_invalid_bias",
+                format!("must be finite (got {})", v.stereo_invalid_bias),
+            )?;
+        }
+        let d = &v.depth_net;
+        nonzero(
+            "img_view_transformer.depth_net.mid_channels",
+            d.mid_channels,
+        )?;
+        nonzero(
+            "img_view_transformer.depth_net.context_channels",
+            d.context_channels,
+        )?;
+        nonzero(
+            "img_view_transformer.depth_net.aspp_mid_channels",
+            d.aspp_mid_channels,
+        )?;
+        nonzero_all(
+            "img_view_transformer.depth_net.aspp_dilations",
+            &d.aspp_dilations,
+        )?;
+        unit_f(
+            "img_view_transformer.depth_net.aspp_dropout",
+            d.aspp_dropout,
+        )?;
+
+        nonzero_all("pre_process_net.channels", &self.pre_process_net.channels)?;
+        nonzero_all(
+            "img_bev_encoder_backbone.channels",
+            &self.img_bev_encoder_backbone.channels,
+        )?;
+        nonzero(
+            "img_bev_encoder_neck.out_channels",
+            self.img_bev_encoder_neck.out_channels,
+        )?;
+        let h = &self.head;
+        nonzero("head.conv_channels", h.conv_channels)?;
+        nonzero("head.hidden_channels", h.hidden_channels)?;
+        nonzero("head.num_classes", h.num_classes)?;
+
+        let bytes = self.voxel_tensor_bytes();
+        if bytes > u128::from(MAX_VOXEL_TENSOR_BYTES) {
+            let gib = |b: u128| b as f64 / GIB as f64;
+            fail(
+                "img_view_transformer.grid_dims",
+                format!(
+                    "grid {:?} x {} channels x 4 bytes: the largest voxel tensor needs ~{:.1} GiB, \
+                     over the limit of {:.0} GiB",
+                    v.grid_dims,
+                    self.widest_voxel_channels(),
+                    gib(bytes),
+                    gib(u128::from(MAX_VOXEL_TENSOR_BYTES)),
+                ),
+            )?;
+        }
+        Ok(())
     }
 }
 

@@ -35,6 +35,9 @@ use crate::voxel::resnet3d::{BOTTLENECK_EXPANSION, Block3dKind, CustomResNet3dCo
 /// Name used in errors for text that did not come from a file.
 const INLINE_SOURCE: &str = "<string>";
 
+/// Name used in errors for a config built in code ([`ForecastOccConfig::validate`]).
+const BUILT_SOURCE: &str = "<config>";
+
 /// Why a model file could not be turned into a [`ForecastOccConfig`].
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -494,7 +497,9 @@ fn check_stages(
 impl ModelFile {
     /// Resolves the file into a model config; `Err((key, reason))` names the offending key.
     fn resolve(&self) -> Result<ForecastOccConfig, (String, String)> {
-        check(self.num_cams > 0, "num_cams", || "must be positive".into())?;
+        check(self.num_cams > 0, "num_cams", || {
+            "must be positive (got 0)".into()
+        })?;
 
         let b = &self.img_backbone;
         check(
@@ -731,7 +736,7 @@ impl ModelFile {
             .with_hidden_channels(h.hidden_channels)
             .with_num_classes(h.num_classes);
 
-        Ok(ForecastOccConfig::new(
+        let cfg = ForecastOccConfig::new(
             img_backbone,
             img_neck,
             forecast_head,
@@ -743,7 +748,9 @@ impl ModelFile {
             self.num_cams,
         )
         .with_lift_all_horizons(self.lift_all_horizons)
-        .with_freeze_image_encoder(self.freeze_image_encoder))
+        .with_freeze_image_encoder(self.freeze_image_encoder);
+        cfg.check_values()?;
+        Ok(cfg)
     }
 }
 
@@ -815,6 +822,19 @@ impl ForecastOccConfig {
     /// Parses TOML model-file text; errors name the source `<string>`.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         Self::from_toml_named(text, Path::new(INLINE_SOURCE))
+    }
+
+    /// Checks a built config (a preset, or one edited in code) by meaning, as the model files
+    /// are: finite positive sizes and multipliers, non-zero widths and cameras, and the largest
+    /// voxel tensor within [`crate::config::MAX_VOXEL_TENSOR_BYTES`]. Errors name the model-file
+    /// key and the source `<config>`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_values()
+            .map_err(|(key, reason)| ConfigError::Invalid {
+                path: PathBuf::from(BUILT_SOURCE),
+                key,
+                reason,
+            })
     }
 
     fn from_toml_named(text: &str, path: &Path) -> Result<Self, ConfigError> {
@@ -994,5 +1014,131 @@ mod tests {
             panic!("naive");
         };
         assert_eq!((n.embed_dims, n.proj_dims, n.num_context), (256, 64, 4));
+    }
+
+    #[test]
+    fn every_preset_validates() {
+        for name in PRESET_NAMES {
+            let cfg = ForecastOccConfig::preset(name).expect("named preset");
+            cfg.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert!(
+                cfg.voxel_tensor_bytes() < u128::from(crate::config::MAX_VOXEL_TENSOR_BYTES),
+                "{name}"
+            );
+        }
+    }
+
+    #[test]
+    fn meaningless_values_are_rejected_naming_the_key_and_value() {
+        // (file text, key, text the message must show)
+        for (text, key, shown) in [
+            // non-positive / non-finite sizes and multipliers
+            (
+                "[img_view_transformer]\nvoxel_size_m = 0.0\n",
+                "img_view_transformer.voxel_size_m",
+                "got 0",
+            ),
+            (
+                "[img_view_transformer]\nvoxel_size_m = -1.0\n",
+                "img_view_transformer.voxel_size_m",
+                "got -1",
+            ),
+            (
+                "[img_view_transformer]\nvoxel_size_m = nan\n",
+                "img_view_transformer.voxel_size_m",
+                "got NaN",
+            ),
+            (
+                "[img_view_transformer]\nvoxel_size_m = inf\n",
+                "img_view_transformer.voxel_size_m",
+                "got inf",
+            ),
+            (
+                "[img_backbone]\nwidth_mult = 0.0\n",
+                "img_backbone.width_mult",
+                "got 0",
+            ),
+            (
+                "[img_backbone]\ndepth_mult = nan\n",
+                "img_backbone.depth_mult",
+                "got NaN",
+            ),
+            (
+                "[img_view_transformer]\ngrid_lower_m = [-40.0, nan, -1.0]\n",
+                "img_view_transformer.grid_lower_m",
+                "NaN",
+            ),
+            // depth ranges
+            (
+                "[img_view_transformer]\ndepth_bins_m = [1.0, inf, 0.5]\n",
+                "img_view_transformer.depth_bins_m",
+                "inf",
+            ),
+            (
+                "[img_view_transformer]\ndepth_bins_m = [-1.0, 45.0, 0.5]\n",
+                "img_view_transformer.depth_bins_m",
+                "-1.0",
+            ),
+            // out-of-range fractions
+            (
+                "[img_view_transformer.depth_net]\naspp_dropout = 1.5\n",
+                "img_view_transformer.depth_net.aspp_dropout",
+                "got 1.5",
+            ),
+            // zero channel counts and cameras
+            ("num_cams = 0\n", "num_cams", "0"),
+            (
+                "[img_neck]\nout_channels = [16, 0, 64, 176]\n",
+                "img_neck.out_channels",
+                "[16, 0, 64, 176]",
+            ),
+            (
+                "[img_view_transformer.depth_net]\nmid_channels = 0\n",
+                "img_view_transformer.depth_net.mid_channels",
+                "got 0",
+            ),
+            (
+                "[img_bev_encoder_neck]\nout_channels = 0\n",
+                "img_bev_encoder_neck.out_channels",
+                "got 0",
+            ),
+            ("[head]\nnum_classes = 0\n", "head.num_classes", "got 0"),
+            (
+                "[img_view_transformer]\ngrid_dims = [200, 0, 16]\n",
+                "img_view_transformer.grid_dims",
+                "[200, 0, 16]",
+            ),
+            // a grid whose largest voxel tensor would not fit: refused before allocating
+            (
+                "[img_view_transformer]\ngrid_dims = [4000, 4000, 4000]\n",
+                "img_view_transformer.grid_dims",
+                "[4000, 4000, 4000] x 448 channels",
+            ),
+        ] {
+            let err = ForecastOccConfig::from_toml_str(text).unwrap_err();
+            assert!(matches!(err, ConfigError::Invalid { .. }), "{text}: {err}");
+            assert_eq!(err.key(), Some(key), "{text}: {err}");
+            let msg = err.to_string();
+            assert!(msg.contains(shown), "{text}: {msg}");
+        }
+    }
+
+    #[test]
+    fn oversized_grid_reports_estimate_and_limit() {
+        let err = ForecastOccConfig::from_toml_str(
+            "[img_view_transformer]\ngrid_dims = [4000, 4000, 4000]\n",
+        )
+        .unwrap_err();
+        let msg = err.to_string();
+        // 4000^3 voxels x 448 channels x 4 bytes
+        let gib = 4000f64.powi(3) * 448.0 * 4.0 / (1u64 << 30) as f64;
+        assert!(msg.contains(&format!("~{gib:.1} GiB")), "{msg}");
+        assert!(msg.contains("limit of 64 GiB"), "{msg}");
+        // a preset edited in code is checked the same way
+        let mut cfg = ForecastOccConfig::tiny();
+        cfg.img_view_transformer.grid_dims = [usize::MAX, usize::MAX, usize::MAX];
+        let err = cfg.validate().unwrap_err();
+        assert_eq!(err.key(), Some("img_view_transformer.grid_dims"), "{err}");
+        assert!(err.to_string().contains("<config>"), "{err}");
     }
 }
