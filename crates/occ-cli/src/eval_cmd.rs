@@ -9,8 +9,8 @@ use clap::{Args, Subcommand, ValueEnum};
 use occ_data::kitti::KittiSplit;
 use occ_data::nuscenes::Split;
 use occ_eval::evaluate::{
-    Convention, DatasetKind, EvalResult, class_table_markdown, detect_dataset, evaluate_kitti_with,
-    evaluate_nuscenes_with, table_markdown_metric,
+    Convention, DatasetKind, EvalResult, ExtraFilePolicy, class_table_markdown, detect_dataset,
+    evaluate_kitti_with, evaluate_nuscenes_with, table_markdown_metric,
 };
 
 use crate::commands::progress_bar;
@@ -90,11 +90,35 @@ pub struct EvalArgs {
     /// Frames per second to show in the table's FPS column, if measured.
     #[arg(long)]
     pub fps: Option<f64>,
+    /// Fail instead of warning when the prediction folder holds files that are not a
+    /// prediction for a sample of the split: `.npz` files of samples outside the split and
+    /// files with other names or extensions (predict's own `predict.json` and `png/*.png`
+    /// are allowed). Without it they are listed in a warning on stderr and skipped.
+    #[arg(long)]
+    pub strict: bool,
 }
 
 /// Runs `forecastocc eval`: scores, prints the tables, writes metrics.json and the .md.
 pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
-    let result = evaluate(&args.data, &args.pred, args.split, args.convention.into())?;
+    let policy = if args.strict {
+        ExtraFilePolicy::Error
+    } else {
+        ExtraFilePolicy::Warn
+    };
+    let result = evaluate(
+        &args.data,
+        &args.pred,
+        args.split,
+        args.convention.into(),
+        policy,
+    )?;
+    if !result.extra.is_empty() {
+        eprintln!(
+            "warning: {}: {} (not evaluated; --strict makes this an error)",
+            args.pred.display(),
+            result.extra
+        );
+    }
     let name = args.name.clone().unwrap_or_else(|| {
         args.pred
             .file_name()
@@ -123,12 +147,14 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Scores `pred` against the dataset at `data`, whichever kind it is.
+/// Scores `pred` against the dataset at `data`, whichever kind it is; files of `pred` that
+/// are not a prediction of the split are handled by `extra`.
 pub fn evaluate(
     data: &Path,
     pred: &Path,
     split: SplitArg,
     convention: Convention,
+    extra: ExtraFilePolicy,
 ) -> anyhow::Result<EvalResult> {
     if !pred.is_dir() {
         bail!("prediction folder does not exist: {}", pred.display());
@@ -136,9 +162,9 @@ pub fn evaluate(
     let bar = progress_bar("eval");
     let result = match detect_dataset(data) {
         Some(DatasetKind::Nuscenes) => {
-            evaluate_nuscenes_with(data, pred, split.nuscenes(), convention, &bar)
+            evaluate_nuscenes_with(data, pred, split.nuscenes(), convention, extra, &bar)
         }
-        Some(DatasetKind::Kitti) => evaluate_kitti_with(data, pred, split.kitti(), &bar),
+        Some(DatasetKind::Kitti) => evaluate_kitti_with(data, pred, split.kitti(), extra, &bar),
         None => bail!(
             "{} holds neither v1.0-* nuScenes tables nor SemanticKITTI sequences/",
             data.display()

@@ -85,10 +85,19 @@ pub struct TrainArgs {
     /// Stop after this many seconds of training (across resumes; checked between steps).
     #[arg(long, value_name = "SECS")]
     pub budget: Option<f64>,
-    /// Continue from the run folder's latest checkpoint (model, optimizer, EMA, step, data
-    /// order); starts fresh when there is none.
-    #[arg(long)]
+    /// Continue from the run folder's latest complete checkpoint (model, optimizer, EMA, step,
+    /// data order); starts fresh when there is none. The settings must match the run's
+    /// config.json (seed, preset or model file, data, stage, optimizer, ...); only the budget
+    /// and bookkeeping may change (--max-steps, --epochs, --budget, --checkpoint-every,
+    /// --workers), and a different --init-from is ignored.
+    #[arg(long, conflicts_with = "overwrite")]
     pub resume: bool,
+    /// Replace the run already in --run: first delete the files a run writes there
+    /// (checkpoints/step-*.ckpt and .json, config.json, metrics.jsonl, loss.png, temporaries;
+    /// other files are kept), then train from scratch. Without --overwrite or --resume, a
+    /// folder that holds a run is refused.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Stop after this many optimizer steps (all epochs counted).
     #[arg(long)]
     pub max_steps: Option<u64>,
@@ -145,7 +154,8 @@ pub struct TrainArgs {
 /// Arguments of `forecastocc predict`.
 #[derive(Debug, Args)]
 pub struct PredictArgs {
-    /// Checkpoint (`RUN/checkpoints/step-*.ckpt`, with its `.json` beside it).
+    /// Checkpoint (`RUN/checkpoints/step-*.ckpt`, with its `.json` beside it), or a run
+    /// folder: its newest complete checkpoint.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Dataset root: nuScenes (the folder holding `v1.0-*`) or SemanticKITTI (holding
@@ -223,6 +233,10 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
         cfg.time_budget_s = args.budget;
     }
     cfg.resume |= args.resume;
+    // only ever from the flag: a stored config.json must not delete a run; and the flag
+    // means a fresh start even when --train-config came from a resumed run
+    cfg.overwrite = args.overwrite;
+    cfg.resume &= !args.overwrite;
     if args.max_steps.is_some() {
         cfg.max_steps = args.max_steps;
     }

@@ -4,6 +4,12 @@
 //! Quaternions on disk are `[w, x, y, z]` (pyquaternion); [`glam::DQuat`] stores `(x, y, z, w)`,
 //! so every conversion goes through [`Pose::from_nuscenes`] / [`Pose::to_nuscenes`].
 //! Frames: ego x forward, y left, z up; cameras x right, y down, z forward (OpenCV).
+//!
+//! The `check_*` functions are the load-time sanity checks every reader applies to geometry
+//! taken from a file (nuScenes `calibrated_sensor`/`ego_pose`, KITTI `calib.txt`/`poses.txt`),
+//! so that a zero quaternion or a singular intrinsic matrix is an error naming the record, not
+//! a NaN far downstream. They return a [`GeometryError`] that says what is wrong; the caller
+//! adds the file, record and field.
 
 use glam::{DMat3, DMat4, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
@@ -206,6 +212,172 @@ impl PinholeCamera {
     }
 }
 
+/// Largest `|‖q‖ − 1|` accepted for a quaternion read from a file (real nuScenes values are
+/// unit to ~1e-9; [`Pose::from_nuscenes`] normalises the rest).
+pub const UNIT_QUATERNION_TOLERANCE: f64 = 1e-3;
+
+/// Largest `|R·Rᵀ − I|` entry (and `|det R − 1|`) accepted for a rotation matrix read from a
+/// file (KITTI prints 6-12 significant digits).
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// Largest translation norm accepted from a file, in metres: far beyond any map (nuScenes
+/// global coordinates stay below ~3 km), small enough that `1e300` or an uninitialised value
+/// is caught.
+pub const MAX_TRANSLATION_M: f64 = 1e6;
+
+/// What is wrong with a quaternion, translation, rotation or intrinsic matrix read from a file.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GeometryError {
+    /// Element `index` (row-major for matrices) is NaN or infinite.
+    NonFinite {
+        /// Position of the first bad element.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// A quaternion whose norm is not 1 within [`UNIT_QUATERNION_TOLERANCE`].
+    NotUnitQuaternion {
+        /// Its norm.
+        norm: f64,
+    },
+    /// A translation longer than [`MAX_TRANSLATION_M`].
+    TranslationTooLarge {
+        /// Its norm (metres).
+        norm: f64,
+    },
+    /// A 3x3 block that is not a rotation within [`ROTATION_TOLERANCE`].
+    NotRotation {
+        /// Largest `|R·Rᵀ − I|` entry.
+        deviation: f64,
+        /// Its determinant.
+        det: f64,
+    },
+    /// An intrinsic matrix that is not `[[fx, s, cx], [0, fy, cy], [0, 0, 1]]` with
+    /// `fx, fy > 0`.
+    BadIntrinsics {
+        /// What is wrong.
+        reason: &'static str,
+    },
+}
+
+impl std::fmt::Display for GeometryError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::NonFinite { index, value } => {
+                write!(f, "element {index} is {value}, not a finite number")
+            }
+            Self::NotUnitQuaternion { norm } => write!(
+                f,
+                "is not a unit quaternion (norm {norm}, tolerance {UNIT_QUATERNION_TOLERANCE})"
+            ),
+            Self::TranslationTooLarge { norm } => write!(
+                f,
+                "is {norm} m from the origin, more than the {MAX_TRANSLATION_M} m accepted"
+            ),
+            Self::NotRotation { deviation, det } => write!(
+                f,
+                "is not a rotation matrix (|R·Rᵀ − I| up to {deviation}, det {det}, tolerance \
+                 {ROTATION_TOLERANCE})"
+            ),
+            Self::BadIntrinsics { reason } => {
+                write!(f, "is not a pinhole intrinsic matrix: {reason}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for GeometryError {}
+
+/// Fails on the first NaN or infinite value.
+///
+/// # Errors
+/// [`GeometryError::NonFinite`] naming its position.
+pub fn check_finite(values: &[f64]) -> Result<(), GeometryError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(GeometryError::NonFinite {
+            index,
+            value: values[index],
+        }),
+    }
+}
+
+/// A `[w, x, y, z]` quaternion from a file: finite and of norm 1 within
+/// [`UNIT_QUATERNION_TOLERANCE`] (so `[0, 0, 0, 0]` is rejected rather than normalised to NaN).
+///
+/// # Errors
+/// [`GeometryError::NonFinite`] or [`GeometryError::NotUnitQuaternion`].
+pub fn check_unit_quaternion(wxyz: [f64; 4]) -> Result<(), GeometryError> {
+    check_finite(&wxyz)?;
+    let norm = wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if (norm - 1.0).abs() > UNIT_QUATERNION_TOLERANCE {
+        return Err(GeometryError::NotUnitQuaternion { norm });
+    }
+    Ok(())
+}
+
+/// A translation from a file: finite and within [`MAX_TRANSLATION_M`] of the origin.
+///
+/// # Errors
+/// [`GeometryError::NonFinite`] or [`GeometryError::TranslationTooLarge`].
+pub fn check_translation(t: [f64; 3]) -> Result<(), GeometryError> {
+    check_finite(&t)?;
+    let norm = t.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if norm > MAX_TRANSLATION_M {
+        return Err(GeometryError::TranslationTooLarge { norm });
+    }
+    Ok(())
+}
+
+/// A row-major 3x3 rotation from a file: finite, `R·Rᵀ = I` and `det R = 1` within
+/// [`ROTATION_TOLERANCE`].
+///
+/// # Errors
+/// [`GeometryError::NonFinite`] or [`GeometryError::NotRotation`].
+pub fn check_rotation(r: &[[f64; 3]; 3]) -> Result<(), GeometryError> {
+    check_finite(r.as_flattened())?;
+    let m = DMat3::from_cols_array_2d(r).transpose();
+    let det = m.determinant();
+    let rrt = m * m.transpose();
+    let deviation = (0..3)
+        .flat_map(|c| (0..3).map(move |row| (c, row)))
+        .map(|(c, row)| {
+            let want = if c == row { 1.0 } else { 0.0 };
+            (rrt.col(c)[row] - want).abs()
+        })
+        .fold(0.0, f64::max);
+    if deviation > ROTATION_TOLERANCE || (det - 1.0).abs() > ROTATION_TOLERANCE {
+        return Err(GeometryError::NotRotation { deviation, det });
+    }
+    Ok(())
+}
+
+/// A row-major 3x3 camera intrinsic matrix from a file: finite, last row `[0, 0, 1]`, no
+/// `K[1][0]` term, and positive focal lengths (so it is invertible; skew is allowed).
+///
+/// # Errors
+/// [`GeometryError::NonFinite`] or [`GeometryError::BadIntrinsics`].
+pub fn check_intrinsics(k: &[[f64; 3]; 3]) -> Result<(), GeometryError> {
+    check_finite(k.as_flattened())?;
+    if k[2] != [0.0, 0.0, 1.0] {
+        return Err(GeometryError::BadIntrinsics {
+            reason: "the last row is not [0, 0, 1]",
+        });
+    }
+    if k[1][0] != 0.0 {
+        return Err(GeometryError::BadIntrinsics {
+            reason: "K[1][0] is not 0",
+        });
+    }
+    if !(k[0][0] > 0.0 && k[1][1] > 0.0) {
+        return Err(GeometryError::BadIntrinsics {
+            reason: "the focal lengths fx = K[0][0] and fy = K[1][1] must be positive \
+                     (the matrix is singular or mirrored)",
+        });
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -281,5 +453,89 @@ mod tests {
             .expect("in front");
         assert!((p.u - (816.267 + 126.6417)).abs() < 1e-6);
         assert!(cam.project(DVec3::new(0.0, 0.0, -1.0), 0.0).is_none());
+    }
+
+    #[test]
+    fn zero_and_non_unit_quaternions_are_rejected() {
+        assert!(check_unit_quaternion(cam_front().to_nuscenes().0).is_ok());
+        assert!(check_unit_quaternion([1.0, 0.0, 0.0, 1e-4]).is_ok());
+        assert_eq!(
+            check_unit_quaternion([0.0; 4]),
+            Err(GeometryError::NotUnitQuaternion { norm: 0.0 })
+        );
+        assert!(matches!(
+            check_unit_quaternion([0.5, 0.5, 0.5, 0.52]),
+            Err(GeometryError::NotUnitQuaternion { .. })
+        ));
+        let err = check_unit_quaternion([1.0, f64::NAN, 0.0, 0.0]).expect_err("nan");
+        assert!(
+            matches!(err, GeometryError::NonFinite { index: 1, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("element 1 is NaN"), "{err}");
+    }
+
+    #[test]
+    fn absurd_translations_are_rejected() {
+        assert!(check_translation([1.7, 0.0, 1.5]).is_ok());
+        assert!(check_translation([-9.9e5, 0.0, 0.0]).is_ok());
+        let err = check_translation([1e300, 0.0, 0.0]).expect_err("far");
+        assert!(
+            matches!(err, GeometryError::TranslationTooLarge { .. }),
+            "{err}"
+        );
+        assert!(matches!(
+            check_translation([0.0, f64::INFINITY, 0.0]),
+            Err(GeometryError::NonFinite { index: 1, .. })
+        ));
+        // 1e200 squared overflows to inf: still reported as too far, not accepted.
+        assert!(check_translation([1e200, 1e200, 0.0]).is_err());
+    }
+
+    #[test]
+    fn rotations_must_be_orthonormal_with_det_one() {
+        let r = cam_front().matrix_rows();
+        let r3 = [0, 1, 2].map(|i| [r[i][0], r[i][1], r[i][2]]);
+        assert!(check_rotation(&r3).is_ok());
+        let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        assert!(check_rotation(&identity).is_ok());
+        let mirrored = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        assert!(matches!(
+            check_rotation(&mirrored),
+            Err(GeometryError::NotRotation { .. })
+        ));
+        let scaled = [[2.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        assert!(check_rotation(&scaled).is_err());
+        assert!(check_rotation(&[[0.0; 3]; 3]).is_err());
+    }
+
+    #[test]
+    fn zero_singular_and_non_finite_intrinsics_are_rejected() {
+        let k = [
+            [1266.417, 0.0, 816.267],
+            [0.0, 1266.417, 491.507],
+            [0.0, 0.0, 1.0],
+        ];
+        assert!(check_intrinsics(&k).is_ok());
+        for bad in [
+            [[0.0; 3]; 3],
+            [[0.0, 0.0, 816.0], [0.0, 1266.0, 491.0], [0.0, 0.0, 1.0]],
+            [[1266.0, 0.0, 816.0], [0.0, -1266.0, 491.0], [0.0, 0.0, 1.0]],
+            [[1266.0, 0.0, 816.0], [0.0, 1266.0, 491.0], [0.0, 0.0, 2.0]],
+            [[1266.0, 0.0, 816.0], [3.0, 1266.0, 491.0], [0.0, 0.0, 1.0]],
+        ] {
+            let err = check_intrinsics(&bad).expect_err("bad K");
+            assert!(
+                matches!(err, GeometryError::BadIntrinsics { .. }),
+                "{bad:?}: {err}"
+            );
+        }
+        let mut nan = k;
+        nan[0][2] = f64::NAN;
+        assert_eq!(
+            check_intrinsics(&nan)
+                .map_err(|e| matches!(e, GeometryError::NonFinite { index: 2, .. })),
+            Err(true)
+        );
     }
 }

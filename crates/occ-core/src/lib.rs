@@ -9,5 +9,5 @@ pub mod classes;
 pub mod geometry;
 pub mod grid;
 
-pub use geometry::{PinholeCamera, Pose};
+pub use geometry::{GeometryError, PinholeCamera, Pose};
 pub use grid::VoxelGridSpec;

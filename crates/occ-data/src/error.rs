@@ -1,5 +1,10 @@
 //! The one error type of occ-data. Every variant that concerns a file names it (path last in the
 //! message, STYLE.md §2.6), so a user can tell which file is broken and how.
+//!
+//! Variants that wrap a lower-level error (`Io`, `Json`, `Image`) return it as
+//! [`std::error::Error::source`] and do not repeat it in their own message: the CLI prints the
+//! whole chain (`{:#}`), so the cause appears exactly once (`I/O error: <path>: No such file or
+//! directory`). Code that puts an error into a single line of text uses [`error_chain`].
 
 use std::path::PathBuf;
 
@@ -10,7 +15,7 @@ pub type Result<T, E = OccDataError> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum OccDataError {
     /// An operating-system I/O error on a file or folder.
-    #[error("I/O error: {source}: {path}")]
+    #[error("I/O error: {path}")]
     Io {
         /// The file or folder.
         path: PathBuf,
@@ -19,7 +24,7 @@ pub enum OccDataError {
         source: std::io::Error,
     },
     /// A JSON file that does not parse or does not match the expected schema.
-    #[error("malformed JSON ({source}): {path}")]
+    #[error("malformed JSON: {path}")]
     Json {
         /// The JSON file.
         path: PathBuf,
@@ -112,7 +117,7 @@ pub enum OccDataError {
         path: PathBuf,
     },
     /// An image that fails to decode or encode.
-    #[error("image error ({source}): {path}")]
+    #[error("image error: {path}")]
     Image {
         /// The image file.
         path: PathBuf,
@@ -128,6 +133,21 @@ pub enum OccDataError {
         /// What is wrong.
         reason: String,
         /// The file.
+        path: PathBuf,
+    },
+    /// A table record whose value is unusable (a zero quaternion, a singular intrinsic matrix,
+    /// a translation of 1e300 m...).
+    #[error("{table} record {token:?}: `{field}` {reason}: {path}")]
+    BadRecord {
+        /// The table (e.g. `calibrated_sensor`).
+        table: &'static str,
+        /// The record's token.
+        token: String,
+        /// The field (e.g. `rotation`).
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+        /// The table's file.
         path: PathBuf,
     },
     /// A dataset that is well-formed file by file but inconsistent as a whole.
@@ -155,5 +175,47 @@ impl OccDataError {
             path: path.into(),
             reason: reason.into(),
         }
+    }
+}
+
+/// `err` and each of its causes, joined with `": "` (what anyhow's `{:#}` prints), for
+/// messages that must carry the whole story in one string (inspect reports, logs).
+pub fn error_chain(err: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = err.to_string();
+    let mut cause = err.source();
+    while let Some(c) = cause {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        cause = c.source();
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // See: an error that embeds `{source}` and also returns it as `source()` prints the cause
+    // twice under the CLI's `{:#}`.
+    #[test]
+    fn wrapped_causes_are_printed_once() {
+        let err = OccDataError::io(
+            "/d/a.jpg",
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        );
+        assert_eq!(err.to_string(), "I/O error: /d/a.jpg");
+        assert_eq!(error_chain(&err), "I/O error: /d/a.jpg: no such file");
+        let json = serde_json::from_str::<u32>("x").expect_err("json");
+        let cause = json.to_string();
+        let err = OccDataError::Json {
+            path: "/d/scene.json".into(),
+            source: json,
+        };
+        let chain = error_chain(&err);
+        assert_eq!(chain.matches(&cause).count(), 1, "{chain}");
+        assert!(
+            chain.starts_with("malformed JSON: /d/scene.json: "),
+            "{chain}"
+        );
     }
 }

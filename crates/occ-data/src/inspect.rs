@@ -34,6 +34,8 @@ use occ_core::classes::{
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::camera_input::decode_image;
+use crate::error::error_chain;
 use crate::kitti::{
     KITTI_NUM_VOXELS, KittiLayout, KittiSplit, VoxelFile, frame_name, kitti_samples, read_bits,
     read_label, read_poses, read_times, sequence_name,
@@ -81,7 +83,9 @@ pub enum InconsistencyKind {
     /// A camera/LiDAR file, an `image_2/` or `voxels/` folder, `poses.txt` or `times.txt` is
     /// missing.
     MissingFile,
-    /// A file exists but cannot be read or parsed (the error text is included).
+    /// A file exists but cannot be read, decoded or parsed: a truncated or corrupt image
+    /// (every image is decoded in full), an image whose extension and content disagree, a
+    /// malformed text file (the error text is included).
     UnreadableFile,
     /// An image whose size differs from its record, or from the rest of its sequence.
     ImageSize,
@@ -528,29 +532,34 @@ fn file_size(
     })
 }
 
+/// Decodes the whole image (not only its header: a truncated JPEG has a valid header) with the
+/// shared checks of [`decode_image`], then compares its size with the record.
 fn check_camera_file(sd: &SampleData, channel: &str, path: &Path) -> Option<Inconsistency> {
     if let Err(issue) = file_size(sd, channel, path) {
         return Some(issue);
     }
-    match image::image_dimensions(path) {
+    match decode_image(path) {
         Err(e) => Some(Inconsistency::new(
             InconsistencyKind::UnreadableFile,
             format!(
-                "{channel} image of sample_data {:?} has an unreadable header ({e}): {}",
+                "{channel} image of sample_data {:?} is unusable: {}",
                 sd.token,
-                path.display()
+                error_chain(&e)
             ),
         )),
-        Ok((w, h)) if (w, h) != (sd.width, sd.height) => Some(Inconsistency::new(
-            InconsistencyKind::ImageSize,
-            format!(
-                "{channel} image is {w}x{h} but sample_data {:?} says {}x{}: {}",
-                sd.token,
-                sd.width,
-                sd.height,
-                path.display()
-            ),
-        )),
+        Ok(img) if img.dimensions() != (sd.width, sd.height) => {
+            let (w, h) = img.dimensions();
+            Some(Inconsistency::new(
+                InconsistencyKind::ImageSize,
+                format!(
+                    "{channel} image is {w}x{h} but sample_data {:?} says {}x{}: {}",
+                    sd.token,
+                    sd.width,
+                    sd.height,
+                    path.display()
+                ),
+            ))
+        }
         Ok(_) => None,
     }
 }
@@ -651,7 +660,7 @@ fn check_labels(
                 unreadable += 1;
                 issues.push(Inconsistency::new(
                     InconsistencyKind::BadLabels,
-                    format!("unreadable Occ3D ground truth: {e}"),
+                    format!("unreadable Occ3D ground truth: {}", error_chain(&e)),
                 ));
             }
             LabelOutcome::Read(path, stats) => {
@@ -941,7 +950,7 @@ fn frame_stats(
     let unreadable = |e: OccDataError| {
         Inconsistency::new(
             InconsistencyKind::UnreadableFile,
-            format!("unreadable voxel file: {e}"),
+            format!("unreadable voxel file: {}", error_chain(&e)),
         )
     };
     let raw = read_label(layout.voxel_path(job.sequence, job.frame, VoxelFile::Label))
@@ -991,7 +1000,7 @@ fn check_frame_file(
         Err(e) => {
             issues.push(Inconsistency::new(
                 InconsistencyKind::UnreadableFile,
-                format!("unreadable {what}: {e}"),
+                format!("unreadable {what}: {}", error_chain(&e)),
             ));
             None
         }
@@ -1048,16 +1057,17 @@ fn inspect_sequence(
         .par_iter()
         .map(|&f| {
             let path = layout.image_path(sequence, f);
-            (f, image::image_dimensions(&path).map_err(|e| (path, e)))
+            // The whole image, not only its header (see check_camera_file).
+            (f, decode_image(&path).map(|img| img.dimensions()))
         })
         .collect();
     let mut sizes: BTreeMap<(u32, u32), (usize, u32)> = BTreeMap::new();
     for (frame, dim) in dims {
         match dim {
             Ok(size) => sizes.entry(size).or_insert((0, frame)).0 += 1,
-            Err((path, e)) => issues.push(Inconsistency::new(
+            Err(e) => issues.push(Inconsistency::new(
                 InconsistencyKind::UnreadableFile,
-                format!("image has an unreadable header ({e}): {}", path.display()),
+                format!("image is unusable: {}", error_chain(&e)),
             )),
         }
     }
@@ -1108,7 +1118,7 @@ fn inspect_sequence(
                 }
                 Err(e) => issues.push(Inconsistency::new(
                     InconsistencyKind::UnreadableFile,
-                    format!("cannot list voxels/: {e}"),
+                    format!("cannot list voxels/: {}", error_chain(&e)),
                 )),
             }
         }
@@ -1793,6 +1803,55 @@ mod tests {
         println!("{text}");
         assert!(text.contains("v1.0-mini: 8 inconsistencies"), "{text}");
         assert!(text.contains(&deleted.display().to_string()), "{text}");
+    }
+
+    // See: inspect read only image headers, so a truncated JPEG passed as consistent.
+    #[test]
+    fn inspect_decodes_every_image_and_reports_truncated_or_mislabelled_ones() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let root = dir.path();
+        let tables = write_nuscenes(root);
+        let truncated = image_path(root, &tables, "sd_CAM_FRONT_0_2");
+        let bytes = std::fs::read(&truncated).expect("read");
+        std::fs::write(&truncated, &bytes[..bytes.len() - 2]).expect("truncate");
+        assert_eq!(
+            image::image_dimensions(&truncated).expect("the header is intact"),
+            (IMG_W, IMG_H)
+        );
+        let png = image_path(root, &tables, "sd_CAM_BACK_1_1");
+        RgbImage::new(IMG_W, IMG_H)
+            .save_with_format(&png, image::ImageFormat::Png)
+            .expect("png");
+        let report = inspect(root).expect("inspect");
+        let bad = messages_of(&report, InconsistencyKind::UnreadableFile);
+        assert_eq!(bad.len(), 2, "{bad:?}");
+        let cut = bad
+            .iter()
+            .find(|m| m.contains("sd_CAM_FRONT_0_2"))
+            .expect("truncated reported");
+        assert!(cut.contains("truncated"), "{cut}");
+        assert!(cut.contains(&truncated.display().to_string()), "{cut}");
+        let mislabelled = bad
+            .iter()
+            .find(|m| m.contains("sd_CAM_BACK_1_1"))
+            .expect("png reported");
+        assert!(
+            mislabelled.contains("says Jpeg but the content is Png"),
+            "{mislabelled}"
+        );
+
+        // SemanticKITTI: a truncated image_2 PNG.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let layout = KittiLayout::new(dir.path());
+        write_images(&layout, 8, 6, (8, 4));
+        write_pose_files(&layout, 8, 6, 6);
+        let frame = layout.image_path(8, 3);
+        let bytes = std::fs::read(&frame).expect("read");
+        std::fs::write(&frame, &bytes[..bytes.len() - 16]).expect("truncate");
+        let report = inspect(dir.path()).expect("inspect");
+        let bad = messages_of(&report, InconsistencyKind::UnreadableFile);
+        assert_eq!(bad.len(), 1, "{bad:?}");
+        assert!(bad[0].contains(&frame.display().to_string()), "{bad:?}");
     }
 
     #[test]

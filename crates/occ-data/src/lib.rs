@@ -13,4 +13,4 @@ pub mod nuscenes;
 pub mod occ3d;
 pub mod window;
 
-pub use error::{OccDataError, Result};
+pub use error::{OccDataError, Result, error_chain};

@@ -22,6 +22,13 @@
 //!
 //! All data are kept as C-order little-endian bytes in [`NpyArray`]; typed views and
 //! constructors convert on demand. Every error is an [`OccDataError`] naming the file and member.
+//!
+//! Resources are bounded by what the file declares, never by what a stream yields: a header
+//! length above numpy's own limit ([`MAX_HEADER_LEN`]) is refused before anything is read; the
+//! data size `prod(shape) · itemsize` is computed with checked arithmetic; a member is read
+//! through its npy header and at most one byte past the declared data, so a small deflated
+//! member that inflates beyond its header (a zip bomb, or a wrong zip size field) stops there
+//! with an error, and up-front buffers are capped at [`MAX_PREALLOC_BYTES`].
 
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, Write};
@@ -43,6 +50,12 @@ const GROWTH_AXIS_MAX_DIGITS: usize = 21;
 const NPY_SUFFIX: &str = ".npy";
 /// zlib's default level, which Python's `zipfile` uses for `ZIP_DEFLATED`.
 const DEFLATE_LEVEL: i64 = 6;
+/// Largest `.npy` header accepted, in bytes (numpy's `format._MAX_HEADER_SIZE`, the default
+/// `max_header_size` of `np.load`; numpy writes 118 bytes for Occ3D arrays).
+pub const MAX_HEADER_LEN: usize = 10_000;
+/// Largest buffer reserved before an array's data have arrived (bigger arrays grow as they are
+/// read, so a lying header cannot make a tiny file allocate much).
+pub const MAX_PREALLOC_BYTES: usize = 1 << 24;
 /// Members at least this large are written with Zip64 sizes (margin below 4 GiB for
 /// incompressible data that deflate grows slightly).
 const ZIP64_MEMBER_BYTES: usize = 0xF000_0000;
@@ -637,18 +650,32 @@ fn parse_header_dict(text: &str) -> std::result::Result<(Dtype, bool, bool, Vec<
     Ok((dtype, big_endian, fortran, shape))
 }
 
+/// Size of the header-length field and whether the header is UTF-8, per `.npy` version.
+fn header_len_field(major: u8, minor: u8) -> std::result::Result<(usize, bool), String> {
+    match (major, minor) {
+        (1, 0) => Ok((2, false)),
+        (2, 0) => Ok((4, false)),
+        (3, 0) => Ok((4, true)),
+        (major, minor) => Err(format!("unsupported .npy version {major}.{minor}")),
+    }
+}
+
+/// Refuses a declared header length above [`MAX_HEADER_LEN`] (before reading it).
+fn check_header_len(header_len: usize) -> std::result::Result<(), String> {
+    if header_len > MAX_HEADER_LEN {
+        return Err(format!(
+            "header length {header_len} exceeds the {MAX_HEADER_LEN} bytes numpy accepts"
+        ));
+    }
+    Ok(())
+}
+
 /// Parses the magic, version, length and header dict at the start of `bytes`.
 fn parse_npy_header(bytes: &[u8]) -> std::result::Result<NpyHeader, String> {
     if bytes.len() < 8 || &bytes[..6] != NPY_MAGIC {
         return Err("not a .npy array (bad magic)".to_string());
     }
-    let version = (bytes[6], bytes[7]);
-    let (len_bytes, utf8) = match version {
-        (1, 0) => (2, false),
-        (2, 0) => (4, false),
-        (3, 0) => (4, true),
-        (major, minor) => return Err(format!("unsupported .npy version {major}.{minor}")),
-    };
+    let (len_bytes, utf8) = header_len_field(bytes[6], bytes[7])?;
     let start = 8 + len_bytes;
     let Some(len_field) = bytes.get(8..start) else {
         return Err("truncated header length".to_string());
@@ -657,6 +684,7 @@ fn parse_npy_header(bytes: &[u8]) -> std::result::Result<NpyHeader, String> {
         .iter()
         .rev()
         .fold(0usize, |acc, &b| (acc << 8) | usize::from(b));
+    check_header_len(header_len)?;
     let end = start.saturating_add(header_len);
     let Some(raw) = bytes.get(start..end) else {
         return Err(format!(
@@ -686,7 +714,9 @@ fn parse_npy_header(bytes: &[u8]) -> std::result::Result<NpyHeader, String> {
 /// Reverses C-order strides: turns Fortran-order element bytes into C order.
 fn fortran_to_c(data: &[u8], shape: &[usize], itemsize: usize) -> Vec<u8> {
     let ndim = shape.len();
-    if ndim < 2 {
+    // An empty array may have huge other axes (shape (0, 2^40, 2^40)): nothing to move, and
+    // the strides below could overflow. Otherwise every stride is at most the element count.
+    if ndim < 2 || data.is_empty() {
         return data.to_vec();
     }
     // C-order stride (in elements) of every axis.
@@ -713,28 +743,23 @@ fn fortran_to_c(data: &[u8], shape: &[usize], itemsize: usize) -> Vec<u8> {
     out
 }
 
-/// Decodes a complete `.npy` image (`bytes` is consumed so the data need not be copied twice).
-/// `member` and `path` name the array in errors. Bytes after the data are ignored, as numpy
-/// does.
-pub fn decode_npy(mut bytes: Vec<u8>, member: &str, path: &Path) -> Result<NpyArray> {
-    let npy_err = |reason: String| OccDataError::Npy {
-        member: member.to_string(),
-        reason,
-        path: path.to_path_buf(),
-    };
-    let header = parse_npy_header(&bytes).map_err(npy_err)?;
-    let nbytes = num_elements(&header.shape)
+/// The data size `prod(shape) · itemsize` of a header, or an error if it overflows.
+fn data_len(header: &NpyHeader) -> std::result::Result<usize, String> {
+    num_elements(&header.shape)
         .and_then(|n| n.checked_mul(header.dtype.itemsize()))
-        .ok_or_else(|| npy_err(format!("shape {:?} overflows", header.shape)))?;
-    let available = bytes.len() - header.data_offset;
-    if available < nbytes {
-        return Err(npy_err(format!(
-            "truncated data: shape {:?} of {} needs {nbytes} bytes, {available} present",
-            header.shape, header.dtype
-        )));
-    }
-    bytes.drain(..header.data_offset);
-    bytes.truncate(nbytes);
+        .ok_or_else(|| format!("shape {:?} overflows", header.shape))
+}
+
+/// The "truncated data" reason.
+fn truncated_data(header: &NpyHeader, nbytes: usize, available: usize) -> String {
+    format!(
+        "truncated data: shape {:?} of {} needs {nbytes} bytes, {available} present",
+        header.shape, header.dtype
+    )
+}
+
+/// Turns exactly `data_len(header)` raw data bytes into the C-order little-endian array.
+fn finish_array(header: NpyHeader, mut bytes: Vec<u8>) -> NpyArray {
     let itemsize = header.dtype.itemsize();
     if header.big_endian {
         for elem in bytes.chunks_exact_mut(itemsize) {
@@ -749,11 +774,102 @@ pub fn decode_npy(mut bytes: Vec<u8>, member: &str, path: &Path) -> Result<NpyAr
             *b = u8::from(*b != 0);
         }
     }
-    Ok(NpyArray {
+    NpyArray {
         dtype: header.dtype,
         shape: header.shape,
         data: bytes,
-    })
+    }
+}
+
+/// Decodes a complete `.npy` image (`bytes` is consumed so the data need not be copied twice).
+/// `member` and `path` name the array in errors. Bytes after the data are ignored, as numpy
+/// does.
+pub fn decode_npy(mut bytes: Vec<u8>, member: &str, path: &Path) -> Result<NpyArray> {
+    let npy_err = |reason: String| OccDataError::Npy {
+        member: member.to_string(),
+        reason,
+        path: path.to_path_buf(),
+    };
+    let header = parse_npy_header(&bytes).map_err(npy_err)?;
+    let nbytes = data_len(&header).map_err(npy_err)?;
+    let available = bytes.len() - header.data_offset;
+    if available < nbytes {
+        return Err(npy_err(truncated_data(&header, nbytes, available)));
+    }
+    bytes.drain(..header.data_offset);
+    bytes.truncate(nbytes);
+    Ok(finish_array(header, bytes))
+}
+
+/// Appends up to `n` bytes of `r` to `buf` (fewer at end of stream).
+fn read_up_to(r: &mut impl Read, n: usize, buf: &mut Vec<u8>) -> std::io::Result<()> {
+    r.take(n as u64).read_to_end(buf).map(|_| ())
+}
+
+/// What a streamed `.npy` read may contain after the data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Trailing {
+    /// Ignore it (a lone `.npy`, as numpy does); nothing past the data is read.
+    Ignore,
+    /// The stream must end with the data (an `.npz` member): one more byte is an error.
+    Forbid,
+}
+
+/// Reads one `.npy` image from a stream, reading only as much as its header declares (plus one
+/// byte with [`Trailing::Forbid`]). `io_err` maps stream errors (e.g. a zip CRC mismatch);
+/// format problems are [`OccDataError::Npy`] naming `member` and `path`.
+fn read_npy_stream(
+    r: &mut impl Read,
+    member: &str,
+    path: &Path,
+    trailing: Trailing,
+    io_err: &dyn Fn(std::io::Error) -> OccDataError,
+) -> Result<NpyArray> {
+    let npy_err = |reason: String| OccDataError::Npy {
+        member: member.to_string(),
+        reason,
+        path: path.to_path_buf(),
+    };
+    // Magic and version, then the length field, then the header text: each read is bounded
+    // by what has been validated so far, and parse_npy_header words every truncation.
+    let mut head = Vec::with_capacity(128);
+    read_up_to(r, 8, &mut head).map_err(io_err)?;
+    if head.len() == 8 && &head[..6] == NPY_MAGIC {
+        let (len_bytes, _) = header_len_field(head[6], head[7]).map_err(npy_err)?;
+        read_up_to(r, len_bytes, &mut head).map_err(io_err)?;
+        if let Some(field) = head.get(8..8 + len_bytes) {
+            let header_len = field
+                .iter()
+                .rev()
+                .fold(0usize, |acc, &b| (acc << 8) | usize::from(b));
+            check_header_len(header_len).map_err(npy_err)?;
+            read_up_to(r, header_len, &mut head).map_err(io_err)?;
+        }
+    }
+    let header = parse_npy_header(&head).map_err(npy_err)?;
+    let nbytes = data_len(&header).map_err(npy_err)?;
+    let mut data = Vec::with_capacity(nbytes.min(MAX_PREALLOC_BYTES));
+    read_up_to(r, nbytes, &mut data).map_err(io_err)?;
+    if data.len() < nbytes {
+        return Err(npy_err(truncated_data(&header, nbytes, data.len())));
+    }
+    if trailing == Trailing::Forbid {
+        let mut extra = [0u8; 1];
+        let n = loop {
+            match r.read(&mut extra) {
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                other => break other.map_err(io_err)?,
+            }
+        };
+        if n > 0 {
+            return Err(npy_err(format!(
+                "the member holds more than its header declares (shape {:?} of {} = {nbytes} \
+                 data bytes after a {}-byte header); reading stopped there",
+                header.shape, header.dtype, header.data_offset
+            )));
+        }
+    }
+    Ok(finish_array(header, data))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -824,15 +940,22 @@ pub fn encode_npy(array: &NpyArray) -> Vec<u8> {
     out
 }
 
-/// Reads a lone `.npy` file.
+/// Reads a lone `.npy` file (only as far as its header declares; bytes after the data are
+/// ignored, as numpy does).
 pub fn read_npy(path: impl AsRef<Path>) -> Result<NpyArray> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| OccDataError::io(path, e))?;
+    let file = File::open(path).map_err(|e| OccDataError::io(path, e))?;
     let member = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    decode_npy(bytes, &member, path)
+    read_npy_stream(
+        &mut BufReader::new(file),
+        &member,
+        path,
+        Trailing::Ignore,
+        &|e| OccDataError::io(path, e),
+    )
 }
 
 /// Writes a lone `.npy` file atomically.
@@ -943,16 +1066,12 @@ impl NpzReader {
             .archive
             .by_index(index)
             .map_err(|e| zip_err(e.to_string()))?;
-        // The declared size only sizes the buffer; cap it so a lying header cannot make us
-        // allocate gigabytes up front.
-        let capacity = usize::try_from(file.size())
-            .unwrap_or(usize::MAX)
-            .min(1 << 28);
-        let mut bytes = Vec::with_capacity(capacity);
-        file.read_to_end(&mut bytes)
-            .map_err(|e| zip_err(e.to_string()))?;
-        drop(file);
-        decode_npy(bytes, key, &self.path)
+        // Read through the npy header: never more than it declares, and an error if the
+        // member (whatever its zip size fields say) holds more. Reaching the member's end
+        // makes the zip reader verify the CRC.
+        read_npy_stream(&mut file, key, &self.path, Trailing::Forbid, &|e| {
+            zip_err(e.to_string())
+        })
     }
 
     /// Reads every array, in archive order.
@@ -1388,5 +1507,143 @@ mod tests {
         for d in Dtype::ALL {
             assert_eq!(Dtype::parse_descr(d.descr()), Ok((d, false)));
         }
+    }
+
+    /// A hand-made `.npy` image: v1.0 header `text` (plus `\n`), then `data`.
+    fn npy_with_header(text: &str, data: &[u8]) -> Vec<u8> {
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend_from_slice(&(text.len() as u16 + 1).to_le_bytes());
+        bytes.extend_from_slice(text.as_bytes());
+        bytes.push(b'\n');
+        bytes.extend_from_slice(data);
+        bytes
+    }
+
+    /// An `.npz` with one member `name` holding `image`, deflated or stored.
+    fn npz_with_member(path: &Path, name: &str, image: &[u8], deflate: bool) {
+        let method = if deflate {
+            CompressionMethod::Deflated
+        } else {
+            CompressionMethod::Stored
+        };
+        let mut zip = ZipWriter::new(std::io::Cursor::new(Vec::new()));
+        zip.start_file(
+            name,
+            SimpleFileOptions::default().compression_method(method),
+        )
+        .expect("start");
+        zip.write_all(image).expect("write");
+        std::fs::write(path, zip.finish().expect("finish").into_inner()).expect("npz");
+    }
+
+    // See: a deflated member that inflates beyond its npy header was read to its end.
+    #[test]
+    fn member_inflating_beyond_its_header_stops_and_errors() {
+        let dir = tmp();
+        let p = dir.path().join("bomb.npz");
+        // Declares 16 bytes of data, inflates to 64 MiB of zeros (a ~64 KiB file).
+        let header = "{'descr': '|u1', 'fortran_order': False, 'shape': (16,), }";
+        let image = npy_with_header(header, &vec![0u8; 64 << 20]);
+        npz_with_member(&p, "semantics.npy", &image, true);
+        assert!(std::fs::metadata(&p).expect("meta").len() < 1 << 20);
+        let err = NpzReader::open(&p)
+            .expect("open")
+            .read("semantics")
+            .expect_err("bomb");
+        match &err {
+            OccDataError::Npy {
+                member,
+                reason,
+                path,
+            } => {
+                assert_eq!(member, "semantics");
+                assert!(
+                    reason.contains("holds more than its header declares"),
+                    "{reason}"
+                );
+                assert!(reason.contains("16 data bytes"), "{reason}");
+                assert_eq!(path, &p);
+            }
+            other => panic!("wrong variant {other:?}"),
+        }
+        // One byte too many is already an error; exactly the declared size reads.
+        let image = npy_with_header(header, &[7u8; 17]);
+        npz_with_member(&p, "semantics.npy", &image, false);
+        assert!(
+            NpzReader::open(&p)
+                .expect("open")
+                .read("semantics")
+                .is_err()
+        );
+        let image = npy_with_header(header, &[7u8; 16]);
+        npz_with_member(&p, "semantics.npy", &image, true);
+        let a = NpzReader::open(&p)
+            .expect("open")
+            .read("semantics")
+            .expect("exact");
+        assert_eq!(a.as_u8(), Some(&[7u8; 16][..]));
+    }
+
+    // See: a length-prefixed header or shape from the file sized allocations unchecked.
+    #[test]
+    fn declared_sizes_are_bounded_before_allocating() {
+        // A v2 header claiming ~4 GiB of header text.
+        let mut bytes = b"\x93NUMPY\x02\x00".to_vec();
+        bytes.extend_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+        bytes.extend_from_slice(b"{'descr'");
+        let err = decode_npy(bytes.clone(), "m", Path::new("f.npy")).expect_err("huge header");
+        assert!(err.to_string().contains("exceeds the 10000 bytes"), "{err}");
+        let dir = tmp();
+        let p = dir.path().join("a.npz");
+        npz_with_member(&p, "m.npy", &bytes, true);
+        let err = NpzReader::open(&p)
+            .expect("open")
+            .read("m")
+            .expect_err("huge header");
+        assert!(
+            matches!(&err, OccDataError::Npy { reason, .. } if reason.contains("exceeds")),
+            "{err:?}"
+        );
+        // A shape whose byte size overflows usize, and one that is merely huge (2^40 bytes)
+        // in a tiny file: errors, no allocation of the declared size.
+        let overflow = "{'descr': '<f8', 'fortran_order': False, 'shape': (4294967296, \
+                        4294967296, 4294967296), }";
+        let err = decode_npy(npy_with_header(overflow, &[]), "m", Path::new("f.npy"))
+            .expect_err("overflow");
+        assert!(err.to_string().contains("overflows"), "{err}");
+        let huge = "{'descr': '|u1', 'fortran_order': False, 'shape': (1099511627776,), }";
+        npz_with_member(&p, "m.npy", &npy_with_header(huge, &[1, 2, 3]), true);
+        let err = NpzReader::open(&p)
+            .expect("open")
+            .read("m")
+            .expect_err("huge");
+        assert!(err.to_string().contains("truncated data"), "{err}");
+        let lone = dir.path().join("huge.npy");
+        std::fs::write(&lone, npy_with_header(huge, &[1, 2, 3])).expect("npy");
+        let err = read_npy(&lone).expect_err("huge");
+        assert!(
+            matches!(&err, OccDataError::Npy { reason, .. } if reason.contains("3 present")),
+            "{err:?}"
+        );
+    }
+
+    // See: an empty Fortran-order array with huge other axes overflowed the stride product.
+    #[test]
+    fn empty_fortran_array_with_huge_axes_decodes() {
+        let text = "{'descr': '<u2', 'fortran_order': True, 'shape': (0, 4294967296, \
+                    4294967296), }";
+        let a = decode_npy(npy_with_header(text, &[]), "m", Path::new("f.npy")).expect("empty");
+        assert!(a.is_empty());
+        assert_eq!(a.shape(), &[0, 4_294_967_296, 4_294_967_296]);
+    }
+
+    #[test]
+    fn lone_npy_ignores_trailing_bytes_like_numpy() {
+        let dir = tmp();
+        let p = dir.path().join("a.npy");
+        let mut bytes = encode_npy(&NpyArray::from_u16(vec![2], &[5, 6]));
+        bytes.extend_from_slice(b"trailing");
+        std::fs::write(&p, bytes).expect("write");
+        assert_eq!(read_npy(&p).expect("read").to_u16_vec(), Some(vec![5, 6]));
     }
 }

@@ -39,7 +39,8 @@ use crate::metrics::{
     occ3d_confusion, occ3d_scores, ssc_confusion, ssc_scores,
 };
 use crate::predictions::{
-    ForecastGrid, HORIZON_LABELS, NUM_HORIZONS, kitti_key, prediction_path, read_forecast_file,
+    ForecastGrid, HORIZON_LABELS, NUM_HORIZONS, is_side_file, key_of, kitti_key, prediction_path,
+    read_forecast_file,
 };
 
 /// The nuScenes versions looked for under a data root, in order.
@@ -72,6 +73,15 @@ pub enum EvalError {
         /// The prediction file.
         path: PathBuf,
     },
+    /// Files in the prediction folder that are not a prediction of the split, with
+    /// [`ExtraFilePolicy::Error`].
+    #[error("{dir}: {extra} (--strict)")]
+    ExtraFiles {
+        /// The files.
+        extra: ExtraFiles,
+        /// The prediction folder.
+        dir: PathBuf,
+    },
     /// A dataset folder that yields nothing to evaluate.
     #[error("{reason}: {path}")]
     NoSamples {
@@ -80,6 +90,138 @@ pub enum EvalError {
         /// The dataset root.
         path: PathBuf,
     },
+}
+
+/// What evaluation does with files in the prediction folder that are not a prediction for a
+/// sample of the split ([`ExtraFiles`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum ExtraFilePolicy {
+    /// Score anyway and list them in [`EvalResult::extra`] (the CLI prints a warning).
+    #[default]
+    Warn,
+    /// Fail with [`EvalError::ExtraFiles`] before scoring.
+    Error,
+}
+
+/// How many names [`ExtraFiles`]' message lists per kind.
+pub const EXTRA_FILES_SHOWN: usize = 10;
+
+/// Files of a prediction folder that evaluation does not read: a `.npz` whose key is not a
+/// sample of the evaluated split, and any other file except what `predict` writes beside the
+/// predictions ([`crate::predictions::is_side_file`]). Paths are relative to the folder,
+/// `/`-separated, sorted.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct ExtraFiles {
+    /// `<key>.npz` files whose key is not a sample of the split.
+    pub not_in_split: Vec<String>,
+    /// Files that are not `.npz` predictions at all.
+    pub unexpected: Vec<String>,
+}
+
+impl ExtraFiles {
+    /// Lists `pred_dir` recursively and keeps what is not `<key>.npz` for a key of `keys`.
+    ///
+    /// # Errors
+    /// A folder that cannot be listed (named).
+    pub fn find<'a>(
+        pred_dir: &Path,
+        keys: impl IntoIterator<Item = &'a str>,
+    ) -> Result<Self, OccDataError> {
+        let keys: std::collections::HashSet<&str> = keys.into_iter().collect();
+        let mut out = Self::default();
+        let mut stack = vec![(pred_dir.to_path_buf(), String::new())];
+        while let Some((dir, prefix)) = stack.pop() {
+            let io = |e| OccDataError::io(&dir, e);
+            for entry in std::fs::read_dir(&dir).map_err(io)? {
+                let entry = entry.map_err(io)?;
+                let name = entry.file_name().to_string_lossy().into_owned();
+                let rel = format!("{prefix}{name}");
+                if entry.file_type().map_err(io)?.is_dir() {
+                    stack.push((entry.path(), format!("{rel}/")));
+                } else if !is_side_file(&rel) {
+                    match key_of(&rel) {
+                        Some(key) if keys.contains(key) => {}
+                        Some(_) => out.not_in_split.push(rel),
+                        None => out.unexpected.push(rel),
+                    }
+                }
+            }
+        }
+        out.not_in_split.sort();
+        out.unexpected.sort();
+        Ok(out)
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.not_in_split.is_empty() && self.unexpected.is_empty()
+    }
+
+    /// How many there are.
+    pub fn len(&self) -> usize {
+        self.not_in_split.len() + self.unexpected.len()
+    }
+}
+
+impl std::fmt::Display for ExtraFiles {
+    /// `N file(s) are not predictions for a sample of the split: K prediction(s) for samples
+    /// not in the split (a.npz, ...) and U unexpected file(s) (notes.txt, ...)`, at most
+    /// [`EXTRA_FILES_SHOWN`] names per kind.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let list = |names: &[String]| {
+            let mut s = names
+                .iter()
+                .take(EXTRA_FILES_SHOWN)
+                .map(String::as_str)
+                .collect::<Vec<_>>()
+                .join(", ");
+            if names.len() > EXTRA_FILES_SHOWN {
+                let _ = write!(s, ", ... and {} more", names.len() - EXTRA_FILES_SHOWN);
+            }
+            s
+        };
+        write!(
+            f,
+            "{} file(s) are not predictions for a sample of the evaluated split",
+            self.len()
+        )?;
+        let mut parts = Vec::new();
+        if !self.not_in_split.is_empty() {
+            parts.push(format!(
+                "{} prediction(s) for samples not in the split ({})",
+                self.not_in_split.len(),
+                list(&self.not_in_split)
+            ));
+        }
+        if !self.unexpected.is_empty() {
+            parts.push(format!(
+                "{} unexpected file(s) ({})",
+                self.unexpected.len(),
+                list(&self.unexpected)
+            ));
+        }
+        if !parts.is_empty() {
+            write!(f, ": {}", parts.join(" and "))?;
+        }
+        Ok(())
+    }
+}
+
+/// [`ExtraFiles::find`], then the policy: `Ok` with the list for [`ExtraFilePolicy::Warn`],
+/// [`EvalError::ExtraFiles`] for [`ExtraFilePolicy::Error`] when there are any.
+fn check_extra<'a>(
+    pred_dir: &Path,
+    keys: impl IntoIterator<Item = &'a str>,
+    policy: ExtraFilePolicy,
+) -> Result<ExtraFiles, EvalError> {
+    let extra = ExtraFiles::find(pred_dir, keys)?;
+    if policy == ExtraFilePolicy::Error && !extra.is_empty() {
+        return Err(EvalError::ExtraFiles {
+            extra,
+            dir: pred_dir.to_path_buf(),
+        });
+    }
+    Ok(extra)
 }
 
 /// Which nuScenes convention(s) to score.
@@ -289,6 +431,8 @@ pub struct EvalResult {
     pub occ3d: Option<MetricResult>,
     /// SSC convention (SemanticKITTI).
     pub ssc: Option<MetricResult>,
+    /// Files of the prediction folder that were not evaluated (with [`ExtraFilePolicy::Warn`]).
+    pub extra: ExtraFiles,
 }
 
 impl EvalResult {
@@ -449,6 +593,7 @@ pub fn evaluate_nuscenes(
         pred_dir,
         split,
         convention,
+        ExtraFilePolicy::Warn,
         &ProgressBar::hidden(),
     )
 }
@@ -457,14 +602,18 @@ pub fn evaluate_nuscenes(
 /// Occ3D set at `data_root` (Occ3D `gts/` inside the data root, as the synthetic writer and
 /// the official layout put it).
 ///
+/// Files in `pred_dir` that are not the prediction of a window of `split` are listed in
+/// [`EvalResult::extra`], or fail the call with [`ExtraFilePolicy::Error`].
+///
 /// # Errors
-/// A split without windows, missing predictions (all counted, the first named), a malformed
-/// prediction or GT file (named).
+/// A split without windows, missing predictions (all counted, the first named), extra files
+/// with [`ExtraFilePolicy::Error`], a malformed prediction or GT file (named).
 pub fn evaluate_nuscenes_with(
     data_root: impl AsRef<Path>,
     pred_dir: impl AsRef<Path>,
     split: Split,
     convention: Convention,
+    extra: ExtraFilePolicy,
     progress: &ProgressBar,
 ) -> Result<EvalResult, EvalError> {
     let data_root = data_root.as_ref();
@@ -484,6 +633,7 @@ pub fn evaluate_nuscenes_with(
         pred_dir.as_ref(),
         convention,
         split.as_str(),
+        extra,
         progress,
     )
 }
@@ -498,9 +648,11 @@ pub fn evaluate_windows(
     pred_dir: &Path,
     convention: Convention,
     split_name: &str,
+    extra: ExtraFilePolicy,
     progress: &ProgressBar,
 ) -> Result<EvalResult, EvalError> {
     check_present(pred_dir, windows.iter().map(|w| w.current.clone()))?;
+    let extra = check_extra(pred_dir, windows.iter().map(|w| w.current.as_str()), extra)?;
     progress.set_length(windows.len() as u64);
     let total = par_accumulate(
         windows,
@@ -532,6 +684,7 @@ pub fn evaluate_windows(
             .occ3d()
             .then(|| MetricResult::from_confusions(Metric::Occ3d, occ3d)),
         ssc: None,
+        extra,
     })
 }
 
@@ -666,18 +819,28 @@ pub fn evaluate_kitti(
     pred_dir: impl AsRef<Path>,
     split: KittiSplit,
 ) -> Result<EvalResult, EvalError> {
-    evaluate_kitti_with(root, pred_dir, split, &ProgressBar::hidden())
+    evaluate_kitti_with(
+        root,
+        pred_dir,
+        split,
+        ExtraFilePolicy::Warn,
+        &ProgressBar::hidden(),
+    )
 }
 
 /// Scores `pred_dir/<SS>/<FFFFFF>.npz` with the SSC metric against the targets `f+10, f+20,
 /// f+30` of every sample of `split` (a missing `.invalid` masks nothing).
 ///
+/// Extra files in `pred_dir` are handled as in [`evaluate_nuscenes_with`].
+///
 /// # Errors
-/// No samples, missing predictions (counted, the first named), malformed files (named).
+/// No samples, missing predictions (counted, the first named), extra files with
+/// [`ExtraFilePolicy::Error`], malformed files or raw label ids outside `learning_map` (named).
 pub fn evaluate_kitti_with(
     root: impl AsRef<Path>,
     pred_dir: impl AsRef<Path>,
     split: KittiSplit,
+    extra: ExtraFilePolicy,
     progress: &ProgressBar,
 ) -> Result<EvalResult, EvalError> {
     let root = root.as_ref();
@@ -692,10 +855,12 @@ pub fn evaluate_kitti_with(
             path: root.to_path_buf(),
         });
     }
-    check_present(
-        pred_dir,
-        samples.iter().map(|s| kitti_key(s.sequence, s.frame)),
-    )?;
+    let keys: Vec<String> = samples
+        .iter()
+        .map(|s| kitti_key(s.sequence, s.frame))
+        .collect();
+    check_present(pred_dir, keys.iter().cloned())?;
+    let extra = check_extra(pred_dir, keys.iter().map(String::as_str), extra)?;
     progress.set_length(samples.len() as u64);
     let total = par_accumulate(
         &samples,
@@ -718,6 +883,7 @@ pub fn evaluate_kitti_with(
         official: None,
         occ3d: None,
         ssc: Some(MetricResult::from_confusions(Metric::Ssc, total)),
+        extra,
     })
 }
 
@@ -727,7 +893,8 @@ pub(crate) fn kitti_target(
     sequence: u32,
     frame: u32,
 ) -> Result<(Vec<u8>, Vec<u8>), OccDataError> {
-    let raw = occ_data::kitti::read_label(layout.voxel_path(sequence, frame, VoxelFile::Label))?;
+    let raw =
+        occ_data::kitti::read_ssc_label(layout.voxel_path(sequence, frame, VoxelFile::Label))?;
     let invalid_path = layout.voxel_path(sequence, frame, VoxelFile::Invalid);
     let invalid = if invalid_path.is_file() {
         occ_data::kitti::read_bits(&invalid_path)?
@@ -878,7 +1045,124 @@ mod tests {
             )),
             occ3d: Some(MetricResult::from_confusions(Metric::Occ3d, confusions)),
             ssc: None,
+            extra: ExtraFiles::default(),
         }
+    }
+
+    #[test]
+    fn extra_files_are_classified_and_listed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let files = [
+            "tok.npz",
+            "08/000000.npz",
+            "other.npz",
+            "08/000005.npz",
+            "notes.txt",
+            "tok.npy",
+            "predict.json",
+            "png/tok.png",
+            "png/stray.txt",
+        ];
+        for f in files {
+            let p = dir.path().join(f);
+            std::fs::create_dir_all(p.parent().expect("parent")).expect("mkdir");
+            std::fs::write(p, b"x").expect("write");
+        }
+        let extra = ExtraFiles::find(dir.path(), ["tok", "08/000000"]).expect("list");
+        assert_eq!(extra.not_in_split, ["08/000005.npz", "other.npz"]);
+        assert_eq!(extra.unexpected, ["notes.txt", "png/stray.txt", "tok.npy"]);
+        let msg = extra.to_string();
+        assert!(
+            msg.starts_with("5 file(s) are not predictions")
+                && msg.contains("2 prediction(s) for samples not in the split (08/000005.npz")
+                && msg.contains("3 unexpected file(s) (notes.txt, png/stray.txt, tok.npy)"),
+            "{msg}"
+        );
+        assert!(
+            ExtraFiles::find(dir.path(), ["tok", "08/000000", "other", "08/000005"])
+                .expect("list")
+                .not_in_split
+                .is_empty()
+        );
+        // many: the first EXTRA_FILES_SHOWN names and a count
+        for i in 0..12 {
+            std::fs::write(dir.path().join(format!("junk{i:02}.bin")), b"x").expect("write");
+        }
+        let msg = ExtraFiles::find(dir.path(), ["tok"])
+            .expect("list")
+            .to_string();
+        assert!(
+            msg.contains("15 unexpected file(s) (junk00.bin, ")
+                && msg.contains("junk09.bin, ... and 5 more)")
+                && !msg.contains("junk10.bin"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn eval_warns_about_an_extra_file_and_strict_fails_naming_it() {
+        let data = tempfile::tempdir().expect("tempdir");
+        let config = occ_synth::NuScenesSynthConfig {
+            seed: 5,
+            num_scenes: 2,
+            keyframes_per_scene: 8,
+            image_size: (96, 54),
+            ..Default::default()
+        };
+        occ_synth::write_nuscenes(&config, data.path(), &ProgressBar::hidden()).expect("synth");
+        let pred = tempfile::tempdir().expect("tempdir");
+        let n = crate::baselines::future_gt_oracle(
+            data.path(),
+            pred.path(),
+            Split::Val,
+            &ProgressBar::hidden(),
+        )
+        .expect("oracle");
+        assert_eq!(n, 2);
+        let eval = |policy| {
+            evaluate_nuscenes_with(
+                data.path(),
+                pred.path(),
+                Split::Val,
+                Convention::Official,
+                policy,
+                &ProgressBar::hidden(),
+            )
+        };
+        // clean folder: nothing to report either way
+        assert!(
+            eval(ExtraFilePolicy::Error)
+                .expect("clean")
+                .extra
+                .is_empty()
+        );
+        std::fs::write(pred.path().join("stale-notes.txt"), b"x").expect("write");
+        // a prediction of a train-split sample is not part of val
+        let train = build_windows(&load_nuscenes(data.path()).expect("load"), Split::Train)
+            .expect("windows");
+        let train_key = &train[0].current;
+        std::fs::copy(
+            std::fs::read_dir(pred.path())
+                .expect("dir")
+                .map(|e| e.expect("entry").path())
+                .find(|p| p.extension().is_some_and(|e| e == "npz"))
+                .expect("a prediction"),
+            prediction_path(pred.path(), train_key),
+        )
+        .expect("copy");
+        let r = eval(ExtraFilePolicy::Warn).expect("warn only");
+        assert!((r.official.as_ref().expect("official").iou()[0] - 100.0).abs() < 1e-9);
+        assert_eq!(r.extra.unexpected, ["stale-notes.txt"]);
+        assert_eq!(r.extra.not_in_split, [format!("{train_key}.npz")]);
+        let err = eval(ExtraFilePolicy::Error)
+            .expect_err("strict")
+            .to_string();
+        assert!(
+            err.contains("stale-notes.txt")
+                && err.contains(&format!("{train_key}.npz"))
+                && err.contains("--strict"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -8,6 +8,10 @@
 //!   `0..=19` (0 = empty; 255 = ignore is not a prediction). `<FFFFFF>` is the current frame `f`
 //!   of the window whose targets are `f+10, f+20, f+30`.
 //!
+//! Besides the `.npz` files a prediction folder may hold what `forecastocc predict` writes next
+//! to them ([`is_side_file`]): `predict.json` and the pictures `png/**/*.png`. `eval` reports
+//! every other file (see `crate::evaluate::ExtraFiles`).
+//!
 //! Files are written atomically and deflated (like `np.savez_compressed`), so
 //! `np.load(path)["semantics"]` reads them. The reader validates dtype, shape and value range;
 //! every error names the file.
@@ -114,6 +118,18 @@ fn check_range(data: &[u8], grid: ForecastGrid, path: &Path) -> Result<(), OccDa
             ))
         }
     }
+}
+
+/// Whether `rel` (a path relative to a prediction folder, `/`-separated) is one of the files
+/// `forecastocc predict` writes beside the predictions: `predict.json` or `png/**/*.png`.
+pub fn is_side_file(rel: &str) -> bool {
+    rel == "predict.json" || (rel.starts_with("png/") && rel.ends_with(".png"))
+}
+
+/// The prediction key of `rel` (a path relative to a prediction folder, `/`-separated): `rel`
+/// without its `.npz` extension, or `None` for any other extension.
+pub fn key_of(rel: &str) -> Option<&str> {
+    rel.strip_suffix(".npz").filter(|k| !k.is_empty())
 }
 
 /// Writes the three horizons of `key` to `DIR/<key>.npz` atomically (deflated), after checking

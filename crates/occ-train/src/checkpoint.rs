@@ -4,7 +4,18 @@
 //! count, per-parameter optimizer steps), and `step-<step>.json` beside it with the same loop
 //! state and the resolved training config. Both are written to a temporary sibling, fsynced and
 //! renamed (occ-data `atomic`), so a killed run never leaves a half checkpoint under the final
-//! name. [`latest_checkpoint`] picks the highest step whose file reads back.
+//! name. The `.json` is renamed first and the `.ckpt` rename is the commit point: a checkpoint
+//! exists only when its `.ckpt` has a `.json` beside it that parses and names the same step
+//! ([`list_checkpoints`]; resume, `predict` and `init_from` all use this rule). A kill between
+//! the two renames leaves a `.json` alone, which the next locked start removes
+//! ([`remove_stale_files`]). [`latest_checkpoint`] picks the highest complete step whose file
+//! reads back.
+//!
+//! Run folders ([`RunLock`]): a training process holds an advisory exclusive lock on
+//! `<run>/.lock` (with its PID written in it) for the whole run, so a second process on the
+//! same folder is refused; the lock dies with the process. While holding it, no other writer is
+//! alive, so every `*.tmp-<pid>` temporary of a killed writer and every orphan checkpoint file
+//! in the folder is garbage and is removed.
 //!
 //! Format (little endian): magic `OCCCKPT1`, `u64` header length, a JSON header
 //! ([`CheckpointHeader`]), then the f32 data of every tensor in header order.
@@ -14,6 +25,7 @@
 //! `seed + step + epoch + cursor` *is* the RNG state.
 
 use std::collections::BTreeMap;
+use std::fs;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
@@ -23,6 +35,18 @@ use crate::{OccTrainError, Result};
 const MAGIC: &[u8; 8] = b"OCCCKPT1";
 /// Checkpoint file extension.
 pub const CHECKPOINT_EXT: &str = "ckpt";
+/// Extension of the side file beside every checkpoint (loop state + training config).
+pub const SIDE_EXT: &str = "json";
+/// Sub-folder of a run folder holding the checkpoints.
+pub const CHECKPOINT_SUBDIR: &str = "checkpoints";
+/// The run's resolved training config, in the run folder.
+pub const CONFIG_FILE: &str = "config.json";
+/// One JSON line per step, in the run folder.
+pub const METRICS_FILE: &str = "metrics.jsonl";
+/// The loss curves, in the run folder.
+pub const LOSS_PLOT_FILE: &str = "loss.png";
+/// The advisory lock of a run folder (holds the PID of its holder).
+pub const LOCK_FILE: &str = ".lock";
 
 /// Loop state stored in every checkpoint.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -68,6 +92,48 @@ pub struct CheckpointHeader {
     pub tensors: Vec<TensorRecord>,
 }
 
+/// The side file `step-<step>.json` of a checkpoint.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SideFile {
+    /// The loop state (the same as in the checkpoint's header).
+    pub state: LoopState,
+    /// The resolved training config (a serialized [`crate::TrainConfig`]).
+    pub config: serde_json::Value,
+}
+
+/// Path of the side file of `checkpoint`.
+pub fn side_path(checkpoint: &Path) -> PathBuf {
+    checkpoint.with_extension(SIDE_EXT)
+}
+
+/// Reads the side file of `checkpoint`.
+///
+/// # Errors
+/// I/O errors naming a missing checkpoint; [`OccTrainError::Checkpoint`] naming the checkpoint
+/// when its side file is missing (the checkpoint is incomplete); I/O or JSON errors naming the
+/// side file.
+pub fn read_side_file(checkpoint: &Path) -> Result<SideFile> {
+    if let Err(e) = fs::metadata(checkpoint) {
+        return Err(OccTrainError::io(checkpoint, e));
+    }
+    let path = side_path(checkpoint);
+    let text = match fs::read(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(OccTrainError::checkpoint(
+                checkpoint,
+                format!(
+                    "incomplete checkpoint: its side file {} is missing (the writer was killed \
+                     before the commit, or the file was removed)",
+                    path.display()
+                ),
+            ));
+        }
+        Err(e) => return Err(OccTrainError::io(&path, e)),
+    };
+    serde_json::from_slice(&text).map_err(|source| OccTrainError::Json { path, source })
+}
+
 /// A checkpoint in memory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Checkpoint {
@@ -86,8 +152,34 @@ pub fn checkpoint_path(dir: &Path, step: u64) -> PathBuf {
     dir.join(format!("step-{step:08}.{CHECKPOINT_EXT}"))
 }
 
-/// Writes `ckpt` (and `config` + loop state as JSON beside it) atomically; removes all but the
-/// newest `keep_last` checkpoints (0 = keep all). Returns the checkpoint path.
+/// `step` of a file named `step-<step>.<ext>` with `ext` the given extension.
+fn step_of(name: &str, ext: &str) -> Option<u64> {
+    let stem = name.strip_suffix(ext)?.strip_suffix('.')?;
+    let digits = stem.strip_prefix("step-")?;
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok()
+}
+
+/// Whether `name` is a temporary of occ-data's atomic writer (`<name>.tmp-<pid>`).
+fn is_atomic_temp(name: &str) -> bool {
+    name.rsplit_once(".tmp-").is_some_and(|(base, pid)| {
+        !base.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())
+    })
+}
+
+/// Makes the renames in `dir` durable in their order (best effort; a no-op where folders
+/// cannot be opened).
+fn sync_dir(dir: &Path) {
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+}
+
+/// Writes `ckpt` (and `config` + loop state as JSON beside it) atomically, the `.json` first and
+/// the `.ckpt` last (the commit point); then removes all but `keep_last` checkpoints (0 = keep
+/// all): the one just written and the newest others. Returns the checkpoint path.
 ///
 /// # Errors
 /// I/O errors naming the file.
@@ -123,7 +215,19 @@ pub fn save_checkpoint(
         path: path.clone(),
         source: e,
     })?;
-    occ_data::atomic::write_atomic_with(&path, |w| {
+    let side = SideFile {
+        state: ckpt.state.clone(),
+        config: config.clone(),
+    };
+    let json_path = side_path(&path);
+    let text = serde_json::to_vec_pretty(&side).map_err(|e| OccTrainError::Json {
+        path: json_path.clone(),
+        source: e,
+    })?;
+    occ_data::atomic::write_atomic(&json_path, &text)?;
+    sync_dir(dir);
+    let had_checkpoint = path.exists();
+    let written = occ_data::atomic::write_atomic_with(&path, |w| {
         w.write_all(MAGIC)?;
         w.write_all(&(header_bytes.len() as u64).to_le_bytes())?;
         w.write_all(&header_bytes)?;
@@ -135,21 +239,25 @@ pub fn save_checkpoint(
             w.write_all(&buf)?;
         }
         Ok(())
-    })?;
-    let side = serde_json::json!({ "state": ckpt.state, "config": config });
-    let json_path = path.with_extension("json");
-    let text = serde_json::to_vec_pretty(&side).map_err(|e| OccTrainError::Json {
-        path: json_path.clone(),
-        source: e,
-    })?;
-    occ_data::atomic::write_atomic(&json_path, &text)?;
+    });
+    if let Err(e) = written {
+        if !had_checkpoint {
+            // no commit: the side file alone would be an orphan
+            let _ = fs::remove_file(&json_path);
+        }
+        return Err(e.into());
+    }
+    sync_dir(dir);
     if keep_last > 0 {
-        let mut all = list_checkpoints(dir)?;
-        all.sort();
-        let n = all.len();
-        for (_, old) in all.into_iter().take(n.saturating_sub(keep_last)) {
-            let _ = std::fs::remove_file(&old);
-            let _ = std::fs::remove_file(old.with_extension("json"));
+        let others: Vec<(u64, PathBuf)> = list_checkpoints(dir)?
+            .into_iter()
+            .filter(|(s, _)| *s != ckpt.state.step)
+            .collect();
+        let n = others.len();
+        for (_, old) in others.into_iter().take(n.saturating_sub(keep_last - 1)) {
+            // the .ckpt first: once it is gone, the checkpoint no longer exists
+            let _ = fs::remove_file(&old);
+            let _ = fs::remove_file(side_path(&old));
         }
     }
     Ok(path)
@@ -227,12 +335,9 @@ pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
     Ok(ckpt)
 }
 
-/// `(step, path)` of every checkpoint file in `dir` (none if `dir` does not exist).
-///
-/// # Errors
-/// I/O errors listing an existing folder.
-pub fn list_checkpoints(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
-    let entries = match std::fs::read_dir(dir) {
+/// File names in `dir` (none if `dir` does not exist).
+fn file_names(dir: &Path) -> Result<Vec<String>> {
+    let entries = match fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(OccTrainError::io(dir, e)),
@@ -240,30 +345,48 @@ pub fn list_checkpoints(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let mut out = Vec::new();
     for entry in entries {
         let entry = entry.map_err(|e| OccTrainError::io(dir, e))?;
-        let path = entry.path();
-        if path.extension().and_then(|e| e.to_str()) != Some(CHECKPOINT_EXT) {
-            continue;
-        }
-        let step = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .and_then(|s| s.strip_prefix("step-"))
-            .and_then(|s| s.parse::<u64>().ok());
-        if let Some(step) = step {
-            out.push((step, path));
+        if let Some(name) = entry.file_name().to_str() {
+            out.push(name.to_string());
         }
     }
+    out.sort();
     Ok(out)
 }
 
-/// The newest checkpoint of `dir` that reads back (a damaged newest one is skipped with a
-/// warning), or `None`.
+/// `(step, path)` of every complete checkpoint in `dir`, by step (none if `dir` does not
+/// exist): a `step-<step>.ckpt` whose `step-<step>.json` exists, parses and names the same
+/// step. Incomplete ones (a writer killed between the two renames) are skipped with a warning.
+///
+/// # Errors
+/// I/O errors listing an existing folder.
+pub fn list_checkpoints(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let mut out = Vec::new();
+    for name in file_names(dir)? {
+        let Some(step) = step_of(&name, CHECKPOINT_EXT) else {
+            continue;
+        };
+        let path = dir.join(&name);
+        match read_side_file(&path) {
+            Ok(side) if side.state.step == step => out.push((step, path)),
+            Ok(side) => log::warn!(
+                "ignoring checkpoint {}: its side file names step {}",
+                path.display(),
+                side.state.step
+            ),
+            Err(e) => log::warn!("ignoring checkpoint: {e}"),
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The newest complete checkpoint of `dir` ([`list_checkpoints`]) that reads back (a damaged
+/// newest one is skipped with a warning), or `None`.
 ///
 /// # Errors
 /// I/O errors listing `dir`.
 pub fn latest_checkpoint(dir: &Path) -> Result<Option<(PathBuf, Checkpoint)>> {
     let mut all = list_checkpoints(dir)?;
-    all.sort();
     while let Some((_, path)) = all.pop() {
         match load_checkpoint(&path) {
             Ok(c) => return Ok(Some((path, c))),
@@ -271,6 +394,235 @@ pub fn latest_checkpoint(dir: &Path) -> Result<Option<(PathBuf, Checkpoint)>> {
         }
     }
     Ok(None)
+}
+
+// ------------------------------------------------------------------------------------------
+// Run folders
+
+/// The advisory exclusive lock on `<run>/.lock`, held for the whole run (released on drop, and
+/// by the operating system when the process dies).
+#[derive(Debug)]
+pub struct RunLock {
+    run_dir: PathBuf,
+    file: fs::File,
+    created_dir: bool,
+    created_lock: bool,
+}
+
+impl RunLock {
+    /// Creates `run_dir` if needed and locks it, writing this process's PID into the lock file.
+    ///
+    /// # Errors
+    /// [`OccTrainError::RunLocked`] (with the holder's PID when readable) when another process
+    /// holds the lock; I/O errors.
+    pub fn acquire(run_dir: &Path) -> Result<Self> {
+        let created_dir = !run_dir.exists();
+        fs::create_dir_all(run_dir).map_err(|e| OccTrainError::io(run_dir, e))?;
+        let path = run_dir.join(LOCK_FILE);
+        let result = Self::lock_file(&path);
+        let (mut file, created_lock) = match result {
+            Ok(f) => f,
+            Err(e) => {
+                if created_dir && !matches!(e, OccTrainError::RunLocked { .. }) {
+                    let _ = fs::remove_dir(run_dir);
+                }
+                return Err(e);
+            }
+        };
+        let written = (|| {
+            file.set_len(0)?;
+            writeln!(file, "{}", std::process::id())?;
+            file.flush()
+        })();
+        written.map_err(|e| OccTrainError::io(&path, e))?;
+        Ok(Self {
+            run_dir: run_dir.to_path_buf(),
+            file,
+            created_dir,
+            created_lock,
+        })
+    }
+
+    /// Opens and locks `path`; retries when the file was replaced between opening and locking
+    /// (a holder removing it on its way out), so two processes never lock different files.
+    fn lock_file(path: &Path) -> Result<(fs::File, bool)> {
+        let run_dir = path.parent().unwrap_or(Path::new("."));
+        for _ in 0..16 {
+            let existed = path.exists();
+            let file = fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .open(path)
+                .map_err(|e| OccTrainError::io(path, e))?;
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(fs::TryLockError::WouldBlock) => {
+                    let pid = fs::read_to_string(path)
+                        .ok()
+                        .and_then(|t| t.trim().parse::<u32>().ok());
+                    return Err(OccTrainError::RunLocked {
+                        path: run_dir.to_path_buf(),
+                        pid,
+                    });
+                }
+                Err(fs::TryLockError::Error(e)) => return Err(OccTrainError::io(path, e)),
+            }
+            if same_file(&file, path) {
+                return Ok((file, !existed));
+            }
+        }
+        Err(OccTrainError::io(
+            path,
+            std::io::Error::other("the lock file keeps being replaced"),
+        ))
+    }
+
+    /// The locked run folder.
+    pub fn run_dir(&self) -> &Path {
+        &self.run_dir
+    }
+
+    /// Releases the lock and removes what acquiring it created: the lock file (if it was new)
+    /// and the run folder (if it was new and is now empty). For a run that failed before it
+    /// wrote anything.
+    pub fn release_and_remove(self) {
+        if self.created_lock {
+            let _ = fs::remove_file(self.run_dir.join(LOCK_FILE));
+        }
+        drop(self.file);
+        if self.created_dir {
+            let _ = fs::remove_dir(&self.run_dir);
+        }
+    }
+}
+
+/// Whether the open `file` is the file at `path` now.
+#[cfg(unix)]
+fn same_file(file: &fs::File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt as _;
+    match (file.metadata(), fs::metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+/// Whether the open `file` is the file at `path` now (not checked off Unix).
+#[cfg(not(unix))]
+fn same_file(_file: &fs::File, path: &Path) -> bool {
+    path.exists()
+}
+
+/// What of a previous run `run_dir` holds (`config.json`, `metrics.jsonl`, `loss.png`, files of
+/// checkpoints, complete or not), as a list for messages; `None` when nothing.
+///
+/// # Errors
+/// I/O errors listing the folders.
+pub fn describe_run(run_dir: &Path) -> Result<Option<String>> {
+    let mut found: Vec<String> = [CONFIG_FILE, METRICS_FILE, LOSS_PLOT_FILE]
+        .into_iter()
+        .filter(|f| run_dir.join(f).exists())
+        .map(str::to_string)
+        .collect();
+    let ckpt_files = file_names(&run_dir.join(CHECKPOINT_SUBDIR))?
+        .iter()
+        .filter(|n| step_of(n, CHECKPOINT_EXT).is_some() || step_of(n, SIDE_EXT).is_some())
+        .count();
+    if ckpt_files > 0 {
+        found.push(format!(
+            "{ckpt_files} checkpoint files in {CHECKPOINT_SUBDIR}/"
+        ));
+    }
+    Ok((!found.is_empty()).then(|| found.join(", ")))
+}
+
+fn remove_listed(paths: Vec<PathBuf>) -> Result<Vec<PathBuf>> {
+    let mut removed = Vec::new();
+    for p in paths {
+        match fs::remove_file(&p) {
+            Ok(()) => removed.push(p),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(OccTrainError::io(&p, e)),
+        }
+    }
+    Ok(removed)
+}
+
+/// Removes the garbage of killed writers from a run folder whose [`RunLock`] the caller holds
+/// (so no other writer is alive): every `*.tmp-<pid>` in the folder and in its checkpoint
+/// folder, every `step-<n>.ckpt` without its `step-<n>.json` and every `step-<n>.json` without its
+/// `step-<n>.ckpt`. Returns what was removed (each is also logged).
+///
+/// # Errors
+/// I/O errors.
+pub fn remove_stale_files(lock: &RunLock) -> Result<Vec<PathBuf>> {
+    let run_dir = lock.run_dir();
+    let ckpt_dir = run_dir.join(CHECKPOINT_SUBDIR);
+    let mut stale = Vec::new();
+    for dir in [run_dir, ckpt_dir.as_path()] {
+        for name in file_names(dir)? {
+            if is_atomic_temp(&name) {
+                stale.push(dir.join(name));
+            }
+        }
+    }
+    let names = file_names(&ckpt_dir)?;
+    for name in &names {
+        let partner_ext = if step_of(name, CHECKPOINT_EXT).is_some() {
+            SIDE_EXT
+        } else if step_of(name, SIDE_EXT).is_some() {
+            CHECKPOINT_EXT
+        } else {
+            continue;
+        };
+        let path = ckpt_dir.join(name);
+        if !path.with_extension(partner_ext).exists() {
+            stale.push(path);
+        }
+    }
+    let removed = remove_listed(stale)?;
+    for p in &removed {
+        log::warn!("removed a killed writer's leftover: {}", p.display());
+    }
+    Ok(removed)
+}
+
+/// Removes the files a previous run wrote into `run_dir` (`--overwrite`): its checkpoints and
+/// their side files, temporaries, `config.json`, `metrics.jsonl` and `loss.png`; other files
+/// are kept, and so is the lock file, which the caller holds (removing a held lock file would
+/// let a third process lock a new one). Returns what was removed (each is also logged).
+///
+/// # Errors
+/// I/O errors.
+pub fn clear_run(lock: &RunLock) -> Result<Vec<PathBuf>> {
+    let run_dir = lock.run_dir();
+    let ckpt_dir = run_dir.join(CHECKPOINT_SUBDIR);
+    let mut paths: Vec<PathBuf> = [CONFIG_FILE, METRICS_FILE, LOSS_PLOT_FILE]
+        .into_iter()
+        .map(|f| run_dir.join(f))
+        .collect();
+    for name in file_names(run_dir)? {
+        if is_atomic_temp(&name) {
+            paths.push(run_dir.join(name));
+        }
+    }
+    for name in file_names(&ckpt_dir)? {
+        if step_of(&name, CHECKPOINT_EXT).is_some()
+            || step_of(&name, SIDE_EXT).is_some()
+            || is_atomic_temp(&name)
+        {
+            paths.push(ckpt_dir.join(name));
+        }
+    }
+    let removed = remove_listed(paths)?;
+    if ckpt_dir.is_dir() && file_names(&ckpt_dir)?.is_empty() {
+        fs::remove_dir(&ckpt_dir).map_err(|e| OccTrainError::io(&ckpt_dir, e))?;
+    }
+    for p in &removed {
+        log::info!("--overwrite: removed {}", p.display());
+    }
+    Ok(removed)
 }
 
 #[cfg(test)]
@@ -307,6 +659,41 @@ mod tests {
     }
 
     #[test]
+    fn temporaries_and_checkpoint_names() {
+        assert!(is_atomic_temp("step-00000002.ckpt.tmp-4242"));
+        assert!(is_atomic_temp("config.json.tmp-1"));
+        assert!(!is_atomic_temp("notes.tmp-draft"));
+        assert!(!is_atomic_temp(".tmp-12"));
+        assert!(!is_atomic_temp("config.json.tmp-"));
+        assert_eq!(step_of("step-00000012.ckpt", CHECKPOINT_EXT), Some(12));
+        assert_eq!(step_of("step-00000012.json", SIDE_EXT), Some(12));
+        assert_eq!(step_of("step-00000012.ckpt.tmp-3", CHECKPOINT_EXT), None);
+        assert_eq!(step_of("step-.ckpt", CHECKPOINT_EXT), None);
+        assert_eq!(step_of("best.ckpt", CHECKPOINT_EXT), None);
+    }
+
+    #[test]
+    fn a_checkpoint_exists_only_with_its_side_file() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let cfg = serde_json::json!({"preset": "tiny"});
+        let p = save_checkpoint(dir.path(), &sample(3), &cfg, 0).expect("save");
+        assert_eq!(list_checkpoints(dir.path()).expect("list").len(), 1);
+        // a side file naming another step does not count either
+        let side = std::fs::read(side_path(&p)).expect("side");
+        std::fs::copy(&p, checkpoint_path(dir.path(), 4)).expect("copy");
+        std::fs::write(side_path(&checkpoint_path(dir.path(), 4)), side).expect("write");
+        std::fs::copy(&p, checkpoint_path(dir.path(), 5)).expect("copy");
+        let listed: Vec<u64> = list_checkpoints(dir.path())
+            .expect("list")
+            .into_iter()
+            .map(|x| x.0)
+            .collect();
+        assert_eq!(listed, vec![3]);
+        let err = read_side_file(&checkpoint_path(dir.path(), 5)).unwrap_err();
+        assert!(err.to_string().contains("incomplete checkpoint"), "{err}");
+    }
+
+    #[test]
     fn round_trip_latest_and_pruning() {
         let dir = tempfile::tempdir().expect("tempdir");
         let cfg = serde_json::json!({"preset": "tiny"});
@@ -328,8 +715,15 @@ mod tests {
         assert_eq!(ckpt, sample(10));
         let side = std::fs::read_to_string(path.with_extension("json")).expect("json");
         assert!(side.contains("\"preset\": \"tiny\""));
-        // a damaged newest file is skipped
+        // a damaged newest file (with a valid side file) is skipped
         std::fs::write(checkpoint_path(dir.path(), 11), b"OCCCKPT1garbage").expect("write");
+        let side = SideFile {
+            state: sample(11).state,
+            config: cfg.clone(),
+        };
+        let side = serde_json::to_vec(&side).expect("ser");
+        std::fs::write(side_path(&checkpoint_path(dir.path(), 11)), side).expect("write");
+        assert_eq!(list_checkpoints(dir.path()).expect("list").len(), 3);
         let (path, _) = latest_checkpoint(dir.path()).expect("ok").expect("some");
         assert_eq!(path, checkpoint_path(dir.path(), 10));
         let err = load_checkpoint(&checkpoint_path(dir.path(), 11)).unwrap_err();

@@ -31,11 +31,46 @@ pub enum OccTrainError {
         /// The checkpoint file.
         path: PathBuf,
     },
-    /// `resume` was requested but the run folder holds no checkpoint.
-    #[error("no checkpoint to resume from in {path}")]
+    /// A folder given as a checkpoint holds no complete checkpoint.
+    #[error("no complete checkpoint (a step-*.ckpt with its step-*.json) in {path}")]
     NoCheckpoint {
         /// The run folder.
         path: PathBuf,
+    },
+    /// A fresh run into a folder that already holds a run (without `overwrite`).
+    #[error(
+        "the run folder already holds a run ({found}): continue it with --resume, or replace \
+         it with --overwrite, or pick another --run folder: {path}"
+    )]
+    RunExists {
+        /// The run folder.
+        path: PathBuf,
+        /// What was found (e.g. `config.json, 2 checkpoints`).
+        found: String,
+    },
+    /// Another process holds the run folder's lock.
+    #[error(
+        "another process ({}) is training in this run folder (it holds .lock); wait for it to \
+         finish or stop it: {path}",
+        pid.map_or_else(|| "PID unknown".to_string(), |p| format!("PID {p}"))
+    )]
+    RunLocked {
+        /// The run folder.
+        path: PathBuf,
+        /// The PID written in the lock file, if readable.
+        pid: Option<u32>,
+    },
+    /// `resume` with settings that disagree with the run's stored config.
+    #[error(
+        "--resume with settings that disagree with the stored run ({}); resume with the stored \
+         values or train into a new folder: {path}",
+        fields.join("; ")
+    )]
+    ResumeMismatch {
+        /// The stored config the settings were compared with.
+        path: PathBuf,
+        /// One `field: stored X, given Y` entry per disagreeing field.
+        fields: Vec<String>,
     },
     /// An invalid training configuration.
     #[error("invalid training config: {0}")]

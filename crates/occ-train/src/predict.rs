@@ -246,10 +246,18 @@ impl PredictSet {
 
 /// Runs the checkpoint's model on every official window of `split` of the nuScenes + Occ3D set
 /// at `data_root` (cameras and data settings from the checkpoint's training config) and writes
-/// `out_dir/<sample_token>.npz` per window (see the module docs).
+/// `out_dir/<sample_token>.npz` per window (see the module docs). `checkpoint` is a
+/// `step-*.ckpt` (with its `.json`) or a run folder: then its newest complete checkpoint
+/// ([`load_trained`]).
+///
+/// Output is all or nothing: the files are written into a temporary sibling folder
+/// `<out_dir>.tmp-<pid>` that is moved into place only once every window is done ([`Staging`]:
+/// renamed when `out_dir` does not exist, else its files moved in, replacing same-named files
+/// and keeping the others). On an error the temporary folder is removed and `out_dir` is left
+/// as it was (not created when it did not exist).
 ///
 /// # Errors
-/// An unreadable or unfitting checkpoint, a model with other than 3 horizons (on
+/// An unreadable, incomplete or unfitting checkpoint, a model with other than 3 horizons (on
 /// SemanticKITTI also other than 1 camera and 20 classes), a split without windows (or without `opts.sample`), unreadable inputs, I/O.
 pub fn predict_with(
     checkpoint: &Path,
@@ -261,7 +269,9 @@ pub fn predict_with(
 ) -> Result<PredictSummary> {
     let started = Instant::now();
     let device = Device::flex();
+    // a run folder or checkpoint folder resolves to its newest complete checkpoint
     let loaded = load_trained(checkpoint, opts.use_ema, &device)?;
+    let checkpoint = loaded.checkpoint.clone();
     let (model, train_cfg, used_ema) = (loaded.model, loaded.config, loaded.used_ema);
     let model_cfg = train_cfg.model_config()?;
     if model_cfg.num_horizons() != NUM_HORIZONS {
@@ -337,7 +347,8 @@ pub fn predict_with(
             ),
         }));
     }
-    std::fs::create_dir_all(out_dir).map_err(|e| OccTrainError::io(out_dir, e))?;
+    let staging = Staging::create(out_dir)?;
+    let tmp_dir = staging.dir.clone();
     let mut stream = opts.streaming.then(|| StreamingForecaster::new(&model));
     let mut frames_encoded = 0;
     let grid = model_cfg.img_view_transformer.grid();
@@ -383,21 +394,22 @@ pub fn predict_with(
             forward_s += t.elapsed().as_secs_f64();
             let t = Instant::now();
             let mapped = horizons.map(|h| set.to_target_grid(&h, &grid));
-            write_forecast(out_dir, &keys[index], &mapped, set.target())?;
+            write_forecast(&tmp_dir, &keys[index], &mapped, set.target())?;
             if pictured.contains(&index) {
                 let figure = set.figure(index, &[(method_name, &mapped)])?;
-                let path = prediction_path(out_dir.join("png"), &keys[index]).with_extension("png");
-                occ_eval::figures::save_png(&figure, &path)?;
-                pngs.push(path);
+                let file = |dir: &Path| prediction_path(dir.join("png"), &keys[index]);
+                occ_eval::figures::save_png(&figure, &file(&tmp_dir).with_extension("png"))?;
+                pngs.push(file(out_dir).with_extension("png"));
             }
             write_s += t.elapsed().as_secs_f64();
             files += 1;
             progress.inc(1);
         }
     }
+    staging.commit()?;
     let total_s = started.elapsed().as_secs_f64();
     Ok(PredictSummary {
-        checkpoint: checkpoint.to_path_buf(),
+        checkpoint,
         out_dir: out_dir.to_path_buf(),
         method: opts.method,
         used_ema,
@@ -413,6 +425,97 @@ pub fn predict_with(
         frames_encoded,
         pngs,
     })
+}
+
+/// The temporary sibling folder `<out>.tmp-<pid>` that [`predict_with`] writes into, so that a
+/// failed run leaves no partial output: [`Self::commit`] moves it into place, dropping it
+/// uncommitted (an error or a panic) removes it.
+///
+/// - `<out>` missing: the whole folder is renamed into place (atomic on one filesystem);
+/// - `<out>` exists (empty or not): each new file is moved into it, replacing a file of the
+///   same name and leaving other files alone (as when predict wrote into it directly), so a
+///   failure changes nothing there.
+struct Staging {
+    /// The temporary folder.
+    dir: PathBuf,
+    /// The final output folder.
+    out: PathBuf,
+    committed: bool,
+}
+
+impl Staging {
+    fn create(out: &Path) -> Result<Self> {
+        if out.exists() && !out.is_dir() {
+            return Err(OccTrainError::Predict(format!(
+                "the output path exists and is not a folder: {}",
+                out.display()
+            )));
+        }
+        // `.`, `..` or `dir/..` have no usable name of their own: resolve them first
+        let resolved = match out.canonicalize() {
+            Ok(p) => p,
+            Err(_) => out.to_path_buf(),
+        };
+        let Some(name) = resolved.file_name() else {
+            return Err(OccTrainError::Predict(format!(
+                "the output folder has no name: {}",
+                out.display()
+            )));
+        };
+        let mut tmp_name = name.to_os_string();
+        tmp_name.push(format!(".tmp-{}", std::process::id()));
+        let dir = resolved.with_file_name(tmp_name);
+        if dir.exists() {
+            // left by an earlier run of a process with the same id that was killed
+            std::fs::remove_dir_all(&dir).map_err(|e| OccTrainError::io(&dir, e))?;
+        }
+        std::fs::create_dir_all(&dir).map_err(|e| OccTrainError::io(&dir, e))?;
+        Ok(Self {
+            dir,
+            out: out.to_path_buf(),
+            committed: false,
+        })
+    }
+
+    /// Moves the staged files into the output folder.
+    fn commit(mut self) -> Result<()> {
+        if !self.out.exists() {
+            std::fs::rename(&self.dir, &self.out).map_err(|e| OccTrainError::io(&self.out, e))?;
+        } else {
+            merge_into(&self.dir, &self.out)?;
+            std::fs::remove_dir_all(&self.dir).map_err(|e| OccTrainError::io(&self.dir, e))?;
+        }
+        self.committed = true;
+        Ok(())
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.committed {
+            // best effort: the error that got us here is the one to report
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+/// Moves every file under `from` to the same relative path under `to` (folders created).
+fn merge_into(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).map_err(|e| OccTrainError::io(to, e))?;
+    for entry in std::fs::read_dir(from).map_err(|e| OccTrainError::io(from, e))? {
+        let entry = entry.map_err(|e| OccTrainError::io(from, e))?;
+        let (src, dst) = (entry.path(), to.join(entry.file_name()));
+        if entry
+            .file_type()
+            .map_err(|e| OccTrainError::io(&src, e))?
+            .is_dir()
+        {
+            merge_into(&src, &dst)?;
+        } else {
+            std::fs::rename(&src, &dst).map_err(|e| OccTrainError::io(&dst, e))?;
+        }
+    }
+    Ok(())
 }
 
 /// Indices of the `count` windows (of `total`) that get a picture: evenly spaced, the first
@@ -564,6 +667,51 @@ pub fn model_to_occ3d(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn staging_moves_into_place_or_leaves_nothing() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let out = root.path().join("pred");
+        let names = |dir: &Path| -> Vec<String> {
+            let mut v: Vec<String> = std::fs::read_dir(dir)
+                .expect("dir")
+                .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+                .collect();
+            v.sort();
+            v
+        };
+        // dropped uncommitted (an error): nothing is left, not even the temporary folder
+        let staging = Staging::create(&out).expect("create");
+        std::fs::write(staging.dir.join("a.npz"), b"a").expect("write");
+        drop(staging);
+        assert!(names(root.path()).is_empty(), "{:?}", names(root.path()));
+        // committed to a missing folder: renamed into place
+        let staging = Staging::create(&out).expect("create");
+        std::fs::create_dir_all(staging.dir.join("08")).expect("mkdir");
+        std::fs::write(staging.dir.join("08/000000.npz"), b"new").expect("write");
+        staging.commit().expect("commit");
+        assert_eq!(names(root.path()), ["pred"]);
+        assert_eq!(
+            std::fs::read(out.join("08/000000.npz")).expect("read"),
+            b"new"
+        );
+        // committed to an existing folder: same names replaced, other files kept
+        std::fs::write(out.join("keep.txt"), b"old").expect("write");
+        let staging = Staging::create(&out).expect("create");
+        std::fs::create_dir_all(staging.dir.join("08")).expect("mkdir");
+        std::fs::write(staging.dir.join("08/000000.npz"), b"newer").expect("write");
+        staging.commit().expect("commit");
+        assert_eq!(names(root.path()), ["pred"]);
+        assert_eq!(names(&out), ["08", "keep.txt"]);
+        assert_eq!(
+            std::fs::read(out.join("08/000000.npz")).expect("read"),
+            b"newer"
+        );
+        // a file in the way is refused before anything is written
+        let file = root.path().join("file");
+        std::fs::write(&file, b"x").expect("write");
+        assert!(Staging::create(&file).is_err());
+    }
 
     #[test]
     fn pictures_are_spread_evenly_over_the_split() {

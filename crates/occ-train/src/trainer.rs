@@ -14,6 +14,10 @@
 //! global-norm clip, AdamW with the `forecast_head` group, EMA, metrics line, periodic atomic
 //! checkpoint. Resume restores model, optimizer, EMA, step, epoch and the position in the epoch,
 //! so the continued run equals an uninterrupted one (CPU).
+//!
+//! Run folders are guarded ([`train_with_source`]): one process per folder (a lock), no fresh
+//! run over an existing one without `overwrite`, resume only with the stored settings
+//! ([`resume_mismatches`]), and a failed call leaves nothing it created behind.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -28,7 +32,9 @@ use occ_model::{
 };
 
 use crate::checkpoint::{
-    Checkpoint, LoopState, latest_checkpoint, load_checkpoint, save_checkpoint,
+    CHECKPOINT_SUBDIR, CONFIG_FILE, Checkpoint, LOSS_PLOT_FILE, LoopState, METRICS_FILE, RunLock,
+    clear_run, describe_run, latest_checkpoint, list_checkpoints, load_checkpoint, read_side_file,
+    remove_stale_files, save_checkpoint,
 };
 use crate::data::{HostBatch, Loader, LoaderConfig, SampleSource, SourceMode, WindowSource, mix};
 use crate::ema::{EMA_DECAY, Ema};
@@ -185,7 +191,16 @@ pub struct TrainConfig {
     /// Run seed.
     pub seed: u64,
     /// Continue from the latest checkpoint of the run folder (fresh start if there is none).
+    /// The settings must agree with the run's stored `config.json` except the budget and
+    /// bookkeeping ones ([`RESUMABLE_FIELDS`]); [`START_ONLY_FIELDS`] keep their stored values.
     pub resume: bool,
+    /// Start fresh in a run folder that already holds a run, deleting that run's files
+    /// ([`crate::checkpoint::clear_run`]). Without it (and without `resume`) such a folder is
+    /// refused. Excludes `resume`.
+    pub overwrite: bool,
+    /// The dataset root of the run: recorded by [`train`] (its `data_root` argument replaces
+    /// this field) and checked on resume. [`train_with_source`] writes it as given.
+    pub data_root: Option<PathBuf>,
     /// Dataset settings.
     pub data: DataConfig,
     /// Train the image encoder (EfficientNet + SECONDFPN) or freeze it (eval mode, no grad);
@@ -235,6 +250,8 @@ impl Default for TrainConfig {
             keep_checkpoints: 2,
             seed: 0,
             resume: false,
+            overwrite: false,
+            data_root: None,
             data: DataConfig::default(),
             train_image_encoder: None,
         }
@@ -301,6 +318,7 @@ impl TrainConfig {
 
     fn validate(&self) -> Result<()> {
         let bad = |m: &str| Err(OccTrainError::Config(m.to_string()));
+        self.check_values()?;
         if self.batch_size == 0 {
             return bad("batch_size must be >= 1");
         }
@@ -309,6 +327,67 @@ impl TrainConfig {
         }
         if self.epochs == 0 && self.max_steps.is_none() {
             return bad("epochs must be >= 1");
+        }
+        if self.resume && self.overwrite {
+            return bad(
+                "resume and overwrite exclude each other (--resume continues the run in the \
+                 folder, --overwrite deletes it and starts fresh)",
+            );
+        }
+        Ok(())
+    }
+
+    /// Checks the numeric settings by meaning (finite, in range); the error names the
+    /// `config.json` key and the bad value.
+    fn check_values(&self) -> Result<()> {
+        let bad = |key: &str, want: &str, got: f64| {
+            Err(OccTrainError::Config(format!(
+                "{key} must be {want} (got {got})"
+            )))
+        };
+        let positive = |key: &str, v: f64| match v.is_finite() && v > 0.0 {
+            true => Ok(()),
+            false => bad(key, "finite and > 0", v),
+        };
+        let non_negative = |key: &str, v: f64| match v.is_finite() && v >= 0.0 {
+            true => Ok(()),
+            false => bad(key, "finite and >= 0", v),
+        };
+        let unit = |key: &str, v: f64| match (0.0..=1.0).contains(&v) {
+            true => Ok(()),
+            false => bad(key, "in [0, 1]", v),
+        };
+        positive("lr", self.lr)?;
+        non_negative("forecast_lr_mult", self.forecast_lr_mult)?;
+        positive("lr_gamma", self.lr_gamma)?;
+        unit("warmup_ratio", self.warmup_ratio)?;
+        if let Some(v) = self.clip_grad_norm
+            && !(v.is_finite() && v > 0.0)
+        {
+            return bad(
+                "clip_grad_norm",
+                "finite and > 0 (null turns clipping off)",
+                v,
+            );
+        }
+        unit("ema_decay", self.ema_decay)?;
+        if let Some(v) = self.time_budget_s {
+            non_negative("time_budget_s", v)?;
+        }
+        non_negative("fsa_weight", self.fsa_weight)?;
+        non_negative("depth_weight", self.depth_weight)?;
+        let a = &self.adamw;
+        for (key, v) in [("adamw.beta1", a.beta1), ("adamw.beta2", a.beta2)] {
+            if !(0.0..1.0).contains(&v) {
+                return bad(key, "in [0, 1)", v);
+            }
+        }
+        positive("adamw.eps", a.eps)?;
+        non_negative("adamw.weight_decay", a.weight_decay)?;
+        if self.naive_proj_dims == Some(0) {
+            return Err(OccTrainError::Config(
+                "naive_proj_dims must be positive (got 0)".into(),
+            ));
         }
         Ok(())
     }
@@ -505,12 +584,17 @@ pub fn train(
             mode,
         )?)
     };
-    train_with_source(config, source, run_dir, progress)
+    let data_root = std::fs::canonicalize(data_root).unwrap_or_else(|_| data_root.to_path_buf());
+    let config = TrainConfig {
+        data_root: Some(data_root),
+        ..config.clone()
+    };
+    train_with_source(&config, source, run_dir, progress)
 }
 
 /// Folder of the checkpoints of a run.
 pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
-    run_dir.join("checkpoints")
+    run_dir.join(CHECKPOINT_SUBDIR)
 }
 
 /// The training state the loop carries.
@@ -545,6 +629,7 @@ impl Trainer {
         let mut model = model_cfg.init(&device);
         let _ = float_entries(&model);
         if let Some(path) = &config.init_from {
+            read_side_file(path)?;
             let ckpt = load_checkpoint(path)?;
             let src = if config.init_from_ema {
                 ckpt.ema.as_ref().ok_or_else(|| {
@@ -994,46 +1079,367 @@ pub fn forward_current(
     (logits, cur_out.depth)
 }
 
-/// Trains from any [`SampleSource`] (see [`train`]).
+/// What a call of [`train_with_source`] wrote, for the clean-up after a failure.
+#[derive(Debug, Default)]
+struct RunOutputs {
+    /// Files this call created (not there before it started).
+    created: Vec<PathBuf>,
+    /// Whether this call created the checkpoint folder.
+    created_ckpt_dir: bool,
+    /// Steps recorded in `metrics.jsonl` by this call.
+    steps_written: u64,
+    /// Checkpoints written by this call.
+    checkpoints_written: u64,
+}
+
+impl RunOutputs {
+    /// Notes `path` as created by this call unless it exists already.
+    fn note_new(&mut self, path: &Path) {
+        if !path.exists() {
+            self.created.push(path.to_path_buf());
+        }
+    }
+
+    /// After a failure: removes what this call created when it recorded no step and no
+    /// checkpoint (files of a previous run are never touched), then the lock (and the folder,
+    /// if this call created it and it is empty).
+    fn clean_up(self, lock: RunLock, ckpt_dir: &Path) {
+        if self.steps_written > 0 || self.checkpoints_written > 0 {
+            log::warn!(
+                "training failed after {} recorded steps; its files are kept in {}",
+                self.steps_written,
+                lock.run_dir().display()
+            );
+            return;
+        }
+        for p in &self.created {
+            let _ = std::fs::remove_file(p);
+        }
+        if self.created_ckpt_dir {
+            let _ = std::fs::remove_dir(ckpt_dir);
+        }
+        lock.release_and_remove();
+    }
+}
+
+/// Settings that may differ from the stored run on resume (budget and bookkeeping); the given
+/// values are used and recorded.
+pub const RESUMABLE_FIELDS: [&str; 9] = [
+    "epochs",
+    "max_steps",
+    "time_budget_s",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "workers",
+    "prefetch",
+    "resume",
+    "overwrite",
+];
+
+/// Settings used only by a fresh start (the model and EMA count come from the checkpoint on
+/// resume): on resume from a checkpoint the stored values are kept (a different given value is
+/// ignored with a warning), so `config.json` says what the run did.
+pub const START_ONLY_FIELDS: [&str; 3] = ["init_from", "init_from_ema", "ema_init_updates"];
+
+/// Settings that together define the model; compared through the resolved model config.
+const MODEL_FIELDS: [&str; 5] = [
+    "preset",
+    "model_toml",
+    "forecaster",
+    "naive_proj_dims",
+    "train_image_encoder",
+];
+
+/// A JSON value for a mismatch message (long ones shortened).
+fn show_value(key: &str, v: &serde_json::Value) -> String {
+    if key == "model_toml"
+        && let Some(t) = v.as_str()
+    {
+        return format!("<model TOML, {} lines>", t.lines().count());
+    }
+    let text = v.to_string();
+    if text.chars().count() > 80 {
+        format!("{}...", text.chars().take(77).collect::<String>())
+    } else {
+        text
+    }
+}
+
+/// `key: stored X, given Y` for every leaf that differs (objects recursively, `a.b` keys).
+fn json_differences(
+    prefix: &str,
+    stored: &serde_json::Value,
+    given: &serde_json::Value,
+    out: &mut Vec<String>,
+) {
+    use serde_json::Value;
+    match (stored, given) {
+        (Value::Object(a), Value::Object(b)) => {
+            let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+            for k in keys {
+                let null = Value::Null;
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                json_differences(
+                    &key,
+                    a.get(k).unwrap_or(&null),
+                    b.get(k).unwrap_or(&null),
+                    out,
+                );
+            }
+        }
+        _ if stored != given => out.push(format!(
+            "{prefix}: stored {}, given {}",
+            show_value(prefix, stored),
+            show_value(prefix, given)
+        )),
+        _ => {}
+    }
+}
+
+/// The disagreements of `given` with the `stored` config of a run being resumed (see
+/// [`TrainConfig::resume`]), one `field: stored X, given Y` entry each. `checkpoint_seed` is the
+/// seed in the checkpoint being restored.
 ///
 /// # Errors
-/// As [`train`].
+/// JSON serialization errors (naming `stored_path`).
+pub fn resume_mismatches(
+    stored: &TrainConfig,
+    given: &TrainConfig,
+    checkpoint_seed: Option<u64>,
+    stored_path: &Path,
+) -> Result<Vec<String>> {
+    let json = |c: &TrainConfig| {
+        serde_json::to_value(c).map_err(|e| OccTrainError::Json {
+            path: stored_path.to_path_buf(),
+            source: e,
+        })
+    };
+    let (a, b) = (json(stored)?, json(given)?);
+    let mut out = Vec::new();
+    let null = serde_json::Value::Null;
+    for key in a.as_object().into_iter().flat_map(|o| o.keys()) {
+        let skip = RESUMABLE_FIELDS.contains(&key.as_str())
+            || START_ONLY_FIELDS.contains(&key.as_str())
+            || MODEL_FIELDS.contains(&key.as_str())
+            || (key == "data_root" && (stored.data_root.is_none() || given.data_root.is_none()));
+        if !skip {
+            json_differences(key, &a[key], b.get(key).unwrap_or(&null), &mut out);
+        }
+    }
+    // the model: equal when both resolve to the same model config (e.g. a preset name next to
+    // an identical model file is fine); otherwise name the settings that differ
+    let resolved = |c: &TrainConfig| {
+        c.model_config()
+            .ok()
+            .and_then(|m| serde_json::to_value(m).ok())
+    };
+    // (under one stage: a different stage is reported as such, not as a different model)
+    let given_in_stored_stage = TrainConfig {
+        stage: stored.stage,
+        ..given.clone()
+    };
+    let (ma, mb) = (resolved(stored), resolved(&given_in_stored_stage));
+    if ma.is_none() || ma != mb {
+        let before = out.len();
+        for key in MODEL_FIELDS {
+            json_differences(key, &a[key], &b[key], &mut out);
+        }
+        if out.len() == before {
+            out.push(match ma {
+                None => "model: the stored settings no longer resolve to a model".to_string(),
+                Some(_) => "model: the stored settings resolve to a different model now".into(),
+            });
+        }
+    }
+    if let Some(seed) = checkpoint_seed
+        && seed != given.seed
+        && !out.iter().any(|m| m.starts_with("seed:"))
+    {
+        out.push(format!(
+            "seed: stored {seed} (in the checkpoint), given {}",
+            given.seed
+        ));
+    }
+    Ok(out)
+}
+
+/// The stored config of a run folder: `config.json`, else the side file of `checkpoint`.
+fn stored_config(
+    run_dir: &Path,
+    checkpoint: Option<&Path>,
+) -> Result<Option<(PathBuf, TrainConfig)>> {
+    let path = run_dir.join(CONFIG_FILE);
+    if path.exists() {
+        let text = std::fs::read(&path).map_err(|e| OccTrainError::io(&path, e))?;
+        let cfg = serde_json::from_slice(&text).map_err(|e| OccTrainError::Json {
+            path: path.clone(),
+            source: e,
+        })?;
+        return Ok(Some((path, cfg)));
+    }
+    let Some(ckpt) = checkpoint else {
+        return Ok(None);
+    };
+    let side = read_side_file(ckpt)?;
+    let path = crate::checkpoint::side_path(ckpt);
+    let cfg = serde_json::from_value(side.config).map_err(|e| OccTrainError::Json {
+        path: path.clone(),
+        source: e,
+    })?;
+    Ok(Some((path, cfg)))
+}
+
+/// Trains from any [`SampleSource`] (see [`train`]) into `run_dir`.
+///
+/// The run folder is locked for the whole call ([`RunLock`]: a second process is refused). A
+/// fresh run (no `resume`) into a folder that already holds a run is refused unless
+/// `overwrite`; `resume` checks the settings against the stored run ([`resume_mismatches`]).
+/// Leftovers of killed writers are removed at the start ([`remove_stale_files`]). A call that
+/// fails before it records a step leaves nothing it created behind (a new run folder is
+/// removed again); files of a previous run are never removed, except by `overwrite`.
+///
+/// # Errors
+/// As [`train`], and [`OccTrainError::RunExists`], [`OccTrainError::RunLocked`],
+/// [`OccTrainError::ResumeMismatch`].
 pub fn train_with_source(
     config: &TrainConfig,
     source: Arc<dyn SampleSource>,
     run_dir: &Path,
     progress: &dyn TrainProgress,
 ) -> Result<TrainSummary> {
-    std::fs::create_dir_all(run_dir).map_err(|e| OccTrainError::io(run_dir, e))?;
+    // everything that can be checked without touching the folder
+    config.validate()?;
+    config.model_config()?;
     if source.is_empty() {
         return Err(OccTrainError::Config(
             "the data source has no samples".into(),
         ));
     }
+    let lock = RunLock::acquire(run_dir)?;
+    let mut outputs = RunOutputs::default();
+    match train_locked(config, source, &lock, progress, &mut outputs) {
+        Ok(summary) => Ok(summary),
+        Err(e) => {
+            outputs.clean_up(lock, &checkpoint_dir(run_dir));
+            Err(e)
+        }
+    }
+}
+
+/// [`train_with_source`] with the folder locked.
+fn train_locked(
+    config: &TrainConfig,
+    source: Arc<dyn SampleSource>,
+    lock: &RunLock,
+    progress: &dyn TrainProgress,
+    outputs: &mut RunOutputs,
+) -> Result<TrainSummary> {
+    let run_dir = lock.run_dir();
     let ckpt_dir = checkpoint_dir(run_dir);
-    let mut trainer = Trainer::new(config)?;
-    let mut resumed_from = None;
+    let previous = describe_run(run_dir)?;
+    if let Some(found) = &previous
+        && !config.resume
+        && !config.overwrite
+    {
+        return Err(OccTrainError::RunExists {
+            path: run_dir.to_path_buf(),
+            found: found.clone(),
+        });
+    }
+    remove_stale_files(lock)?;
+    let mut config = config.clone();
+    let mut resume_from = None;
     if config.resume {
-        if let Some((path, ckpt)) = latest_checkpoint(&ckpt_dir)? {
-            trainer.restore(&path, &ckpt)?;
-            resumed_from = Some(path);
-        } else {
+        let latest = latest_checkpoint(&ckpt_dir)?;
+        let stored = stored_config(run_dir, latest.as_ref().map(|(p, _)| p.as_path()))?;
+        if let Some((stored_path, stored)) = stored {
+            let fields = resume_mismatches(
+                &stored,
+                &config,
+                latest.as_ref().map(|(_, c)| c.state.seed),
+                &stored_path,
+            )?;
+            if !fields.is_empty() {
+                return Err(OccTrainError::ResumeMismatch {
+                    path: stored_path,
+                    fields,
+                });
+            }
+            if let Some((path, _)) = &latest {
+                let (a, b) = (stored, &mut config);
+                let mut ignored = Vec::new();
+                if a.init_from != b.init_from {
+                    ignored.push(format!("init_from {:?}", b.init_from));
+                    b.init_from = a.init_from;
+                }
+                if a.init_from_ema != b.init_from_ema {
+                    ignored.push(format!("init_from_ema {}", b.init_from_ema));
+                    b.init_from_ema = a.init_from_ema;
+                }
+                if a.ema_init_updates != b.ema_init_updates {
+                    ignored.push(format!("ema_init_updates {}", b.ema_init_updates));
+                    b.ema_init_updates = a.ema_init_updates;
+                }
+                if !ignored.is_empty() {
+                    log::warn!(
+                        "resume: ignoring {} (used by a fresh start only; the model comes from \
+                         {}); config.json keeps the stored values",
+                        ignored.join(", "),
+                        path.display()
+                    );
+                }
+            }
+        }
+        if latest.is_none() {
             log::info!(
                 "resume: no checkpoint in {}, starting fresh",
                 ckpt_dir.display()
             );
         }
+        resume_from = latest;
     }
-    let config_json = serde_json::to_value(config).map_err(|e| OccTrainError::Json {
-        path: run_dir.join("config.json"),
+    // build (and on resume restore) the trainer before anything is written or cleared, so a
+    // bad init_from or an unfitting checkpoint leaves the folder as it was
+    let mut trainer = match &resume_from {
+        Some((path, ckpt)) => {
+            let mut t = Trainer::new(&TrainConfig {
+                init_from: None,
+                ..config.clone()
+            })?;
+            t.restore(path, ckpt)?;
+            t.config.init_from.clone_from(&config.init_from);
+            t
+        }
+        None => Trainer::new(&config)?,
+    };
+    let resumed_from = resume_from.map(|(p, _)| p);
+    if config.overwrite && previous.is_some() {
+        let removed = clear_run(lock)?;
+        log::info!(
+            "--overwrite: removed {} files of the previous run in {}",
+            removed.len(),
+            run_dir.display()
+        );
+    }
+    let config = config;
+    let config_path = run_dir.join(CONFIG_FILE);
+    let config_json = serde_json::to_value(&config).map_err(|e| OccTrainError::Json {
+        path: config_path.clone(),
         source: e,
     })?;
     let cfg_text = serde_json::to_vec_pretty(&config_json).map_err(|e| OccTrainError::Json {
-        path: run_dir.join("config.json"),
+        path: config_path.clone(),
         source: e,
     })?;
-    occ_data::atomic::write_atomic(&run_dir.join("config.json"), &cfg_text)?;
-    let metrics_path = run_dir.join("metrics.jsonl");
+    outputs.note_new(&config_path);
+    occ_data::atomic::write_atomic(&config_path, &cfg_text)?;
+    let metrics_path = run_dir.join(METRICS_FILE);
+    outputs.note_new(&metrics_path);
+    outputs.created_ckpt_dir = !ckpt_dir.exists();
     truncate_metrics(&metrics_path, trainer.state.step)?;
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
@@ -1064,18 +1470,20 @@ pub fn train_with_source(
     let mut last_ckpt: Option<PathBuf> = resumed_from.clone();
     let mut saved_at = trainer.state.step;
     let mut step_time_sum = 0.0;
-    let save = |trainer: &mut Trainer, saved_at: &mut u64| -> Result<PathBuf> {
-        trainer.state.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
-        let p = save_checkpoint(
-            &ckpt_dir,
-            &trainer.snapshot(),
-            &config_json,
-            config.keep_checkpoints,
-        )?;
-        *saved_at = trainer.state.step;
-        progress.checkpoint(&p);
-        Ok(p)
-    };
+    let save =
+        |trainer: &mut Trainer, saved_at: &mut u64, outputs: &mut RunOutputs| -> Result<PathBuf> {
+            trainer.state.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
+            let p = save_checkpoint(
+                &ckpt_dir,
+                &trainer.snapshot(),
+                &config_json,
+                config.keep_checkpoints,
+            )?;
+            outputs.checkpoints_written += 1;
+            *saved_at = trainer.state.step;
+            progress.checkpoint(&p);
+            Ok(p)
+        };
     let stop = 'outer: loop {
         if trainer.state.epoch >= config.epochs {
             break StopReason::Epochs;
@@ -1139,24 +1547,33 @@ pub fn train_with_source(
                 source: e,
             })?;
             writeln!(metrics, "{line}").map_err(|e| OccTrainError::io(&metrics_path, e))?;
+            outputs.steps_written += 1;
             progress.step(&record);
             if config.checkpoint_every > 0 && trainer.state.step % config.checkpoint_every == 0 {
-                last_ckpt = Some(save(&mut trainer, &mut saved_at)?);
+                last_ckpt = Some(save(&mut trainer, &mut saved_at, outputs)?);
             }
         }
         drop(loader);
         trainer.state.epoch += 1;
         trainer.state.batch_in_epoch = 0;
-        last_ckpt = Some(save(&mut trainer, &mut saved_at)?);
+        last_ckpt = Some(save(&mut trainer, &mut saved_at, outputs)?);
     };
     if saved_at != trainer.state.step || last_ckpt.is_none() {
-        last_ckpt = Some(save(&mut trainer, &mut saved_at)?);
+        last_ckpt = Some(save(&mut trainer, &mut saved_at, outputs)?);
     }
     metrics
         .flush()
         .map_err(|e| OccTrainError::io(&metrics_path, e))?;
-    if let Err(e) = crate::plot::plot_metrics(&metrics_path, &run_dir.join("loss.png")) {
+    if let Err(e) = crate::plot::plot_metrics(&metrics_path, &run_dir.join(LOSS_PLOT_FILE)) {
         log::warn!("loss plot failed: {e}");
+    }
+    if let Some(p) = &last_ckpt
+        && !p.is_file()
+    {
+        return Err(OccTrainError::checkpoint(
+            p,
+            "the run's last checkpoint vanished before the end of the run",
+        ));
     }
     let steps_this_run = trainer.state.step - first_step;
     let summary = TrainSummary {
@@ -1219,28 +1636,55 @@ pub struct TrainedModel {
     pub state: LoopState,
     /// Whether the EMA weights were loaded.
     pub used_ema: bool,
+    /// The checkpoint file loaded (the newest complete one when a folder was given).
+    pub checkpoint: PathBuf,
 }
 
 /// Loads a trained model from a checkpoint and the `config` of its side JSON: the EMA weights
-/// if `use_ema` and the checkpoint has them, else the raw weights.
+/// if `use_ema` and the checkpoint has them, else the raw weights. `checkpoint` is a
+/// `step-*.ckpt` file, or a run folder or its `checkpoints/` folder: then the newest complete
+/// checkpoint that reads back, by the rule of resume ([`latest_checkpoint`]): a `.ckpt`
+/// without its `.json` (a killed writer) is never used.
 ///
 /// # Errors
-/// Unreadable checkpoint, missing side JSON, or a checkpoint that does not fit its config.
+/// Unreadable checkpoint, missing side JSON (an incomplete checkpoint), a folder without a
+/// complete checkpoint ([`OccTrainError::NoCheckpoint`]), or a checkpoint that does not fit its
+/// config.
 pub fn load_trained(checkpoint: &Path, use_ema: bool, device: &Device) -> Result<TrainedModel> {
-    let side_path = checkpoint.with_extension("json");
-    let text = std::fs::read_to_string(&side_path).map_err(|e| OccTrainError::io(&side_path, e))?;
-    let side: serde_json::Value = serde_json::from_str(&text).map_err(|e| OccTrainError::Json {
-        path: side_path.clone(),
-        source: e,
-    })?;
+    if !checkpoint.is_dir() {
+        let side = read_side_file(checkpoint)?;
+        let ckpt = load_checkpoint(checkpoint)?;
+        return build_trained(checkpoint, side, ckpt, use_ema, device);
+    }
+    let dir = match checkpoint_dir(checkpoint) {
+        d if d.is_dir() => d,
+        _ => checkpoint.to_path_buf(),
+    };
+    let mut all = list_checkpoints(&dir)?;
+    while let Some((_, path)) = all.pop() {
+        let side = read_side_file(&path)?;
+        match load_checkpoint(&path) {
+            Ok(ckpt) => return build_trained(&path, side, ckpt, use_ema, device),
+            Err(e) => log::warn!("skipping unreadable checkpoint: {e}"),
+        }
+    }
+    Err(OccTrainError::NoCheckpoint { path: dir })
+}
+
+/// The model of a read checkpoint under the config of its side file.
+fn build_trained(
+    checkpoint: &Path,
+    side: crate::checkpoint::SideFile,
+    ckpt: Checkpoint,
+    use_ema: bool,
+    device: &Device,
+) -> Result<TrainedModel> {
+    let side_path = crate::checkpoint::side_path(checkpoint);
     let config: TrainConfig =
-        serde_json::from_value(side.get("config").cloned().unwrap_or_default()).map_err(|e| {
-            OccTrainError::Json {
-                path: side_path.clone(),
-                source: e,
-            }
+        serde_json::from_value(side.config).map_err(|e| OccTrainError::Json {
+            path: side_path,
+            source: e,
         })?;
-    let ckpt = load_checkpoint(checkpoint)?;
     let model = config.model_config()?.init(device);
     let (src, used_ema) = match (use_ema, &ckpt.ema) {
         (true, Some(e)) => (e, true),
@@ -1263,6 +1707,7 @@ pub fn load_trained(checkpoint: &Path, use_ema: bool, device: &Device) -> Result
         config,
         state: ckpt.state,
         used_ema,
+        checkpoint: checkpoint.to_path_buf(),
     })
 }
 
@@ -1288,5 +1733,157 @@ mod tests {
             ..TrainConfig::default()
         };
         assert!(bad.model_config().is_err());
+    }
+
+    #[test]
+    fn meaningless_numbers_are_rejected_naming_the_key() {
+        TrainConfig::default()
+            .validate()
+            .expect("defaults are valid");
+        let d = TrainConfig::default;
+        for (cfg, key, shown) in [
+            (
+                TrainConfig {
+                    lr: f64::NAN,
+                    ..d()
+                },
+                "lr",
+                "NaN",
+            ),
+            (
+                TrainConfig {
+                    lr: f64::INFINITY,
+                    ..d()
+                },
+                "lr",
+                "inf",
+            ),
+            (TrainConfig { lr: 0.0, ..d() }, "lr", "got 0"),
+            (
+                TrainConfig {
+                    clip_grad_norm: Some(-1.0),
+                    ..d()
+                },
+                "clip_grad_norm",
+                "got -1",
+            ),
+            (
+                TrainConfig {
+                    clip_grad_norm: Some(f64::NAN),
+                    ..d()
+                },
+                "clip_grad_norm",
+                "NaN",
+            ),
+            (
+                TrainConfig {
+                    ema_decay: 1.5,
+                    ..d()
+                },
+                "ema_decay",
+                "got 1.5",
+            ),
+            (
+                TrainConfig {
+                    ema_decay: -0.1,
+                    ..d()
+                },
+                "ema_decay",
+                "got -0.1",
+            ),
+            (
+                TrainConfig {
+                    warmup_ratio: 2.0,
+                    ..d()
+                },
+                "warmup_ratio",
+                "got 2",
+            ),
+            (
+                TrainConfig {
+                    time_budget_s: Some(f64::NAN),
+                    ..d()
+                },
+                "time_budget_s",
+                "NaN",
+            ),
+            (
+                TrainConfig {
+                    time_budget_s: Some(-5.0),
+                    ..d()
+                },
+                "time_budget_s",
+                "got -5",
+            ),
+            (
+                TrainConfig {
+                    lr_gamma: 0.0,
+                    ..d()
+                },
+                "lr_gamma",
+                "got 0",
+            ),
+            (
+                TrainConfig {
+                    forecast_lr_mult: f64::NAN,
+                    ..d()
+                },
+                "forecast_lr_mult",
+                "NaN",
+            ),
+            (
+                TrainConfig {
+                    fsa_weight: -1.0,
+                    ..d()
+                },
+                "fsa_weight",
+                "got -1",
+            ),
+            (
+                TrainConfig {
+                    adamw: AdamWConfig {
+                        beta2: 1.0,
+                        ..AdamWConfig::OFFICIAL
+                    },
+                    ..d()
+                },
+                "adamw.beta2",
+                "got 1",
+            ),
+            (
+                TrainConfig {
+                    naive_proj_dims: Some(0),
+                    ..d()
+                },
+                "naive_proj_dims",
+                "got 0",
+            ),
+        ] {
+            let err = cfg.validate().unwrap_err();
+            assert!(matches!(err, OccTrainError::Config(_)), "{err}");
+            let msg = err.to_string();
+            assert!(msg.contains(key) && msg.contains(shown), "{key}: {msg}");
+        }
+        // the off and edge values stay valid
+        for cfg in [
+            TrainConfig {
+                clip_grad_norm: None,
+                ..d()
+            },
+            TrainConfig {
+                ema_decay: 0.0,
+                ..d()
+            },
+            TrainConfig {
+                ema_decay: 1.0,
+                ..d()
+            },
+            TrainConfig {
+                time_budget_s: Some(0.0),
+                ..d()
+            },
+        ] {
+            cfg.validate().expect("valid");
+        }
     }
 }

@@ -158,4 +158,52 @@ fn predict_writes_one_occ3d_file_per_val_window() {
     )
     .unwrap_err();
     assert!(err.to_string().contains("nope"), "{err}");
+
+    // a run that fails midway (the second val window's camera images are gone) leaves nothing
+    // behind: no output folder, no temporary sibling, and an existing folder untouched
+    for (channel, sd) in nusc.sample_keyframes(&val[1].current).expect("keyframes") {
+        if channel.starts_with("CAM_") {
+            std::fs::remove_file(nusc.file_path(&sd.token).expect("path")).expect("remove");
+        }
+    }
+    let fail_opts = PredictOptions {
+        workers: 0,
+        ..PredictOptions::default()
+    };
+    let fresh = run.path().join("failed-predictions");
+    let err = predict_with(
+        &ckpt,
+        data.path(),
+        Split::Val,
+        &fresh,
+        &fail_opts,
+        &ProgressBar::hidden(),
+    )
+    .expect_err("a missing image fails");
+    assert!(!fresh.exists(), "partial output left behind after: {err}");
+    let leftovers: Vec<String> = std::fs::read_dir(run.path())
+        .expect("dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp-"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    let before: Vec<_> = std::fs::read_dir(cc.path())
+        .expect("dir")
+        .map(|e| e.expect("entry").file_name())
+        .collect();
+    predict_with(
+        &ckpt,
+        data.path(),
+        Split::Val,
+        cc.path(),
+        &fail_opts,
+        &ProgressBar::hidden(),
+    )
+    .expect_err("a missing image fails");
+    let after: Vec<_> = std::fs::read_dir(cc.path())
+        .expect("dir")
+        .map(|e| e.expect("entry").file_name())
+        .collect();
+    assert_eq!(before, after, "an existing output folder gained files");
+    assert!(!cc.path().join(format!("{}.npz", val[1].current)).exists());
 }

@@ -7,12 +7,17 @@
 //!   of frame 0. The velodyne pose is `inv(Tr) · P_i · Tr`.
 //! - `times.txt`: one `%e` float per line, seconds since the sequence start.
 //!
-//! Parse errors are [`OccDataError::Parse`] with the 1-based line number and the file.
+//! Parse errors are [`OccDataError::Parse`] with the 1-based line number and the file. Values
+//! are sanity-checked as they are parsed: NaN/inf is rejected everywhere; the `3x3` blocks of
+//! `P0..P3` must be pinhole intrinsics ([`occ_core::geometry::check_intrinsics`]); `Tr` and
+//! every pose must be rigid (a rotation block and a translation within
+//! [`occ_core::geometry::MAX_TRANSLATION_M`]).
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use glam::{DMat3, DMat4, DVec3, DVec4};
+use occ_core::geometry::{GeometryError, check_intrinsics, check_rotation, check_translation};
 
 use crate::atomic::write_atomic;
 use crate::{OccDataError, Result};
@@ -72,6 +77,17 @@ pub fn format_c_exp(value: f64, precision: usize) -> String {
     }
 }
 
+/// The rotation block and translation column of a row-major 3x4 `[R | t]`.
+fn check_rigid_3x4(m: &Mat3x4) -> std::result::Result<(), GeometryError> {
+    check_rotation(&[0, 1, 2].map(|r| [m[r * 4], m[r * 4 + 1], m[r * 4 + 2]]))?;
+    check_translation([m[3], m[7], m[11]])
+}
+
+/// The `K = P[0:3, 0:3]` block of a row-major 3x4 projection.
+fn check_projection(m: &Mat3x4) -> std::result::Result<(), GeometryError> {
+    check_intrinsics(&[0, 1, 2].map(|r| [m[r * 4], m[r * 4 + 1], m[r * 4 + 2]]))
+}
+
 /// Parses whitespace-separated floats, demanding exactly `N`.
 fn parse_floats<const N: usize>(text: &str, line: usize, path: &Path) -> Result<[f64; N]> {
     let err = |reason: String| OccDataError::Parse {
@@ -85,6 +101,13 @@ fn parse_floats<const N: usize>(text: &str, line: usize, path: &Path) -> Result<
         let v: f64 = token
             .parse()
             .map_err(|_| err(format!("{token:?} is not a number")))?;
+        if !v.is_finite() {
+            // Rust (like C's strtod) parses "nan" and "inf"; no real file holds them.
+            return Err(err(format!(
+                "value {} is {token:?}, not a finite number",
+                count + 1
+            )));
+        }
         if count < N {
             out[count] = v;
         }
@@ -132,7 +155,19 @@ impl KittiCalib {
                     path: path.to_path_buf(),
                 });
             }
-            found[slot] = Some(parse_floats::<12>(values, line_no, path)?);
+            let m = parse_floats::<12>(values, line_no, path)?;
+            let checked = if slot == 4 {
+                check_rigid_3x4(&m).map_err(|e| format!("Tr {e}"))
+            } else {
+                check_projection(&m)
+                    .map_err(|e| format!("the 3x3 block of {} {e}", Self::KEYS[slot]))
+            };
+            checked.map_err(|reason| OccDataError::Parse {
+                line: line_no,
+                reason,
+                path: path.to_path_buf(),
+            })?;
+            found[slot] = Some(m);
         }
         let mut mats = [[0.0; 12]; 5];
         for (slot, m) in found.iter().enumerate() {
@@ -216,7 +251,8 @@ fn data_lines<'a>(text: &'a str, path: &Path) -> Result<Vec<(usize, &'a str)>> {
     Ok(lines.to_vec())
 }
 
-/// Reads `poses.txt`: one camera-0 pose (4x4, last row `[0 0 0 1]`) per frame.
+/// Reads `poses.txt`: one camera-0 pose (4x4, last row `[0 0 0 1]`) per frame, each checked
+/// to be rigid (see the module doc).
 pub fn read_poses(path: impl AsRef<Path>) -> Result<Vec<DMat4>> {
     let path = path.as_ref();
     let text = std::fs::read_to_string(path).map_err(|e| OccDataError::io(path, e))?;
@@ -227,7 +263,15 @@ pub fn read_poses(path: impl AsRef<Path>) -> Result<Vec<DMat4>> {
 pub fn parse_poses(text: &str, path: &Path) -> Result<Vec<DMat4>> {
     data_lines(text, path)?
         .into_iter()
-        .map(|(line, l)| parse_floats::<12>(l, line, path).map(|m| mat4_from_3x4(&m)))
+        .map(|(line, l)| {
+            let m = parse_floats::<12>(l, line, path)?;
+            check_rigid_3x4(&m).map_err(|e| OccDataError::Parse {
+                line,
+                reason: format!("pose {e}"),
+                path: path.to_path_buf(),
+            })?;
+            Ok(mat4_from_3x4(&m))
+        })
         .collect()
 }
 
@@ -454,5 +498,81 @@ mod tests {
         let text = std::fs::read_to_string(&path).expect("read");
         assert_eq!(text, "0.000000e+00\n1.037359e-01\n1.050000e+01\n");
         assert_eq!(read_times(&path).expect("read"), vec![0.0, 0.1037359, 10.5]);
+    }
+
+    // See: "nan" and "inf" parse as f64, so a corrupted calib.txt or poses.txt was accepted.
+    #[test]
+    fn nan_and_inf_in_calib_and_poses_name_the_line() {
+        let good = calib().to_text();
+        let p = Path::new("/seq/00/calib.txt");
+        for bad_value in ["nan", "inf", "-inf", "NaN", "infinity"] {
+            let text = good.replacen("6.071928000000e+02", bad_value, 2);
+            match KittiCalib::parse(&text, p).expect_err(bad_value) {
+                OccDataError::Parse { line, reason, path } => {
+                    assert_eq!(line, 1, "{reason}");
+                    assert!(reason.contains("not a finite number"), "{reason}");
+                    assert_eq!(path, p);
+                }
+                other => panic!("wrong variant {other:?}"),
+            }
+        }
+        let p = Path::new("/seq/00/poses.txt");
+        let line = "1 0 0 0 0 1 0 0 0 0 1 0\n";
+        let text = format!("{line}{line}1 0 0 nan 0 1 0 0 0 0 1 0\n");
+        let err = parse_poses(&text, p).expect_err("nan pose");
+        assert!(
+            matches!(&err, OccDataError::Parse { line: 3, path, .. } if path == p),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("value 4 is \"nan\""), "{err}");
+        let err = parse_times("0.0\ninf\n", Path::new("times.txt")).expect_err("inf time");
+        assert!(
+            matches!(err, OccDataError::Parse { line: 2, .. }),
+            "{err:?}"
+        );
+    }
+
+    #[test]
+    fn degenerate_calib_and_poses_name_the_line() {
+        let c = calib();
+        let p = Path::new("/seq/00/calib.txt");
+        // P2 with a zero focal length (a singular K).
+        let mut zero_f = c;
+        zero_f.p[2][0] = 0.0;
+        let err = KittiCalib::parse(&zero_f.to_text(), p).expect_err("singular P2");
+        assert!(
+            matches!(&err, OccDataError::Parse { line: 3, reason, .. } if reason.contains("P2")),
+            "{err:?}"
+        );
+        // All-zero Tr.
+        let mut zero_tr = c;
+        zero_tr.tr = [0.0; 12];
+        let err = KittiCalib::parse(&zero_tr.to_text(), p).expect_err("zero Tr");
+        assert!(
+            matches!(&err, OccDataError::Parse { line: 5, reason, .. }
+                if reason.contains("Tr is not a rotation")),
+            "{err:?}"
+        );
+        let mut far = c;
+        far.tr[3] = 1e300;
+        assert!(matches!(
+            KittiCalib::parse(&far.to_text(), p),
+            Err(OccDataError::Parse { line: 5, .. })
+        ));
+        // A pose whose rotation block is scaled, and one 1e300 m away.
+        let pp = Path::new("poses.txt");
+        let ok = "1 0 0 0 0 1 0 0 0 0 1 0\n";
+        let text = format!("{ok}2 0 0 0 0 2 0 0 0 0 2 0\n");
+        let err = parse_poses(&text, pp).expect_err("scaled");
+        assert!(
+            matches!(&err, OccDataError::Parse { line: 2, reason, .. }
+                if reason.contains("pose is not a rotation")),
+            "{err:?}"
+        );
+        let text = format!("1 0 0 1e300 0 1 0 0 0 0 1 0\n{ok}");
+        assert!(matches!(
+            parse_poses(&text, pp),
+            Err(OccDataError::Parse { line: 1, .. })
+        ));
     }
 }

@@ -198,9 +198,10 @@ impl KittiLayout {
     /// voxels set to 255 ([`crate::kitti::ssc_target`]); a missing `.invalid` masks nothing.
     ///
     /// # Errors
-    /// A missing or malformed `.label` / `.invalid` (named in the error).
+    /// A missing or malformed `.label` / `.invalid`, or a raw id outside `learning_map`
+    /// ([`crate::kitti::read_ssc_label`]), naming the file.
     pub fn read_ssc_target(&self, sequence: u32, frame: u32) -> Result<Vec<u8>> {
-        let raw = crate::kitti::read_label(self.voxel_path(sequence, frame, VoxelFile::Label))?;
+        let raw = crate::kitti::read_ssc_label(self.voxel_path(sequence, frame, VoxelFile::Label))?;
         let invalid_path = self.voxel_path(sequence, frame, VoxelFile::Invalid);
         Ok(if invalid_path.is_file() {
             crate::kitti::ssc_target(&raw, &crate::kitti::read_bits(&invalid_path)?)

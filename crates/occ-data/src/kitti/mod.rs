@@ -40,9 +40,9 @@ pub use calib::{
 };
 pub use layout::{KittiLayout, KittiSplit, VoxelFile, frame_name, sequence_name};
 pub use voxels::{
-    KITTI_NUM_VOXELS, LABEL_FILE_BYTES, PACKED_FILE_BYTES, VoxelFrame, class_to_raw, pack_bits,
-    read_bits, read_label, ssc_classes, ssc_target, unpack_bits, write_bits, write_label,
-    write_prediction,
+    KITTI_NUM_VOXELS, LABEL_FILE_BYTES, PACKED_FILE_BYTES, VoxelFrame, check_raw_ids, class_to_raw,
+    pack_bits, read_bits, read_label, read_ssc_label, ssc_classes, ssc_target, unpack_bits,
+    write_bits, write_label, write_prediction,
 };
 pub use window::{
     KITTI_CONTEXT_OFFSETS, KITTI_KEYFRAME_STRIDE, KITTI_TARGET_OFFSETS, KittiSample, kitti_samples,

@@ -7,12 +7,19 @@
 //! - `.label`: one little-endian u16 raw SemanticKITTI id per voxel, 4,194,304 bytes.
 //!
 //! Raw ids are mapped to the 20 SSC classes with the official LUT
-//! ([`occ_core::classes::kitti_ssc_class`]: raw 0 = empty, raw 1/52/99 and unknown ids = 255
-//! ignore); prediction files hold raw ids again ([`KITTI_LEARNING_MAP_INV`]).
+//! ([`occ_core::classes::kitti_ssc_class`]: raw 0 = empty, raw 1/52/99 = 255 ignore);
+//! prediction files hold raw ids again ([`KITTI_LEARNING_MAP_INV`]). A raw id that is not a key
+//! of `learning_map` (data-formats.md §3.3) is a corrupt or foreign label file: the readers that
+//! feed the SSC remap ([`read_ssc_label`], [`VoxelFrame::read`], and through them training and
+//! evaluation) fail naming the file and the id instead of mapping it to ignore. [`read_label`]
+//! itself returns any id (the dataset inspector counts unknown ids).
 
+use std::io::Read;
 use std::path::Path;
 
-use occ_core::classes::{KITTI_IGNORE, KITTI_LEARNING_MAP_INV, KITTI_NUM_CLASSES, kitti_ssc_lut};
+use occ_core::classes::{
+    KITTI_IGNORE, KITTI_LEARNING_MAP, KITTI_LEARNING_MAP_INV, KITTI_NUM_CLASSES, kitti_ssc_lut,
+};
 use occ_core::grid::VoxelGridSpec;
 
 use super::layout::VoxelFile;
@@ -50,15 +57,27 @@ pub fn unpack_bits(bytes: &[u8]) -> Vec<bool> {
     out
 }
 
-/// Reads a whole file and checks its size.
+/// Reads a whole file that must be exactly `expected` bytes long. The length is checked
+/// before reading, and at most `expected + 1` bytes are ever read (a file that grows meanwhile
+/// cannot make this allocate more).
 fn read_sized(path: &Path, expected: usize) -> Result<Vec<u8>> {
-    let bytes = std::fs::read(path).map_err(|e| OccDataError::io(path, e))?;
+    let io = |e| OccDataError::io(path, e);
+    let wrong = |got: u64| OccDataError::WrongSize {
+        expected: expected.to_string(),
+        got,
+        path: path.to_path_buf(),
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    if len != expected as u64 {
+        return Err(wrong(len));
+    }
+    let mut bytes = Vec::with_capacity(expected);
+    file.take(expected as u64 + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
     if bytes.len() != expected {
-        return Err(OccDataError::WrongSize {
-            expected: expected.to_string(),
-            got: bytes.len() as u64,
-            path: path.to_path_buf(),
-        });
+        return Err(wrong(bytes.len() as u64));
     }
     Ok(bytes)
 }
@@ -97,6 +116,43 @@ pub fn read_label(path: impl AsRef<Path>) -> Result<Vec<u16>> {
         .collect())
 }
 
+/// Fails with [`OccDataError::Invalid`] naming `path`, the first unknown raw id (not a key of
+/// `learning_map`, data-formats.md §3.3), its voxel, and how many voxels hold unknown ids.
+pub fn check_raw_ids(raw: &[u16], path: impl AsRef<Path>) -> Result<()> {
+    let mut known = [false; u16::MAX as usize + 1];
+    for (r, _) in KITTI_LEARNING_MAP {
+        known[usize::from(r)] = true;
+    }
+    let is_unknown = |r: &u16| !known[usize::from(*r)];
+    let Some(index) = raw.iter().position(is_unknown) else {
+        return Ok(());
+    };
+    let count = raw.iter().filter(|r| is_unknown(r)).count();
+    let id = raw[index];
+    let at = if raw.len() == KITTI_NUM_VOXELS {
+        let [i, j, k] = VoxelGridSpec::KITTI.unravel(index);
+        format!("voxel ({i}, {j}, {k})")
+    } else {
+        format!("index {index}")
+    };
+    Err(OccDataError::invalid(
+        path.as_ref(),
+        format!(
+            "unknown raw SemanticKITTI label id {id} at {at} ({count} voxel(s) with ids outside \
+             the learning_map)"
+        ),
+    ))
+}
+
+/// [`read_label`], then [`check_raw_ids`]: the raw ids of a ground-truth `.label` that is about
+/// to be mapped to SSC classes.
+pub fn read_ssc_label(path: impl AsRef<Path>) -> Result<Vec<u16>> {
+    let path = path.as_ref();
+    let raw = read_label(path)?;
+    check_raw_ids(&raw, path)?;
+    Ok(raw)
+}
+
 /// Writes a `.label` file of raw ids atomically; `raw` must hold [`KITTI_NUM_VOXELS`] ids.
 pub fn write_label(path: impl AsRef<Path>, raw: &[u16]) -> Result<()> {
     let path = path.as_ref();
@@ -105,7 +161,9 @@ pub fn write_label(path: impl AsRef<Path>, raw: &[u16]) -> Result<()> {
     write_atomic(path, &bytes)
 }
 
-/// Maps raw ids to SSC classes with the official LUT (0 empty, 1..=19, 255 ignore).
+/// Maps raw ids to SSC classes with the official LUT (0 empty, 1..=19, 255 ignore). Ids
+/// outside the LUT also give 255 here, so read ground truth with [`read_ssc_label`], which
+/// rejects them.
 pub fn ssc_classes(raw: &[u16]) -> Vec<u8> {
     let lut = kitti_ssc_lut();
     raw.iter()
@@ -169,7 +227,8 @@ pub struct VoxelFrame {
 
 impl VoxelFrame {
     /// Reads `<voxels_dir>/<FFFFFF>.bin` and whichever of `.label`, `.invalid`, `.occluded`
-    /// exist. Every file present is size-checked.
+    /// exist. Every file present is size-checked, and `.label` holds only `learning_map` ids
+    /// ([`read_ssc_label`]).
     pub fn read(voxels_dir: impl AsRef<Path>, frame: u32) -> Result<Self> {
         let dir = voxels_dir.as_ref();
         let path = |f: VoxelFile| dir.join(f.file_name(frame));
@@ -184,7 +243,7 @@ impl VoxelFrame {
         let labels = {
             let p = path(VoxelFile::Label);
             if p.exists() {
-                Some(read_label(&p)?)
+                Some(read_ssc_label(&p)?)
             } else {
                 None
             }
@@ -331,6 +390,37 @@ mod tests {
             err.to_string().contains("class 255 at voxel (0, 1, 1)"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn unknown_raw_ids_are_an_error_naming_file_and_id() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("000010.label");
+        // every learning_map key is accepted, outliers (1, 52, 99) and moving classes included
+        let mut raw = vec![0u16; KITTI_NUM_VOXELS];
+        for (n, (r, _)) in KITTI_LEARNING_MAP.iter().enumerate() {
+            raw[n] = *r;
+        }
+        write_label(&path, &raw).expect("write");
+        assert_eq!(read_ssc_label(&path).expect("known ids"), raw);
+        // 300 fits the LUT's size (359) but is no key: not silently ignore
+        raw[32 + 1] = 300;
+        raw[500] = 7;
+        write_label(&path, &raw).expect("write");
+        for err in [
+            read_ssc_label(&path).expect_err("unknown id"),
+            VoxelFrame::read(dir.path(), 10).expect_err("unknown id"),
+        ] {
+            let msg = err.to_string();
+            assert!(
+                msg.contains("unknown raw SemanticKITTI label id 300 at voxel (0, 1, 1)")
+                    && msg.contains("2 voxel(s)")
+                    && msg.contains("000010.label"),
+                "{msg}"
+            );
+        }
+        // the plain reader still returns them (the inspector counts unknown ids)
+        assert_eq!(read_label(&path).expect("raw")[33], 300);
     }
 
     #[test]

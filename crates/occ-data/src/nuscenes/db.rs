@@ -5,12 +5,20 @@
 //! table and resolves, once, every reference the pipeline follows, so later accessors cannot
 //! meet a dangling token. It checks more than the devkit does at load time (which checks only
 //! calibrated sensors, keyframe samples and annotations, §1.3): a dataset that loads here has
-//! no dangling `prev`/`next`, ego pose, scene or log reference either.
+//! no dangling `prev`/`next`, ego pose, scene or log reference either. It also sanity-checks
+//! the geometry the pipeline uses (§1.4): every `calibrated_sensor` and `ego_pose` rotation is a
+//! unit `[w, x, y, z]` quaternion, every translation finite and within
+//! [`occ_core::geometry::MAX_TRANSLATION_M`], every camera intrinsic matrix a pinhole `K` with
+//! positive focal lengths, and annotation boxes finite; a bad value is an
+//! [`OccDataError::BadRecord`] naming the table, token and field.
 //! [`NuScenesTables`] is the plain 13-table container that the synthetic generator fills and
 //! writes with [`NuScenesTables::write`].
 
 use std::path::{Path, PathBuf};
 
+use occ_core::geometry::{
+    check_finite, check_intrinsics, check_translation, check_unit_quaternion,
+};
 use occ_core::{PinholeCamera, Pose};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -279,6 +287,58 @@ impl Resolver<'_> {
     }
 }
 
+/// A [`OccDataError::BadRecord`] for `field` of `record`, showing the value.
+fn bad_record<T: Record>(
+    dir: &Path,
+    record: &T,
+    field: &'static str,
+    value: &dyn std::fmt::Debug,
+    reason: impl std::fmt::Display,
+) -> OccDataError {
+    OccDataError::BadRecord {
+        table: T::TABLE,
+        token: record.token().to_owned(),
+        field,
+        reason: format!("{value:?} {reason}"),
+        path: dir.join(format!("{}.json", T::TABLE)),
+    }
+}
+
+/// Checks the rotation and translation of a pose-like record.
+fn check_pose_fields<T: Record>(
+    dir: &Path,
+    record: &T,
+    rotation: [f64; 4],
+    translation: [f64; 3],
+) -> Result<()> {
+    check_unit_quaternion(rotation)
+        .map_err(|e| bad_record(dir, record, "rotation", &rotation, e))?;
+    check_translation(translation)
+        .map_err(|e| bad_record(dir, record, "translation", &translation, e))
+}
+
+/// Geometry checks of one calibrated sensor (camera intrinsics only for cameras).
+fn check_calibrated_sensor(dir: &Path, cs: &CalibratedSensor, camera: bool) -> Result<()> {
+    check_pose_fields(dir, cs, cs.rotation, cs.translation)?;
+    if camera && let [r0, r1, r2] = cs.camera_intrinsic.as_slice() {
+        let k = [*r0, *r1, *r2];
+        check_intrinsics(&k).map_err(|e| bad_record(dir, cs, "camera_intrinsic", &k, e))?;
+    }
+    Ok(())
+}
+
+/// Geometry checks of one annotation box: finite centre, unit rotation, finite non-negative
+/// size.
+fn check_annotation(dir: &Path, ann: &SampleAnnotation) -> Result<()> {
+    check_pose_fields(dir, ann, ann.rotation, ann.translation)?;
+    let bad = |reason: &dyn std::fmt::Display| bad_record(dir, ann, "size", &ann.size, reason);
+    check_finite(&ann.size).map_err(|e| bad(&e))?;
+    if ann.size.iter().any(|&v| v < 0.0) {
+        return Err(bad(&"has a negative extent"));
+    }
+    Ok(())
+}
+
 impl NuScenes {
     /// Loads `<dataroot>/<version>/` (version: `v1.0-trainval`, `v1.0-mini` or `v1.0-test`),
     /// then validates it with [`NuScenes::from_tables`].
@@ -295,7 +355,9 @@ impl NuScenes {
     ///
     /// # Errors
     /// [`OccDataError::DanglingToken`] naming the table, field, token, target table and file
-    /// for any unresolved reference; [`OccDataError::Invalid`] for duplicate tokens, a log that
+    /// for any unresolved reference; [`OccDataError::BadRecord`] for a rotation, translation,
+    /// intrinsic matrix or box size that fails the module-level sanity checks;
+    /// [`OccDataError::Invalid`] for duplicate tokens, a log that
     /// no map covers, a camera without a 3x3 intrinsic matrix, or two keyframe files of one
     /// channel in one sample.
     pub fn from_tables(
@@ -353,9 +415,19 @@ impl NuScenes {
                         ),
                     ));
                 }
+                check_calibrated_sensor(&dir, cs, t.sensor[s].modality == "camera")?;
                 Ok(s)
             })
             .collect::<Result<Vec<_>>>()?;
+
+        // ego_pose geometry (a big table: checked in parallel, first bad record reported).
+        if let Some(err) = t
+            .ego_pose
+            .par_iter()
+            .find_map_first(|ep| check_pose_fields(&dir, ep, ep.rotation, ep.translation).err())
+        {
+            return Err(err);
+        }
 
         // log <-> map.
         let mut log_mapped = vec![false; t.log.len()];
@@ -482,6 +554,13 @@ impl NuScenes {
                     &idx.sample_annotation,
                 )?;
             }
+        }
+        if let Some(err) = t
+            .sample_annotation
+            .par_iter()
+            .find_map_first(|ann| check_annotation(&dir, ann).err())
+        {
+            return Err(err);
         }
         for ann in &t.sample_annotation {
             let tb = SampleAnnotation::TABLE;
@@ -958,5 +1037,131 @@ mod tests {
         tables.sample_data.push(sweep_as_key);
         let err = NuScenes::from_tables("/d", MINI, tables).expect_err("two keyframes");
         assert!(err.to_string().contains("two keyframe files"), "{err}");
+    }
+
+    fn bad_geometry(edit: impl FnOnce(&mut NuScenesTables)) -> OccDataError {
+        let mut tables = two_scenes();
+        edit(&mut tables);
+        NuScenes::from_tables("/data/nuscenes", MINI, tables).expect_err("bad geometry")
+    }
+
+    /// Asserts a `BadRecord` naming `[table, token, field]`, with `reason_part` in the reason
+    /// and the table's file last in the message.
+    fn assert_bad_record(err: OccDataError, want: [&str; 3], reason_part: &str) {
+        let msg = err.to_string();
+        match &err {
+            OccDataError::BadRecord {
+                table,
+                token,
+                field,
+                reason,
+                path,
+            } => {
+                assert_eq!([*table, token.as_str(), *field], want, "{msg}");
+                assert!(reason.contains(reason_part), "{msg}");
+                let file = format!("/data/nuscenes/{MINI}/{}.json", want[0]);
+                assert_eq!(path, &PathBuf::from(&file));
+                assert!(msg.ends_with(&file), "{msg}");
+                assert!(msg.contains(&format!("{:?}", want[1])), "{msg}");
+            }
+            other => panic!("expected BadRecord, got {other:?}"),
+        }
+    }
+
+    // See: a zero quaternion was normalised to NaN and a 1e300 m translation accepted.
+    #[test]
+    fn absurd_calibration_and_ego_poses_name_table_token_and_field() {
+        let cs = |i: usize| format!("cs_{}", super::super::CAMS_FORECASTOCC[i]);
+        let err = bad_geometry(|t| t.calibrated_sensor[0].rotation = [0.0; 4]);
+        assert_bad_record(
+            err,
+            ["calibrated_sensor", &cs(0), "rotation"],
+            "unit quaternion",
+        );
+        let err = bad_geometry(|t| t.calibrated_sensor[1].rotation = [0.9, 0.1, 0.1, 0.1]);
+        assert_bad_record(err, ["calibrated_sensor", &cs(1), "rotation"], "norm 0.91");
+        let err = bad_geometry(|t| t.calibrated_sensor[2].translation[0] = 1e300);
+        assert_bad_record(err, ["calibrated_sensor", &cs(2), "translation"], "1e300");
+        let err = bad_geometry(|t| t.calibrated_sensor[6].translation[2] = f64::NAN);
+        assert_bad_record(
+            err,
+            ["calibrated_sensor", "cs_LIDAR_TOP", "translation"],
+            "not a finite number",
+        );
+        let err = bad_geometry(|t| t.calibrated_sensor[3].camera_intrinsic = vec![[0.0; 3]; 3]);
+        assert_bad_record(
+            err,
+            ["calibrated_sensor", &cs(3), "camera_intrinsic"],
+            "not a pinhole intrinsic matrix",
+        );
+        let err = bad_geometry(|t| t.calibrated_sensor[4].camera_intrinsic[1][1] = 0.0);
+        assert_bad_record(
+            err,
+            ["calibrated_sensor", &cs(4), "camera_intrinsic"],
+            "focal",
+        );
+        let err = bad_geometry(|t| t.calibrated_sensor[5].camera_intrinsic[0][2] = f64::INFINITY);
+        assert_bad_record(
+            err,
+            ["calibrated_sensor", &cs(5), "camera_intrinsic"],
+            "inf",
+        );
+
+        let err = bad_geometry(|t| t.ego_pose[9].rotation = [0.0; 4]);
+        assert_bad_record(
+            err,
+            ["ego_pose", "sd_CAM_FRONT_RIGHT_0_1", "rotation"],
+            "norm 0",
+        );
+        let err = bad_geometry(|t| t.ego_pose[12].translation = [1e300, 0.0, 0.0]);
+        assert_bad_record(
+            err,
+            ["ego_pose", "sd_CAM_BACK_RIGHT_0_1", "translation"],
+            "m from the origin",
+        );
+        let err = bad_geometry(|t| t.ego_pose[0].translation[1] = f64::NEG_INFINITY);
+        assert_bad_record(
+            err,
+            ["ego_pose", "sd_CAM_FRONT_LEFT_0_0", "translation"],
+            "inf",
+        );
+        // Real-data drift (~1e-9) is accepted; a lidar needs no intrinsics.
+        let mut tables = two_scenes();
+        tables.ego_pose[3].rotation[0] += 1e-7;
+        assert!(NuScenes::from_tables("/d", MINI, tables).is_ok());
+    }
+
+    #[test]
+    fn a_non_finite_annotation_box_is_a_bad_record() {
+        let err = bad_geometry(|t| {
+            t.category.push(Category {
+                token: "cat".into(),
+                name: "vehicle.car".into(),
+                description: String::new(),
+                index: None,
+            });
+            t.instance.push(Instance {
+                token: "inst".into(),
+                category_token: "cat".into(),
+                nbr_annotations: 1,
+                first_annotation_token: "ann".into(),
+                last_annotation_token: "ann".into(),
+            });
+            t.sample_annotation.push(SampleAnnotation {
+                token: "ann".into(),
+                sample_token: "s0_0".into(),
+                instance_token: "inst".into(),
+                visibility_token: String::new(),
+                attribute_tokens: vec![],
+                translation: [0.0; 3],
+                size: [1.0, f64::NAN, 1.0],
+                rotation: [1.0, 0.0, 0.0, 0.0],
+                prev: String::new(),
+                next: String::new(),
+                num_lidar_pts: 0,
+                num_radar_pts: 0,
+            });
+        });
+        assert_bad_record(err, ["sample_annotation", "ann", "size"], "NaN");
     }
 }

@@ -47,12 +47,16 @@ pub const LIDAR_POINT_DIM: usize = 5;
 
 const LIDAR_POINT_BYTES: usize = LIDAR_POINT_DIM * 4;
 
+/// The names of the [`LIDAR_POINT_DIM`] values of a point, for error messages.
+const LIDAR_FIELDS: [&str; LIDAR_POINT_DIM] = ["x", "y", "z", "intensity", "ring"];
+
 /// Reads a LIDAR_TOP `.pcd.bin`: headerless little-endian f32, 5 per point (data-formats.md
 /// §1.5).
 ///
 /// # Errors
 /// [`OccDataError::Io`] when the file cannot be read, [`OccDataError::WrongSize`] when its
-/// length is not a multiple of 20 bytes.
+/// length is not a multiple of 20 bytes, [`OccDataError::Invalid`] naming the first point
+/// (0-based index) that holds a NaN or infinite value.
 pub fn read_lidar_points(path: impl AsRef<Path>) -> Result<Vec<[f32; LIDAR_POINT_DIM]>> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| OccDataError::io(path, e))?;
@@ -63,7 +67,7 @@ pub fn read_lidar_points(path: impl AsRef<Path>) -> Result<Vec<[f32; LIDAR_POINT
             path: path.to_path_buf(),
         });
     }
-    Ok(bytes
+    let points: Vec<[f32; LIDAR_POINT_DIM]> = bytes
         .chunks_exact(LIDAR_POINT_BYTES)
         .map(|chunk| {
             let mut point = [0f32; LIDAR_POINT_DIM];
@@ -72,7 +76,22 @@ pub fn read_lidar_points(path: impl AsRef<Path>) -> Result<Vec<[f32; LIDAR_POINT
             }
             point
         })
-        .collect())
+        .collect();
+    if let Some((index, point)) = points
+        .iter()
+        .enumerate()
+        .find(|(_, p)| p.iter().any(|v| !v.is_finite()))
+    {
+        let field = point
+            .iter()
+            .position(|v| !v.is_finite())
+            .map_or("?", |f| LIDAR_FIELDS[f]);
+        return Err(OccDataError::invalid(
+            path,
+            format!("LiDAR point {index} has a non-finite {field} ({point:?})"),
+        ));
+    }
+    Ok(points)
 }
 
 /// Writes a LIDAR_TOP `.pcd.bin` atomically (parent folders are created).
@@ -109,6 +128,29 @@ mod tests {
             "{err}"
         );
         assert!(err.to_string().ends_with("a.pcd.bin"), "{err}");
+    }
+
+    // See: NaN/inf points reached the depth targets unnoticed.
+    #[test]
+    fn non_finite_lidar_points_name_the_point_and_file() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("samples/LIDAR_TOP/b.pcd.bin");
+        let mut points = vec![[1.0, 2.0, 3.0, 4.0, 5.0]; 4];
+        points[2][1] = f32::NAN;
+        write_lidar_points(&path, &points).expect("write");
+        let err = read_lidar_points(&path).expect_err("nan");
+        let msg = err.to_string();
+        assert!(
+            matches!(&err, OccDataError::Invalid { path: p, .. } if *p == path),
+            "{msg}"
+        );
+        assert!(msg.contains("LiDAR point 2 has a non-finite y"), "{msg}");
+        assert!(msg.ends_with("b.pcd.bin"), "{msg}");
+        points[2][1] = 0.0;
+        points[3][4] = f32::INFINITY;
+        write_lidar_points(&path, &points).expect("write");
+        let msg = read_lidar_points(&path).expect_err("inf").to_string();
+        assert!(msg.contains("point 3 has a non-finite ring"), "{msg}");
     }
 
     #[test]
