@@ -884,6 +884,7 @@ mod tests {
                 default_out.horizon_logits(0),
             );
             let bound = crate::tolerance::model_budget(&model, &cfg).between_two_f32_paths();
+            eprintln!("compat vs default +1 s: rel diff {diff:.2e}, bound {bound:.2e}");
             assert!(
                 diff <= bound,
                 "{mode:?}: +1 s differs by {diff:.3e} > {bound:.3e}"

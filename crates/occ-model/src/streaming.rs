@@ -161,6 +161,7 @@ mod tests {
         // other batch shapes, so other summation orders: two f32 paths of one computation
         let diff = crate::tolerance::relative_deviation(out.future_logits, reference.clone());
         let bound = crate::tolerance::model_budget(&model, &cfg).between_two_f32_paths();
+        eprintln!("streamed vs batched: rel diff {diff:.2e}, bound {bound:.2e}");
         assert!(
             diff <= bound,
             "streamed vs batched: {diff:.3e} > {bound:.3e}"

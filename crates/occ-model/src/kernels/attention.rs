@@ -229,6 +229,7 @@ mod tests {
                 .elementwise("exp and scale", 4);
             let err = relative_deviation(fast, stock);
             let bound = budget.between_two_f32_paths();
+            eprintln!("attention: rel diff {err:.2e}, bound {bound:.2e}");
             assert!(err <= bound, "rel diff {err:.3e} > {bound:.3e}");
         }
     }
