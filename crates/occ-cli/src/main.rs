@@ -91,7 +91,7 @@ enum Command {
         /// Print the full report as JSON instead of text.
         #[arg(long)]
         json: bool,
-        /// Exit with status 1 when an inconsistency is found.
+        /// Exit with status 2 (the status of every error) when an inconsistency is found.
         #[arg(long)]
         strict: bool,
     },
@@ -254,7 +254,17 @@ fn inspect(dir: &Path, json: bool, strict: bool) -> anyhow::Result<()> {
     }
     let problems = report.inconsistencies().len();
     if strict && problems > 0 {
-        bail!("{problems} inconsistencies found in {}", dir.display());
+        // The report went to stdout; stderr names the first problem too.
+        let first = &report.inconsistencies()[0];
+        let noun = if problems == 1 {
+            "inconsistency"
+        } else {
+            "inconsistencies"
+        };
+        bail!(
+            "{problems} {noun} found in {} (first: {first})",
+            dir.display()
+        );
     }
     Ok(())
 }
@@ -278,10 +288,18 @@ fn render_gt(dir: &Path, sample: Option<&str>, out: &Path) -> anyhow::Result<()>
         })?;
         let (sequence, frame) = match sample {
             Some(s) => {
-                let (seq, frame) = s
-                    .split_once('/')
-                    .with_context(|| format!("expected SEQ/FRAME for SemanticKITTI, got {s:?}"))?;
-                (seq.parse::<u32>()?, frame.parse::<u32>()?)
+                let (seq, frame) = s.split_once('/').with_context(|| {
+                    format!("--sample {s:?}: expected SEQ/FRAME for SemanticKITTI, e.g. 08/000005")
+                })?;
+                let number = |part: &str, what: &str| {
+                    part.parse::<u32>().with_context(|| {
+                        format!(
+                            "--sample {s:?}: the {what} {part:?} is not a number; expected \
+                             SEQ/FRAME for SemanticKITTI, e.g. 08/000005"
+                        )
+                    })
+                };
+                (number(seq, "sequence")?, number(frame, "frame")?)
             }
             None => first_kitti_frame(&layout)?,
         };

@@ -37,8 +37,8 @@ use serde::Serialize;
 use crate::camera_input::decode_image;
 use crate::error::error_chain;
 use crate::kitti::{
-    KITTI_NUM_VOXELS, KittiLayout, KittiSplit, VoxelFile, frame_name, kitti_samples, read_bits,
-    read_label, read_poses, read_times, sequence_name,
+    KITTI_NUM_VOXELS, KittiCalib, KittiLayout, KittiSplit, VoxelFile, frame_name, kitti_samples,
+    read_bits, read_label, read_poses, read_times, sequence_name,
 };
 use crate::nuscenes::{NuScenes, Sample, SampleData, Scene, Split, Version, split_of};
 use crate::occ3d::{OCC3D_NUM_VOXELS, Occ3dLabels, gt_path};
@@ -1091,21 +1091,57 @@ fn inspect_sequence(
     }
     let image_count = images.as_ref().map(Vec::len);
 
-    // poses.txt, times.txt.
+    // poses.txt, times.txt (their issues listed after the missing images they may point to).
+    let mut frame_issues = Vec::new();
     let poses = check_frame_file(
         "poses.txt",
         &layout.poses_path(sequence),
         |p| read_poses(p).map(|v| v.len()),
         image_count,
-        issues,
+        &mut frame_issues,
     );
     let times = check_frame_file(
         "times.txt",
         &layout.times_path(sequence),
         |p| read_times(p).map(|v| v.len()),
         image_count,
-        issues,
+        &mut frame_issues,
     );
+    // A frame that poses.txt / times.txt list but image_2/ lacks is named, not only counted.
+    if let Some(images) = &images {
+        let listed = poses.max(times).unwrap_or(0);
+        let present: BTreeSet<u32> = images.iter().copied().collect();
+        let missing: Vec<u32> = (0..listed as u32)
+            .filter(|f| !present.contains(f))
+            .collect();
+        if let Some(&first) = missing.first() {
+            let more = match missing.len() {
+                1 => String::new(),
+                n => format!(" (and {} more)", n - 1),
+            };
+            issues.push(Inconsistency::new(
+                InconsistencyKind::MissingFile,
+                format!(
+                    "image of frame {} is missing{more}: {}",
+                    frame_name(first),
+                    layout.image_path(sequence, first).display()
+                ),
+            ));
+        }
+    }
+    issues.append(&mut frame_issues);
+
+    // calib.txt, when present: parsed (finite values, sane intrinsics, rigid Tr) as training
+    // reads it. (Inspection does not need it, so a missing one is left to training to report.)
+    let calib_path = layout.calib_path(sequence);
+    if calib_path.is_file()
+        && let Err(e) = KittiCalib::read(&calib_path)
+    {
+        issues.push(Inconsistency::new(
+            InconsistencyKind::UnreadableFile,
+            format!("unreadable calib.txt: {}", error_chain(&e)),
+        ));
+    }
 
     // voxels/.
     let voxels_dir = layout.voxels_dir(sequence);

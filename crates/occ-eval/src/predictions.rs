@@ -289,4 +289,27 @@ mod tests {
             "{err}"
         );
     }
+
+    #[test]
+    fn fuzz_prediction_reader() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let grid = ForecastGrid::Occ3d;
+        let src = write_forecast(dir.path(), "seed", &horizons(grid), grid).expect("write");
+        let seed = std::fs::read(&src).expect("read");
+        let path = dir.path().join("fuzz.npz");
+        occ_data::testing::fuzz(
+            "prediction",
+            0x9ED,
+            200,
+            &seed,
+            false,
+            Some("fuzz.npz"),
+            |b| {
+                std::fs::write(&path, b).expect("write mutant");
+                read_forecast_file(&path, grid)
+                    .map(|_| ())
+                    .map_err(|e| occ_data::error_chain(&e))
+            },
+        );
+    }
 }

@@ -297,7 +297,12 @@ pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
         ema: None,
     };
     for rec in header.tensors {
-        if rec.dims.iter().product::<usize>() != rec.len {
+        // Checked: a corrupt header may hold dims whose product overflows.
+        let elements = rec
+            .dims
+            .iter()
+            .try_fold(1usize, |acc, &d| acc.checked_mul(d));
+        if elements != Some(rec.len) {
             return Err(bad(&format!("shape/length mismatch of {}", rec.name)));
         }
         let end = rec
@@ -627,6 +632,8 @@ pub fn clear_run(lock: &RunLock) -> Result<Vec<PathBuf>> {
 
 #[cfg(test)]
 mod tests {
+    use occ_data::testing::fuzz;
+
     use super::*;
 
     fn sample(step: u64) -> Checkpoint {
@@ -734,5 +741,59 @@ mod tests {
             .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
             .collect();
         assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+    }
+
+    /// The error text the fuzz loops check.
+    fn err_text<T>(r: Result<T>) -> std::result::Result<(), String> {
+        r.map(|_| ()).map_err(|e| occ_data::error_chain(&e))
+    }
+
+    #[test]
+    fn fuzz_checkpoint_and_side_file_readers() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let cfg = serde_json::json!({"preset": "tiny", "lr": 2e-4, "dims": [1, 2, 3]});
+        let src = save_checkpoint(dir.path(), &sample(3), &cfg, 0).expect("save");
+        let seed = fs::read(&src).expect("read");
+        let side_seed = fs::read(side_path(&src)).expect("read side");
+        let path = dir.path().join("fuzz.ckpt");
+        let name = "fuzz.ckpt";
+        fuzz("checkpoint", 0xC4E1, 300, &seed, true, Some(name), |b| {
+            fs::write(&path, b).expect("write mutant");
+            err_text(load_checkpoint(&path))
+        });
+        // The JSON header alone, re-framed with a consistent length, so that number mutations
+        // (huge dims, `len`s, negative counts) reach the header checks.
+        let hlen = u64::from_le_bytes(seed[8..16].try_into().expect("8 bytes")) as usize;
+        let (header, data) = (&seed[16..16 + hlen], &seed[16 + hlen..]);
+        fuzz(
+            "checkpoint header",
+            0xC4E2,
+            300,
+            header,
+            true,
+            Some(name),
+            |h| {
+                let mut b = MAGIC.to_vec();
+                b.extend_from_slice(&(h.len() as u64).to_le_bytes());
+                b.extend_from_slice(h);
+                b.extend_from_slice(data);
+                fs::write(&path, b).expect("write mutant");
+                err_text(load_checkpoint(&path))
+            },
+        );
+        fs::write(&path, &seed).expect("write");
+        let side = side_path(&path);
+        fuzz(
+            "side file",
+            0xC4E3,
+            300,
+            &side_seed,
+            true,
+            Some("fuzz.json"),
+            |b| {
+                fs::write(&side, b).expect("write mutant");
+                err_text(read_side_file(&path))
+            },
+        );
     }
 }

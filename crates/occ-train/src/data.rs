@@ -551,9 +551,10 @@ impl WindowSource {
             .cams
             .clone()
             .unwrap_or_else(|| (0..model_cfg.num_cams).collect());
-        if cams.len() != model_cfg.num_cams || cams.iter().any(|&c| c >= NUM_CAMS) {
+        let repeated = cams.iter().enumerate().any(|(i, c)| cams[..i].contains(c));
+        if cams.len() != model_cfg.num_cams || cams.iter().any(|&c| c >= NUM_CAMS) || repeated {
             return Err(OccTrainError::Config(format!(
-                "data.cams {cams:?} must hold {} camera indices < {NUM_CAMS}",
+                "data.cams {cams:?} must hold {} distinct camera indices < {NUM_CAMS}",
                 model_cfg.num_cams
             )));
         }
