@@ -174,6 +174,30 @@ pub fn model_budget(model: &crate::ForecastOcc, cfg: &crate::ForecastOccConfig) 
         .elementwise("image normalisation", 2)
 }
 
+/// Asserts that two f32 evaluations of one computation (`got`, and `reference`: the stock ops,
+/// or PyTorch) differ by at most twice `budget`, norm-wise; prints and returns the relative
+/// difference.
+///
+/// # Panics
+/// When the shapes differ or the difference is over the bound (a test helper).
+pub fn assert_two_f32_paths_agree<const D: usize>(
+    label: &str,
+    got: Tensor<D>,
+    reference: Tensor<D>,
+    budget: &ErrorBudget,
+) -> f64 {
+    assert_eq!(got.dims(), reference.dims(), "{label}: shape");
+    let e = relative_deviation(got, reference);
+    let bound = budget.between_two_f32_paths();
+    eprintln!("{label}: rel diff {e:.2e}, bound {bound:.2e}");
+    assert!(
+        e <= bound,
+        "{label}: rel diff {e:.3e} > {bound:.3e} ({})",
+        budget.describe()
+    );
+    e
+}
+
 /// `max |got - reference| / max |reference|`, computed in f64 (the reference's scale floored
 /// at the smallest normal f32, so an all-zero reference compares absolutely).
 pub fn relative_deviation<const D: usize>(got: Tensor<D>, reference: Tensor<D>) -> f64 {

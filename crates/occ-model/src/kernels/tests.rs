@@ -15,7 +15,7 @@ use super::winograd::TARGET_TILES;
 use super::{KernelMode, with_kernels, with_mode};
 use crate::backbone::efficientnet::EfficientNetConfig;
 use crate::common::{Act, ConvModule2dSpec, ConvModule3d};
-use crate::tolerance::{ErrorBudget, relative_deviation};
+use crate::tolerance::ErrorBudget;
 use crate::view::depth_net::{DepthNetConfig, MLP_INPUT_DIM};
 use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
 
@@ -85,24 +85,14 @@ fn seeded_randomized<M: Module>(m: M, seed: u64) -> M {
     })
 }
 
-/// Asserts that the kernel output `fast` and the stock output agree within the difference two
-/// f32 evaluations of `budget` may have (`crate::tolerance`); returns the relative difference.
+/// The kernel output `fast` against the stock output (`crate::tolerance`).
 fn assert_agree<const D: usize>(
     label: &str,
     fast: Tensor<D>,
     stock: Tensor<D>,
     budget: &ErrorBudget,
 ) -> f64 {
-    assert_eq!(fast.dims(), stock.dims(), "{label}: shape");
-    let e = relative_deviation(fast, stock);
-    let bound = budget.between_two_f32_paths();
-    eprintln!("{label}: rel diff {e:.2e}, bound {bound:.2e}");
-    assert!(
-        e <= bound,
-        "{label}: rel diff {e:.3e} > {bound:.3e} ({})",
-        budget.describe()
-    );
-    e
+    crate::tolerance::assert_two_f32_paths_agree(label, fast, stock, budget)
 }
 
 fn max_rel_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {

@@ -9,7 +9,7 @@ use burn::module::Module;
 use burn::prelude::*;
 use occ_data::npz::{Dtype, NpyArray, read_npz};
 use occ_model::import::{KeyRule, RawTensor, TensorMap, load_strict};
-use occ_model::tolerance::{ErrorBudget, relative_deviation};
+use occ_model::tolerance::ErrorBudget;
 
 /// Directory of one fixture case.
 pub fn fixture_dir(case: &str) -> PathBuf {
@@ -140,14 +140,5 @@ pub fn assert_close<const D: usize>(
     expected: Tensor<D>,
     budget: &ErrorBudget,
 ) -> f64 {
-    assert_eq!(got.dims(), expected.dims(), "{name}: shape");
-    let rel = relative_deviation(got, expected);
-    let bound = budget.between_two_f32_paths();
-    eprintln!("{name}: max rel err {rel:.3e} (bound {bound:.3e})");
-    assert!(
-        rel <= bound,
-        "{name}: rel err {rel:.3e} > {bound:.3e} ({})",
-        budget.describe()
-    );
-    rel
+    occ_model::tolerance::assert_two_f32_paths_agree(name, got, expected, budget)
 }
