@@ -7,14 +7,23 @@ use std::path::{Path, PathBuf};
 
 use crate::{OccDataError, Result};
 
-/// The temporary path used while `path` is being written.
-fn temp_path(path: &Path) -> PathBuf {
+/// The temporary path used while `path` (a file, or a folder staged as a whole) is being
+/// written: `<name>.tmp-<pid>` beside it.
+pub fn temp_path(path: &Path) -> PathBuf {
     let mut name = path
         .file_name()
         .map(|n| n.to_os_string())
         .unwrap_or_default();
     name.push(format!(".tmp-{}", std::process::id()));
     path.with_file_name(name)
+}
+
+/// Whether `name` is a temporary of [`temp_path`] (`<name>.tmp-<pid>`), e.g. one left by a
+/// killed writer.
+pub fn is_temp_name(name: &str) -> bool {
+    name.rsplit_once(".tmp-").is_some_and(|(base, pid)| {
+        !base.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())
+    })
 }
 
 /// Writes `path` atomically through a buffered writer handed to `write`. Parent folders are
@@ -69,6 +78,14 @@ pub fn write_png(path: &Path, image: &image::RgbImage) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn temp_names_are_recognised() {
+        let tmp = temp_path(Path::new("/run/checkpoints/step-00000002.ckpt"));
+        let name = tmp.file_name().and_then(|n| n.to_str()).expect("utf-8");
+        assert!(is_temp_name(name), "{name}");
+        assert!(!is_temp_name("step-00000002.ckpt"));
+    }
 
     #[test]
     fn failed_write_leaves_the_old_file_and_no_temp() {

@@ -162,13 +162,6 @@ fn step_of(name: &str, ext: &str) -> Option<u64> {
     digits.parse().ok()
 }
 
-/// Whether `name` is a temporary of occ-data's atomic writer (`<name>.tmp-<pid>`).
-fn is_atomic_temp(name: &str) -> bool {
-    name.rsplit_once(".tmp-").is_some_and(|(base, pid)| {
-        !base.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())
-    })
-}
-
 /// Makes the renames in `dir` durable in their order (best effort; a no-op where folders
 /// cannot be opened).
 fn sync_dir(dir: &Path) {
@@ -567,7 +560,7 @@ pub fn remove_stale_files(lock: &RunLock) -> Result<Vec<PathBuf>> {
     let mut stale = Vec::new();
     for dir in [run_dir, ckpt_dir.as_path()] {
         for name in file_names(dir)? {
-            if is_atomic_temp(&name) {
+            if occ_data::atomic::is_temp_name(&name) {
                 stale.push(dir.join(name));
             }
         }
@@ -608,14 +601,14 @@ pub fn clear_run(lock: &RunLock) -> Result<Vec<PathBuf>> {
         .map(|f| run_dir.join(f))
         .collect();
     for name in file_names(run_dir)? {
-        if is_atomic_temp(&name) {
+        if occ_data::atomic::is_temp_name(&name) {
             paths.push(run_dir.join(name));
         }
     }
     for name in file_names(&ckpt_dir)? {
         if step_of(&name, CHECKPOINT_EXT).is_some()
             || step_of(&name, SIDE_EXT).is_some()
-            || is_atomic_temp(&name)
+            || occ_data::atomic::is_temp_name(&name)
         {
             paths.push(ckpt_dir.join(name));
         }
@@ -667,11 +660,13 @@ mod tests {
 
     #[test]
     fn temporaries_and_checkpoint_names() {
-        assert!(is_atomic_temp("step-00000002.ckpt.tmp-4242"));
-        assert!(is_atomic_temp("config.json.tmp-1"));
-        assert!(!is_atomic_temp("notes.tmp-draft"));
-        assert!(!is_atomic_temp(".tmp-12"));
-        assert!(!is_atomic_temp("config.json.tmp-"));
+        assert!(occ_data::atomic::is_temp_name(
+            "step-00000002.ckpt.tmp-4242"
+        ));
+        assert!(occ_data::atomic::is_temp_name("config.json.tmp-1"));
+        assert!(!occ_data::atomic::is_temp_name("notes.tmp-draft"));
+        assert!(!occ_data::atomic::is_temp_name(".tmp-12"));
+        assert!(!occ_data::atomic::is_temp_name("config.json.tmp-"));
         assert_eq!(step_of("step-00000012.ckpt", CHECKPOINT_EXT), Some(12));
         assert_eq!(step_of("step-00000012.json", SIDE_EXT), Some(12));
         assert_eq!(step_of("step-00000012.ckpt.tmp-3", CHECKPOINT_EXT), None);

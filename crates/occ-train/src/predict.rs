@@ -456,15 +456,13 @@ impl Staging {
             Ok(p) => p,
             Err(_) => out.to_path_buf(),
         };
-        let Some(name) = resolved.file_name() else {
+        if resolved.file_name().is_none() {
             return Err(OccTrainError::Predict(format!(
                 "the output folder has no name: {}",
                 out.display()
             )));
-        };
-        let mut tmp_name = name.to_os_string();
-        tmp_name.push(format!(".tmp-{}", std::process::id()));
-        let dir = resolved.with_file_name(tmp_name);
+        }
+        let dir = occ_data::atomic::temp_path(&resolved);
         if dir.exists() {
             // left by an earlier run of a process with the same id that was killed
             std::fs::remove_dir_all(&dir).map_err(|e| OccTrainError::io(&dir, e))?;
