@@ -40,6 +40,8 @@
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
 
+use crate::kernels::fold::values_f64;
+
 /// The unit roundoff of f32 (`2^-24`).
 pub const F32_UNIT_ROUNDOFF: f64 = f32::EPSILON as f64 / 2.0;
 
@@ -202,8 +204,8 @@ pub fn assert_two_f32_paths_agree<const D: usize>(
 /// at the smallest normal f32, so an all-zero reference compares absolutely).
 pub fn relative_deviation<const D: usize>(got: Tensor<D>, reference: Tensor<D>) -> f64 {
     assert_eq!(got.dims(), reference.dims(), "relative_deviation: shapes");
-    let g = as_f64(got);
-    let r = as_f64(reference);
+    let g = values_f64(got);
+    let r = values_f64(reference);
     relative_deviation_of(&g, &r)
 }
 
@@ -222,13 +224,6 @@ pub fn relative_deviation_of(got: &[f64], reference: &[f64]) -> f64 {
         return f64::INFINITY;
     }
     max_abs / scale
-}
-
-fn as_f64<const D: usize>(t: Tensor<D>) -> Vec<f64> {
-    t.into_data()
-        .convert::<f64>()
-        .try_into_vec::<f64>()
-        .expect("float tensor data")
 }
 
 /// The float parameters of a module cast to f64 (the exact reference of the kernel and parity

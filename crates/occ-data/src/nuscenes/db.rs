@@ -919,6 +919,37 @@ mod tests {
         );
     }
 
+    /// Adds a category, an instance and one annotation of it in sample `s0_0`.
+    fn push_annotation(t: &mut NuScenesTables, visibility_token: &str, size: [f64; 3]) {
+        t.category.push(Category {
+            token: "cat".into(),
+            name: "vehicle.car".into(),
+            description: String::new(),
+            index: None,
+        });
+        t.instance.push(Instance {
+            token: "inst".into(),
+            category_token: "cat".into(),
+            nbr_annotations: 1,
+            first_annotation_token: "ann".into(),
+            last_annotation_token: "ann".into(),
+        });
+        t.sample_annotation.push(SampleAnnotation {
+            token: "ann".into(),
+            sample_token: "s0_0".into(),
+            instance_token: "inst".into(),
+            visibility_token: visibility_token.into(),
+            attribute_tokens: vec![],
+            translation: [0.0; 3],
+            size,
+            rotation: [1.0, 0.0, 0.0, 0.0],
+            prev: String::new(),
+            next: String::new(),
+            num_lidar_pts: 0,
+            num_radar_pts: 0,
+        });
+    }
+
     fn dangling(edit: impl FnOnce(&mut NuScenesTables)) -> OccDataError {
         let mut tables = two_scenes();
         edit(&mut tables);
@@ -975,35 +1006,7 @@ mod tests {
         assert_dangling(err, ["scene", "log_token", "log_X", "log"]);
         let err = dangling(|t| t.map[0].log_tokens.push("log_Z".into()));
         assert_dangling(err, ["map", "log_tokens", "log_Z", "log"]);
-        let err = dangling(|t| {
-            t.category.push(Category {
-                token: "cat".into(),
-                name: "vehicle.car".into(),
-                description: String::new(),
-                index: None,
-            });
-            t.instance.push(Instance {
-                token: "inst".into(),
-                category_token: "cat".into(),
-                nbr_annotations: 1,
-                first_annotation_token: "ann".into(),
-                last_annotation_token: "ann".into(),
-            });
-            t.sample_annotation.push(SampleAnnotation {
-                token: "ann".into(),
-                sample_token: "s0_0".into(),
-                instance_token: "inst".into(),
-                visibility_token: "4".into(),
-                attribute_tokens: vec![],
-                translation: [0.0; 3],
-                size: [1.0; 3],
-                rotation: [1.0, 0.0, 0.0, 0.0],
-                prev: String::new(),
-                next: String::new(),
-                num_lidar_pts: 0,
-                num_radar_pts: 0,
-            });
-        });
+        let err = dangling(|t| push_annotation(t, "4", [1.0; 3]));
         assert_dangling(
             err,
             ["sample_annotation", "visibility_token", "4", "visibility"],
@@ -1133,35 +1136,7 @@ mod tests {
 
     #[test]
     fn a_non_finite_annotation_box_is_a_bad_record() {
-        let err = bad_geometry(|t| {
-            t.category.push(Category {
-                token: "cat".into(),
-                name: "vehicle.car".into(),
-                description: String::new(),
-                index: None,
-            });
-            t.instance.push(Instance {
-                token: "inst".into(),
-                category_token: "cat".into(),
-                nbr_annotations: 1,
-                first_annotation_token: "ann".into(),
-                last_annotation_token: "ann".into(),
-            });
-            t.sample_annotation.push(SampleAnnotation {
-                token: "ann".into(),
-                sample_token: "s0_0".into(),
-                instance_token: "inst".into(),
-                visibility_token: String::new(),
-                attribute_tokens: vec![],
-                translation: [0.0; 3],
-                size: [1.0, f64::NAN, 1.0],
-                rotation: [1.0, 0.0, 0.0, 0.0],
-                prev: String::new(),
-                next: String::new(),
-                num_lidar_pts: 0,
-                num_radar_pts: 0,
-            });
-        });
+        let err = bad_geometry(|t| push_annotation(t, "", [1.0, f64::NAN, 1.0]));
         assert_bad_record(err, ["sample_annotation", "ann", "size"], "NaN");
     }
 }

@@ -95,11 +95,6 @@ fn assert_agree<const D: usize>(
     crate::tolerance::assert_two_f32_paths_agree(label, fast, stock, budget)
 }
 
-fn max_rel_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
-    let scale = b.clone().abs().max().into_scalar::<f32>().max(1e-6);
-    (a - b).abs().max().into_scalar::<f32>() / scale
-}
-
 #[allow(clippy::too_many_arguments)] // a test helper: one argument per shape parameter
 fn check_module(
     cin: usize,
@@ -342,7 +337,7 @@ fn volume_round_trip_is_exact() {
     let d = Device::flex();
     let x = Tensor::<5>::random([3, 21, 2, 3, 4], Distribution::Uniform(-1.0, 1.0), &d);
     let back = volumes_to_tensor(&volumes_from_tensor(x.clone()), &d);
-    assert_eq!(max_rel_diff(back, x), 0.0);
+    assert_eq!(crate::tolerance::relative_deviation(back, x), 0.0);
 }
 
 fn check_network(cfg: CustomResNet3dConfig, cin: usize, dims: [usize; 3]) {
@@ -671,7 +666,10 @@ fn fused_pooling_matches_the_stock_scatter_add() {
     vols.iter().for_each(assert_zero_border);
     let fused = volumes_to_tensor(&vols, &d);
     // the same products summed in the same order
-    assert_eq!(max_rel_diff(fused, stock.clone()), 0.0);
+    assert_eq!(
+        crate::tolerance::relative_deviation(fused, stock.clone()),
+        0.0
+    );
     assert!(stock.abs().sum().into_scalar::<f32>() > 0.0);
 }
 
@@ -685,7 +683,10 @@ fn channel_concatenation_keeps_both_volumes() {
     let cat = ClVolume::concat_channels(&va, &vb);
     assert_zero_border(&cat);
     let got = volumes_to_tensor(&[cat], &d);
-    assert_eq!(max_rel_diff(got, Tensor::cat(vec![a, b], 1)), 0.0);
+    assert_eq!(
+        crate::tolerance::relative_deviation(got, Tensor::cat(vec![a, b], 1)),
+        0.0
+    );
 }
 
 #[test]
