@@ -142,7 +142,17 @@ def phase_reference(work, compat, lift):
     np.save(os.path.join(work, 'ref_logits.npy'), logits[1:].contiguous().numpy())
     with open(os.path.join(work, 'reference.json'), 'w') as f:
         json.dump({'lift_points_moved_fp32_vs_fp64': moved, 'lift': lift, 'compat': compat,
-                   'reference_peak_rss_gib': peak_rss_gib()}, f)
+                   'reference_peak_rss_gib': peak_rss_gib(), 'max_rel_err_bound': logit_bound(m)}, f)
+
+
+def logit_bound(m):
+    """Twice the model's f32 error budget, the Rust rule (occ_model::tolerance::model_budget):
+    every weight tensor, attention over all key tokens (4 frames x 6 cameras x 16 x 44) and voxel
+    pooling over all frustum points of a sample (6 cameras x 88 depth bins x 16 x 44)."""
+    from tolerance import U, between_two_paths, gamma, module_budget
+    fh, fw = IMAGE_HW[0] // 16, IMAGE_HW[1] // 16
+    return between_two_paths(module_budget(m) + gamma(FRAMES * N_CAMS * fh * fw)
+                             + gamma(N_CAMS * 88 * fh * fw) + 2 * U)
 
 
 def lift64(get_lidar_coor):
@@ -220,17 +230,11 @@ def main():
              os.path.join(args.work, 'forecastocc_random.pth'), '--out', bpk, '--preset', preset])
         run(['/usr/bin/time', '-v', os.path.join(bins, 'examples', 'fullsize_check'), bpk,
              os.path.join(args.work, 'inputs.npz'), os.path.join(args.work, 'rust_logits.npy'), preset])
-    # the Rust rule (occ_model::tolerance::model_budget): every weight tensor, attention over all
-    # key tokens (4 frames x 6 cameras x 16 x 44) and voxel pooling over all frustum points of a
-    # sample (6 cameras x 88 depth bins x 16 x 44)
-    from tolerance import between_two_paths, gamma, module_budget
-    budget = between_two_paths(module_budget(build_reference()) + gamma(4 * 6 * 16 * 44)
-                               + gamma(6 * 88 * 16 * 44) + 2 * 2.0 ** -24)
-    res = compare(args.work, budget)
     ref_info = os.path.join(args.work, 'reference.json')
-    if os.path.exists(ref_info):
-        with open(ref_info) as f:
-            res.update(json.load(f))
+    with open(ref_info) as f:
+        ref = json.load(f)
+    res = compare(args.work, ref['max_rel_err_bound'])
+    res.update(ref)
     with open(os.path.join(args.work, 'result.json'), 'w') as f:
         json.dump(res, f, indent=1)
     print(json.dumps(res, indent=1))
