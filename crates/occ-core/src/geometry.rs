@@ -268,16 +268,21 @@ impl std::fmt::Display for GeometryError {
             }
             Self::NotUnitQuaternion { norm } => write!(
                 f,
-                "is not a unit quaternion (norm {norm}, tolerance {UNIT_QUATERNION_TOLERANCE})"
+                "is not a unit quaternion (norm {}, tolerance {UNIT_QUATERNION_TOLERANCE})",
+                Num(*norm)
             ),
             Self::TranslationTooLarge { norm } => write!(
                 f,
-                "is {norm} m from the origin, more than the {MAX_TRANSLATION_M} m accepted"
+                "is {} m from the origin, more than the {} m accepted",
+                Num(*norm),
+                Num(MAX_TRANSLATION_M)
             ),
             Self::NotRotation { deviation, det } => write!(
                 f,
-                "is not a rotation matrix (|R·Rᵀ − I| up to {deviation}, det {det}, tolerance \
-                 {ROTATION_TOLERANCE})"
+                "is not a rotation matrix (|R·Rᵀ − I| up to {}, det {}, tolerance \
+                 {ROTATION_TOLERANCE})",
+                Num(*deviation),
+                Num(*det)
             ),
             Self::BadIntrinsics { reason } => {
                 write!(f, "is not a pinhole intrinsic matrix: {reason}")
@@ -287,6 +292,36 @@ impl std::fmt::Display for GeometryError {
 }
 
 impl std::error::Error for GeometryError {}
+
+/// A number for messages: in exponent form when very large or very small (`1e300`, not 301
+/// digits), as written otherwise.
+struct Num(f64);
+
+impl std::fmt::Display for Num {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let v = self.0;
+        if v.is_finite() && v != 0.0 && !(1e-4..1e7).contains(&v.abs()) {
+            write!(f, "{v:e}")
+        } else {
+            write!(f, "{v}")
+        }
+    }
+}
+
+/// The Euclidean norm of finite `values` without overflow or underflow of the squares (scaled by
+/// the largest magnitude), so a `1e300` entry gives `1e300`, not infinity.
+fn norm(values: &[f64]) -> f64 {
+    let scale = values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if scale == 0.0 {
+        return 0.0;
+    }
+    scale
+        * values
+            .iter()
+            .map(|v| (v / scale).powi(2))
+            .sum::<f64>()
+            .sqrt()
+}
 
 /// Fails on the first NaN or infinite value.
 ///
@@ -309,7 +344,7 @@ pub fn check_finite(values: &[f64]) -> Result<(), GeometryError> {
 /// [`GeometryError::NonFinite`] or [`GeometryError::NotUnitQuaternion`].
 pub fn check_unit_quaternion(wxyz: [f64; 4]) -> Result<(), GeometryError> {
     check_finite(&wxyz)?;
-    let norm = wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let norm = norm(&wxyz);
     if (norm - 1.0).abs() > UNIT_QUATERNION_TOLERANCE {
         return Err(GeometryError::NotUnitQuaternion { norm });
     }
@@ -322,7 +357,7 @@ pub fn check_unit_quaternion(wxyz: [f64; 4]) -> Result<(), GeometryError> {
 /// [`GeometryError::NonFinite`] or [`GeometryError::TranslationTooLarge`].
 pub fn check_translation(t: [f64; 3]) -> Result<(), GeometryError> {
     check_finite(&t)?;
-    let norm = t.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let norm = norm(&t);
     if norm > MAX_TRANSLATION_M {
         return Err(GeometryError::TranslationTooLarge { norm });
     }
@@ -488,8 +523,28 @@ mod tests {
             check_translation([0.0, f64::INFINITY, 0.0]),
             Err(GeometryError::NonFinite { index: 1, .. })
         ));
-        // 1e200 squared overflows to inf: still reported as too far, not accepted.
-        assert!(check_translation([1e200, 1e200, 0.0]).is_err());
+        // 1e200 squared overflows: the norm is scaled, so the message shows the real distance
+        let err = check_translation([1e200, 1e200, 0.0]).expect_err("far");
+        assert_eq!(
+            err,
+            GeometryError::TranslationTooLarge {
+                norm: 1e200 * 2f64.sqrt()
+            }
+        );
+        assert_eq!(
+            check_translation([1e300, 0.0, 0.0])
+                .expect_err("far")
+                .to_string(),
+            "is 1e300 m from the origin, more than the 1000000 m accepted"
+        );
+        // tiny components do not underflow to a zero norm either
+        assert!(check_unit_quaternion([1e-200, 0.0, 0.0, 0.0]).is_err());
+        assert!(
+            check_unit_quaternion([1e300, 0.0, 0.0, 0.0])
+                .expect_err("huge")
+                .to_string()
+                .contains("norm 1e300,"),
+        );
     }
 
     #[test]

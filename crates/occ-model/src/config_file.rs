@@ -51,7 +51,11 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     /// TOML syntax error, unknown key or wrongly typed value.
-    #[error("{}{message} in {path}", key.as_ref().map(|k| format!("key `{k}`: ")).unwrap_or_default())]
+    #[error(
+        "{}{message} in {path}{}",
+        key.as_ref().map(|k| format!("key `{k}`: ")).unwrap_or_default(),
+        line.map(|l| format!(" (line {l})")).unwrap_or_default()
+    )]
     Parse {
         /// The file (`<string>` for [`ForecastOccConfig::from_toml_str`]).
         path: PathBuf,
@@ -658,6 +662,18 @@ impl ModelFile {
                 )
             },
         )?;
+        // the cost-volume net halves the stereo map twice (official-spec.md §5.3)
+        check(
+            !d.stereo || v.downsample == 4 * v.stereo_downsample,
+            "img_view_transformer.downsample",
+            || {
+                format!(
+                    "must be 4 x stereo_downsample {} with the stereo depth branch (got {}): \
+                     the cost volume at stride {} is reduced 4x to the depth features",
+                    v.stereo_downsample, v.downsample, v.stereo_downsample
+                )
+            },
+        )?;
         check(
             v.stereo_group_size > 0 && bb_out[0].is_multiple_of(v.stereo_group_size),
             "img_view_transformer.stereo_group_size",
@@ -824,6 +840,12 @@ impl ForecastOccConfig {
         Self::from_toml_named(text, Path::new(INLINE_SOURCE))
     }
 
+    /// Parses TOML model-file text read from `source` (a file the caller already read, e.g. to
+    /// store its text); errors name `source`.
+    pub fn from_toml_text(text: &str, source: &Path) -> Result<Self, ConfigError> {
+        Self::from_toml_named(text, source)
+    }
+
     /// Checks a built config (a preset, or one edited in code) by meaning, as the model files
     /// are: finite positive sizes and multipliers, non-zero widths and cameras, and the largest
     /// voxel tensor within [`crate::config::MAX_VOXEL_TENSOR_BYTES`]. Errors name the model-file
@@ -887,6 +909,24 @@ mod tests {
         assert_eq!(
             cfg.to_string(),
             ForecastOccConfig::official_nuscenes().to_string()
+        );
+    }
+
+    #[test]
+    fn text_read_elsewhere_names_its_file_and_line() {
+        let source = Path::new("/runs/a/model.toml");
+        let err =
+            ForecastOccConfig::from_toml_text("[head]\nnum_haeds = 2\n", source).expect_err("typo");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("/runs/a/model.toml (line 2)") && !msg.contains("<string>"),
+            "{msg}"
+        );
+        let err = ForecastOccConfig::from_toml_text("num_cams = 0\n", source).expect_err("0");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("num_cams") && msg.contains("/runs/a/model.toml"),
+            "{msg}"
         );
     }
 

@@ -272,6 +272,12 @@ impl ForecastOccConfig {
             vt.stereo_downsample
         );
         assert!(
+            !vt.depth_net.stereo || vt.downsample == 4 * vt.stereo_downsample,
+            "ForecastOccConfig: downsample {} must be 4 x stereo_downsample {} with stereo",
+            vt.downsample,
+            vt.stereo_downsample
+        );
+        assert!(
             bb_out[0].is_multiple_of(vt.stereo_group_size),
             "ForecastOccConfig: stereo channels {} not divisible by stereo_group_size {}",
             bb_out[0],

@@ -44,7 +44,7 @@ pub const CONFIG_FILE: &str = "config.json";
 /// One JSON line per step, in the run folder.
 pub const METRICS_FILE: &str = "metrics.jsonl";
 /// The loss curves, in the run folder.
-pub const LOSS_PLOT_FILE: &str = "loss.png";
+pub const LOSS_PLOT_FILE: &str = "loss.svg";
 /// The advisory lock of a run folder (holds the PID of its holder).
 pub const LOCK_FILE: &str = ".lock";
 
@@ -256,11 +256,16 @@ pub fn save_checkpoint(
     Ok(path)
 }
 
-/// Reads a checkpoint file.
+/// Reads a checkpoint file and checks what the file alone can tell: every value finite (a
+/// training run stops on a non-finite loss, so NaN or infinity means damage, and would make
+/// `predict` write garbage), every AdamW moment and EMA average as long as the model tensor it
+/// belongs to (else the first optimizer step or EMA update would panic on the shape), and the
+/// step of its loop state equal to the side file's when one is beside it.
 ///
 /// # Errors
-/// I/O errors, or [`OccTrainError::Checkpoint`] for a wrong magic, a truncated file or an
-/// inconsistent header.
+/// I/O errors, or [`OccTrainError::Checkpoint`] for a wrong magic, a truncated file, an
+/// inconsistent header, a non-finite value, a moment or average that does not fit its model
+/// tensor, or a step that differs from the side file's.
 pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
     let mut f = std::fs::File::open(path).map_err(|e| OccTrainError::io(path, e))?;
     let mut bytes = Vec::new();
@@ -304,10 +309,16 @@ pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
             .and_then(|n| pos.checked_add(n))
             .filter(|&e| e <= bytes.len())
             .ok_or_else(|| bad("truncated data"))?;
-        let data = bytes[pos..end]
+        let data: Vec<f32> = bytes[pos..end]
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(bad(&format!(
+                "tensor {} holds {} at element {i}: the checkpoint is damaged",
+                rec.name, data[i]
+            )));
+        }
         pos = end;
         let t = HostTensor {
             dims: rec.dims,
@@ -330,7 +341,52 @@ pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
     if pos != bytes.len() {
         return Err(bad("trailing bytes"));
     }
+    check_partners(&ckpt).map_err(|r| bad(&r))?;
+    // the side file is the commit record: a header naming another step is damage. (Only the
+    // step: the loop saves twice at a step that ends an epoch, `epoch e, batch n` and then
+    // `epoch e + 1, batch 0`, the same state; a kill between the second save's two renames
+    // leaves one of each, which is fine to resume from.)
+    if let Ok(text) = fs::read(side_path(path))
+        && let Ok(side) = serde_json::from_slice::<SideFile>(&text)
+        && side.state.step != ckpt.state.step
+    {
+        return Err(bad(&format!(
+            "its loop state names step {} but the side file {} step {}",
+            ckpt.state.step,
+            side_path(path).display(),
+            side.state.step
+        )));
+    }
     Ok(ckpt)
+}
+
+/// Every `optim/<p>.exp_avg[_sq]` and `ema/<p>` must hold as many values as `model/<p>` (when
+/// the model tensor is there; whether it fits the model is checked where it is loaded).
+fn check_partners(ckpt: &Checkpoint) -> std::result::Result<(), String> {
+    let moments = ckpt.optim.iter().map(|(k, t)| {
+        let param = k
+            .strip_suffix(".exp_avg_sq")
+            .or_else(|| k.strip_suffix(".exp_avg"))
+            .unwrap_or(k);
+        ("optim", k, param, t)
+    });
+    let averages = ckpt
+        .ema
+        .iter()
+        .flatten()
+        .map(|(k, t)| ("ema", k, k.as_str(), t));
+    for (group, key, param, t) in moments.chain(averages) {
+        if let Some(m) = ckpt.model.get(param)
+            && m.data.len() != t.data.len()
+        {
+            return Err(format!(
+                "tensor {group}/{key} holds {} values but model/{param} holds {}",
+                t.data.len(),
+                m.data.len()
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// File names in `dir` (none if `dir` does not exist).
@@ -379,19 +435,28 @@ pub fn list_checkpoints(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
 }
 
 /// The newest complete checkpoint of `dir` ([`list_checkpoints`]) that reads back (a damaged
-/// newest one is skipped with a warning), or `None`.
+/// newest one is skipped with a warning), or `None` when `dir` holds no complete checkpoint.
 ///
 /// # Errors
-/// I/O errors listing `dir`.
+/// I/O errors listing `dir`; the newest checkpoint's error when there are complete checkpoints
+/// but none reads back (so that a resume never mistakes a run with damaged checkpoints for an
+/// empty one and starts over, truncating its `metrics.jsonl`).
 pub fn latest_checkpoint(dir: &Path) -> Result<Option<(PathBuf, Checkpoint)>> {
     let mut all = list_checkpoints(dir)?;
+    let mut newest_error = None;
     while let Some((_, path)) = all.pop() {
         match load_checkpoint(&path) {
             Ok(c) => return Ok(Some((path, c))),
-            Err(e) => log::warn!("skipping unreadable checkpoint: {e}"),
+            Err(e) => {
+                log::warn!("skipping unreadable checkpoint: {e}");
+                newest_error.get_or_insert(e);
+            }
         }
     }
-    Ok(None)
+    match newest_error {
+        None => Ok(None),
+        Some(e) => Err(e),
+    }
 }
 
 // ------------------------------------------------------------------------------------------
@@ -512,7 +577,7 @@ fn same_file(_file: &fs::File, path: &Path) -> bool {
     path.exists()
 }
 
-/// What of a previous run `run_dir` holds (`config.json`, `metrics.jsonl`, `loss.png`, files of
+/// What of a previous run `run_dir` holds (`config.json`, `metrics.jsonl`, `loss.svg`, files of
 /// checkpoints, complete or not), as a list for messages; `None` when nothing.
 ///
 /// # Errors
@@ -587,7 +652,7 @@ pub fn remove_stale_files(lock: &RunLock) -> Result<Vec<PathBuf>> {
 }
 
 /// Removes the files a previous run wrote into `run_dir` (`--overwrite`): its checkpoints and
-/// their side files, temporaries, `config.json`, `metrics.jsonl` and `loss.png`; other files
+/// their side files, temporaries, `config.json`, `metrics.jsonl` and `loss.svg`; other files
 /// are kept, and so is the lock file, which the caller holds (removing a held lock file would
 /// let a third process lock a new one). Returns what was removed (each is also logged).
 ///
@@ -736,6 +801,81 @@ mod tests {
             .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
             .collect();
         assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+    }
+
+    #[test]
+    fn damaged_values_misfit_moments_and_a_disagreeing_side_file_are_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let cfg = serde_json::json!({"preset": "tiny"});
+        let path = checkpoint_path(dir.path(), 3);
+        let mut nan = sample(3);
+        if let Some(ema) = nan.ema.as_mut() {
+            ema.get_mut("a.weight").expect("ema entry").data[2] = f32::NAN;
+        }
+        save_checkpoint(dir.path(), &nan, &cfg, 0).expect("save");
+        let err = load_checkpoint(&path).expect_err("NaN").to_string();
+        assert!(
+            err.contains("ema/a.weight holds NaN at element 2") && err.contains("step-00000003"),
+            "{err}"
+        );
+        // a moment longer than its parameter: the first AdamW step would panic on the shape
+        let mut long = sample(3);
+        long.optim.insert(
+            "a.weight.exp_avg_sq".into(),
+            HostTensor {
+                dims: vec![5],
+                data: vec![0.0; 5],
+            },
+        );
+        save_checkpoint(dir.path(), &long, &cfg, 0).expect("save");
+        let err = load_checkpoint(&path).expect_err("misfit").to_string();
+        assert!(
+            err.contains("optim/a.weight.exp_avg_sq holds 5 values but model/a.weight holds 4"),
+            "{err}"
+        );
+        let mut short = sample(3);
+        if let Some(ema) = short.ema.as_mut() {
+            ema.insert(
+                "a.weight".into(),
+                HostTensor {
+                    dims: vec![1],
+                    data: vec![0.5],
+                },
+            );
+        }
+        save_checkpoint(dir.path(), &short, &cfg, 0).expect("save");
+        assert!(load_checkpoint(&path).is_err());
+        // the side file is the commit record: a header naming another step is damage
+        save_checkpoint(dir.path(), &sample(3), &cfg, 0).expect("save");
+        assert_eq!(load_checkpoint(&path).expect("clean"), sample(3));
+        let side_with = |state: LoopState| {
+            let side = SideFile {
+                state,
+                config: cfg.clone(),
+            };
+            fs::write(side_path(&path), serde_json::to_vec(&side).expect("ser")).expect("write");
+        };
+        let mut other = sample(3).state;
+        other.step = 9;
+        side_with(other);
+        let err = load_checkpoint(&path)
+            .expect_err("disagreeing side")
+            .to_string();
+        assert!(err.contains("names step 3 but the side file"), "{err}");
+        // the epoch-end save at an already saved step: `epoch + 1, batch 0` in the side file
+        // beside the first save's `.ckpt` (a kill between the renames) is the same state
+        let mut next_epoch = sample(3).state;
+        next_epoch.epoch += 1;
+        next_epoch.batch_in_epoch = 0;
+        side_with(next_epoch);
+        assert_eq!(load_checkpoint(&path).expect("same step"), sample(3));
+        // the only complete checkpoint is damaged: an error, not "no checkpoint" (a resume
+        // would start over)
+        save_checkpoint(dir.path(), &nan, &cfg, 0).expect("save");
+        let err = latest_checkpoint(dir.path()).expect_err("damaged");
+        assert!(err.to_string().contains("holds NaN"), "{err}");
+        fs::remove_file(&path).expect("rm");
+        assert_eq!(latest_checkpoint(dir.path()).expect("none"), None);
     }
 
     /// The error text the fuzz loops check.

@@ -165,11 +165,13 @@ impl AdamW {
                     v: g.zeros_like(),
                     step: 0,
                 });
-                let step = st.step + 1;
+                // saturating: the count comes from a checkpoint file; beta^(2^31) is 0 already
+                let step = st.step.saturating_add(1);
+                let exponent = i32::try_from(step).unwrap_or(i32::MAX);
                 let m = st.m.mul_scalar(c.beta1) + g.clone().mul_scalar(1.0 - c.beta1);
                 let v = st.v.mul_scalar(c.beta2) + (g.clone() * g).mul_scalar(1.0 - c.beta2);
-                let bc1 = 1.0 - c.beta1.powi(step as i32);
-                let bc2 = 1.0 - c.beta2.powi(step as i32);
+                let bc1 = 1.0 - c.beta1.powi(exponent);
+                let bc2 = 1.0 - c.beta2.powi(exponent);
                 let x = t.inner().reshape([n]).mul_scalar(1.0 - lr * c.weight_decay);
                 let denom = v.clone().sqrt().div_scalar(bc2.sqrt()).add_scalar(c.eps);
                 let x = x - (m.clone() / denom).mul_scalar(lr / bc1);
@@ -387,6 +389,43 @@ mod tests {
         assert!((got - w).abs() < 1e-6, "{got} vs {w}");
         assert_eq!(opt.state["other.weight"].step, 2);
         assert!(toy.other.weight.val().is_require_grad());
+    }
+
+    #[test]
+    fn a_huge_step_count_from_a_checkpoint_neither_panics_nor_divides_by_zero() {
+        let d = Device::flex().autodiff();
+        let toy = Toy {
+            forecast_head: LinearConfig::new(1, 1).with_bias(false).init(&d),
+            other: LinearConfig::new(1, 1).with_bias(false).init(&d),
+        };
+        let mut opt = AdamW::new(AdamWConfig::OFFICIAL, vec![]);
+        for step in [u64::MAX, 1 << 40] {
+            let moments: HostState = [
+                ("other.weight.exp_avg", 0.1f32),
+                ("other.weight.exp_avg_sq", 0.01),
+            ]
+            .into_iter()
+            .map(|(k, v)| {
+                (
+                    k.to_string(),
+                    HostTensor {
+                        dims: vec![1],
+                        data: vec![v],
+                    },
+                )
+            })
+            .collect();
+            let steps = [("other.weight".to_string(), step)].into();
+            opt.load_host(&moments, &steps, &Device::flex())
+                .expect("complete");
+            let before = host_state(&toy)["other.weight"].data[0];
+            let grads = grads_map(&[("other.weight", vec![0.5])]);
+            let (next, _) = opt.step(toy.clone(), &grads, 0.1);
+            let after = host_state(&next)["other.weight"].data[0];
+            // bias corrections of 1: the plain Adam update, finite
+            assert!(after.is_finite() && after != before, "{step}: {after}");
+            assert_eq!(opt.state["other.weight"].step, step.saturating_add(1));
+        }
     }
 
     #[test]
