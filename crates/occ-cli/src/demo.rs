@@ -2,9 +2,9 @@
 //!
 //! 1. Writes a synthetic nuScenes + Occ3D set and a small SemanticKITTI set in the real formats
 //!    and checks them with the same inspector users run on real data.
-//! 2. Trains, within `--budget` seconds on the train split (`demo` preset): the current-occupancy
-//!    stage, then ForecastOcc initialised from it, and the Naive baseline from the same stage 1
-//!    (official-spec.md §10; split of the budget in `occ_train::demo`).
+//! 2. Trains a fixed number of steps (`--scale` multiplies them) on the train split (`demo`
+//!    preset): the current-occupancy stage, then ForecastOcc initialised from it, and the Naive
+//!    baseline from the same stage 1 (official-spec.md §10; step counts in `occ_train::demo`).
 //! 3. Predicts the val windows with ForecastOcc, Naive, copy-current (the ForecastOcc model's
 //!    current-frame prediction repeated) and the copy-current-GT reference, scores all of them
 //!    with the official ForecastOcc and the Occ3D conventions (occ-eval), and writes a report
@@ -38,10 +38,12 @@ pub struct DemoArgs {
     /// Regenerate the datasets even if `data/` already holds them.
     #[arg(long)]
     pub fresh: bool,
-    /// Training time budget in seconds for the three runs together (stage 1, ForecastOcc,
-    /// Naive). Runs resume from their checkpoints when the demo is run again.
-    #[arg(long, default_value_t = 600.0)]
-    pub budget: f64,
+    /// Multiplies the training steps of the three runs (at 1: stage 1 600, ForecastOcc 300
+    /// and Naive 300 optimizer steps, `occ_train::demo::DEMO_STEPS`). Steps, not seconds, so a
+    /// seed gives the same results on any machine. Runs resume from their checkpoints when the
+    /// demo is run again, so a larger scale continues them.
+    #[arg(long, default_value_t = 1.0, value_parser = crate::train_cmd::finite_positive, allow_hyphen_values = true)]
+    pub scale: f64,
     /// Only write and check the data; skip training and evaluation.
     #[arg(long)]
     pub data_only: bool,
@@ -58,15 +60,19 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     let nuscenes_root = data.join("nuscenes");
     let kitti_root = data.join("semantickitti");
     let mut report = Report::new("forecastocc demo: the synthetic world");
-    report.push(Block::Text(format!(
-        "Synthetic nuScenes v1.0 + Occ3D-nuScenes ({} scenes x {} keyframes) and SemanticKITTI \
-         datasets written by `forecastocc synth` (seed {}), checked by `forecastocc inspect`, and \
-         sample pictures from `forecastocc render-gt`. Data: {}",
-        args.scenes,
-        args.keyframes,
-        args.seed,
-        data.display()
-    )));
+    // the dataset inventory goes below the results
+    let mut inventory = vec![
+        Block::Heading("The datasets".into()),
+        Block::Text(format!(
+            "Synthetic nuScenes v1.0 + Occ3D-nuScenes ({} scenes x {} keyframes) and \
+             SemanticKITTI datasets written by `forecastocc synth` (seed {}), checked by \
+             `forecastocc inspect`, and sample pictures from `forecastocc render-gt`. Data: {}",
+            args.scenes,
+            args.keyframes,
+            args.seed,
+            data.display()
+        )),
+    ];
 
     for (format, root, scenes, keyframes) in [
         (
@@ -82,14 +88,30 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
                 std::fs::remove_dir_all(root)
                     .with_context(|| format!("removing {}", root.display()))?;
             }
+            // written beside and renamed into place, so a killed demo leaves no partial set
+            // that the next run would take for a finished one
+            let staging = occ_data::atomic::temp_path(root);
+            if staging.exists() {
+                std::fs::remove_dir_all(&staging)
+                    .with_context(|| format!("removing {}", staging.display()))?;
+            }
             let summary = write_synth(&SynthArgs {
                 format,
                 scenes,
-                out: root.clone(),
+                out: staging.clone(),
                 seed: args.seed,
                 image_size: None,
                 keyframes: Some(keyframes),
-            })?;
+            });
+            let summary = match summary {
+                Ok(s) => s,
+                Err(e) => {
+                    let _ = std::fs::remove_dir_all(&staging);
+                    return Err(e);
+                }
+            };
+            std::fs::rename(&staging, root)
+                .with_context(|| format!("moving {} into place", root.display()))?;
             println!(
                 "wrote {} ({} files, {:.1} MB) in {:.1} s",
                 summary.version,
@@ -105,8 +127,8 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     // nuScenes: summary and pictures.
     let summary = occ_data::inspect::inspect(&nuscenes_root)
         .with_context(|| format!("inspecting {}", nuscenes_root.display()))?;
-    report.push(Block::Heading("nuScenes + Occ3D-nuScenes".into()));
-    report.push(Block::Pre(summary.to_string()));
+    inventory.push(Block::Heading("nuScenes + Occ3D-nuScenes".into()));
+    inventory.push(Block::Pre(summary.to_string()));
     let nusc = crate::open_nuscenes(&nuscenes_root)?
         .with_context(|| format!("no v1.0-* tables under {}", nuscenes_root.display()))?;
     for split in [
@@ -119,7 +141,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
             let figure = occ_eval::figures::nuscenes_sample_figure(&nusc, &window.current)?;
             let name = format!("nuscenes_{}_{}.png", split.as_str(), &window.current[..8]);
             occ_eval::figures::save_png(&figure, &report_dir.join(&name))?;
-            report.push(Block::Image {
+            inventory.push(Block::Image {
                 path: name,
                 caption: format!(
                     "{} ({split}), sample {}: six cameras, Occ3D semantics top-down (forward is \
@@ -133,12 +155,12 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     // SemanticKITTI: summary and one picture.
     let summary = occ_data::inspect::inspect(&kitti_root)
         .with_context(|| format!("inspecting {}", kitti_root.display()))?;
-    report.push(Block::Heading("SemanticKITTI".into()));
-    report.push(Block::Pre(summary.to_string()));
+    inventory.push(Block::Heading("SemanticKITTI".into()));
+    inventory.push(Block::Pre(summary.to_string()));
     let layout = occ_data::kitti::KittiLayout::discover(&kitti_root)?;
     let figure = occ_eval::figures::kitti_frame_figure(&layout, 8, 10)?;
     occ_eval::figures::save_png(&figure, &report_dir.join("kitti_08_000010.png"))?;
-    report.push(Block::Image {
+    inventory.push(Block::Image {
         path: "kitti_08_000010.png".into(),
         caption: "sequence 08, frame 10: image_2 and the SSC labels (invalid voxels hidden)".into(),
     });
@@ -146,7 +168,9 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     if !args.data_only {
         train_and_evaluate(args, &nuscenes_root, &report_dir, &mut report)?;
     }
-
+    for block in inventory {
+        report.push(block);
+    }
     report.push(Block::Text(format!(
         "Made in {:.1} s.",
         start.elapsed().as_secs_f64()
@@ -157,7 +181,8 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     Ok(report_dir.join("index.html"))
 }
 
-/// Steps 2 and 3: train, predict, evaluate, and add the results to the report.
+/// Steps 2 and 3: train, predict, evaluate, and add the results to the report (result tables
+/// and forecast pictures first, then the training runs).
 fn train_and_evaluate(
     args: &DemoArgs,
     nuscenes_root: &Path,
@@ -165,58 +190,20 @@ fn train_and_evaluate(
     report: &mut Report,
 ) -> anyhow::Result<()> {
     use occ_data::nuscenes::Split;
-    use occ_eval::evaluate::{Convention, EvalResult, Metric};
+    use occ_eval::evaluate::{Convention, EvalResult, ExtraFilePolicy, Metric};
+    use occ_train::demo::{DemoRunKind, demo_steps};
 
     let runs_root = args.out.join("runs");
     let preds_root = args.out.join("predictions");
+    let steps = DemoRunKind::ALL.map(|k| demo_steps(k, args.scale));
     println!(
-        "training for about {:.0} s (stage 1, ForecastOcc, Naive)",
-        args.budget
+        "training {} + {} + {} steps (stage 1, ForecastOcc, Naive; seed {})",
+        steps[0], steps[1], steps[2], args.seed
     );
     let progress = occ_train::trainer::BarProgress::default();
     let training =
-        occ_train::demo_training(nuscenes_root, &runs_root, args.budget, args.seed, &progress)
+        occ_train::demo_training(nuscenes_root, &runs_root, args.scale, args.seed, &progress)
             .with_context(|| format!("training into {}", runs_root.display()))?;
-
-    report.push(Block::Heading(
-        "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; CPU)".into(),
-    ));
-    let mut rows = Vec::new();
-    for run in training.runs() {
-        rows.push(vec![
-            run.kind.label().to_owned(),
-            run.steps.to_string(),
-            run.first_loss.map_or("–".into(), |v| format!("{v:.3}")),
-            run.final_loss.map_or("–".into(), |v| format!("{v:.3}")),
-            run.mean_step_s.map_or("–".into(), |v| format!("{v:.3}")),
-            format!("{:.0}", run.budget_s),
-        ]);
-        let plot = run.run_dir.join("loss.png");
-        if plot.is_file() {
-            let name = format!("loss_{}.png", run.kind.dir_name());
-            std::fs::create_dir_all(report_dir)
-                .with_context(|| format!("creating {}", report_dir.display()))?;
-            std::fs::copy(&plot, report_dir.join(&name))
-                .with_context(|| format!("copying {}", plot.display()))?;
-            report.push(Block::Image {
-                path: name,
-                caption: format!("{} loss", run.kind.label()),
-            });
-        }
-    }
-    report.push(Block::Table {
-        header: [
-            "run",
-            "steps",
-            "first loss",
-            "final loss",
-            "s/step",
-            "budget s",
-        ]
-        .map(String::from)
-        .to_vec(),
-        rows,
-    });
 
     // Predictions of every method on the val windows.
     let hidden = indicatif::ProgressBar::hidden();
@@ -245,8 +232,36 @@ fn train_and_evaluate(
         gt_dir,
         None,
     ));
+    // stage 1 on the current frame: its copy-current predictions scored against the labels at t
+    let stage1_dir = preds_root.join("stage1-current");
+    occ_train::predict_copy_current(
+        &training.stage1.checkpoint,
+        nuscenes_root,
+        Split::Val,
+        &stage1_dir,
+        &bar,
+    )
+    .with_context(|| format!("predicting with {}", training.stage1.checkpoint.display()))?;
     bar.finish_and_clear();
 
+    let current = |dir: &Path| {
+        occ_eval::evaluate::evaluate_nuscenes_current(
+            nuscenes_root,
+            dir,
+            Split::Val,
+            Convention::Both,
+            ExtraFilePolicy::Warn,
+            &hidden,
+        )
+        .with_context(|| format!("evaluating {} on the current frame", dir.display()))
+    };
+    let current_rows: Vec<(String, EvalResult)> = vec![
+        ("stage 1".into(), current(&stage1_dir)?),
+        (
+            "ForecastOcc model, current frame".into(),
+            current(&preds_root.join("copy-current"))?,
+        ),
+    ];
     let mut results: Vec<(String, EvalResult, Option<f64>)> = Vec::new();
     for (name, dir, fps) in &methods {
         let result =
@@ -261,22 +276,36 @@ fn train_and_evaluate(
         .collect();
     let official = occ_eval::evaluate::table_markdown_metric(&table, Metric::Official);
     let occ3d = occ_eval::evaluate::table_markdown_metric(&table, Metric::Occ3d);
+    let current_md = current_table_markdown(&current_rows);
     let per_class: Vec<(&str, &EvalResult)> = table.iter().map(|(n, r, _)| (*n, *r)).collect();
     let classes = occ_eval::evaluate::class_table_markdown(&per_class, Metric::Official);
-    let markdown = format!("{official}\n{occ3d}\n{classes}");
+    let current_classes: Vec<(&str, &EvalResult)> =
+        current_rows.iter().map(|(n, r)| (n.as_str(), r)).collect();
+    let current_class_md = first_horizon_only(&occ_eval::evaluate::class_table_markdown(
+        &current_classes,
+        Metric::Official,
+    ));
+    let markdown = format!("{current_md}\n{official}\n{occ3d}\n{current_class_md}\n{classes}");
     occ_data::atomic::write_atomic(&report_dir.join("metrics.md"), markdown.as_bytes())?;
-    println!("{official}\n{occ3d}");
-    report.push(Block::Heading(
-        "Forecasting results (synthetic val split)".into(),
-    ));
-    report.push(Block::Text(
-        "FPS is the model forward alone on this CPU (demo preset). The copy-current-GT row \
-         repeats the current frame's ground truth: an oracle-input reference, not a method."
-            .into(),
-    ));
-    report.push(Block::Pre(markdown));
+    write_metrics_json(report_dir, &training, &current_rows, &results)?;
+    println!("{current_md}\n{official}\n{occ3d}");
 
-    // Side-by-side pictures of one val window: GT and each method per horizon.
+    report.push(Block::Heading(
+        "Results (synthetic val split, official convention first)".into(),
+    ));
+    report.push(Block::Text(format!(
+        "Trained here from scratch with seed {} for {} + {} + {} optimizer steps (stage 1, \
+         ForecastOcc, Naive), the same on any machine. The current-frame table scores each \
+         model's prediction of the present against the labels at t (the stage-1 task); the \
+         forecast tables score +1/+2/+3 s. FPS is the model forward alone on this CPU (demo \
+         preset). The copy-current-GT row repeats the current frame's ground truth: an \
+         oracle-input reference, not a method. Per-class tables open with each class's share \
+         of the GT voxels.",
+        args.seed, steps[0], steps[1], steps[2]
+    )));
+    report.push(Block::Pre(format!("{current_md}\n{official}")));
+
+    // Side-by-side pictures of val windows: GT and each method per horizon.
     let nusc = crate::open_nuscenes(nuscenes_root)?
         .with_context(|| format!("no v1.0-* tables under {}", nuscenes_root.display()))?;
     let windows = occ_data::window::build_windows(&nusc, Split::Val)?;
@@ -293,6 +322,126 @@ fn train_and_evaluate(
             ),
         });
     }
+    report.push(Block::Heading(
+        "Per-class IoU and the Occ3D convention".into(),
+    ));
+    report.push(Block::Pre(format!(
+        "{current_class_md}\n{classes}\n{occ3d}"
+    )));
+
+    report.push(Block::Heading(
+        "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; CPU)".into(),
+    ));
+    let mut rows = Vec::new();
+    for run in training.runs() {
+        rows.push(vec![
+            run.kind.label().to_owned(),
+            run.steps.to_string(),
+            run.first_loss.map_or("–".into(), |v| format!("{v:.3}")),
+            run.final_loss.map_or("–".into(), |v| format!("{v:.3}")),
+            run.mean_step_s.map_or("–".into(), |v| format!("{v:.3}")),
+            format!("{:.0}", run.train_s),
+        ]);
+    }
+    report.push(Block::Table {
+        header: [
+            "run",
+            "steps",
+            "first loss",
+            "final loss (last 10)",
+            "s/step",
+            "train s (this call)",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows,
+    });
+    for run in training.runs() {
+        let plot = run.run_dir.join("loss.svg");
+        if plot.is_file() {
+            let name = format!("loss_{}.svg", run.kind.dir_name());
+            std::fs::create_dir_all(report_dir)
+                .with_context(|| format!("creating {}", report_dir.display()))?;
+            std::fs::copy(&plot, report_dir.join(&name))
+                .with_context(|| format!("copying {}", plot.display()))?;
+            report.push(Block::Image {
+                path: name,
+                caption: format!("{} loss", run.kind.label()),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The current-frame table: mIoU and IoU of each model's present-time prediction, both
+/// conventions (every horizon of these results is the current frame; the first is shown).
+fn current_table_markdown(rows: &[(String, occ_eval::evaluate::EvalResult)]) -> String {
+    use occ_eval::evaluate::Metric;
+    use std::fmt::Write as _;
+    let mut s = String::from(
+        "_Current frame (t): each model's prediction of the present vs the labels at t_\n\n\
+         | Model | mIoU (official) | IoU (official) | mIoU (Occ3D) | IoU (Occ3D) |\n\
+         |:--|--:|--:|--:|--:|\n",
+    );
+    for (name, r) in rows {
+        let get = |m: Metric| r.get(m).map(|x| &x.horizons[0].scores);
+        let cell = |v: Option<f64>| {
+            v.filter(|x| x.is_finite())
+                .map_or("–".into(), |x| format!("{x:.2}"))
+        };
+        let (o, c) = (get(Metric::Official), get(Metric::Occ3d));
+        let _ = writeln!(
+            s,
+            "| {name} | {} | {} | {} | {} |",
+            cell(o.map(|x| x.miou)),
+            cell(o.map(|x| x.iou)),
+            cell(c.map(|x| x.miou)),
+            cell(c.map(|x| x.iou)),
+        );
+    }
+    s
+}
+
+/// The first horizon's block of a per-class table (the current-frame results repeat it),
+/// relabelled as the current frame.
+fn first_horizon_only(table: &str) -> String {
+    let mut blocks = table.split("Per-class IoU at ").filter(|b| !b.is_empty());
+    blocks.next().map_or_else(String::new, |b| {
+        let b = b.split_once(':').map_or(b, |(_, rest)| rest);
+        format!("Per-class IoU on the current frame (official):{b}")
+    })
+}
+
+/// `report/metrics.json`: every method's scores (official key names), the current-frame scores
+/// and the step counts, without timings, so two runs with one seed give the same file.
+fn write_metrics_json(
+    report_dir: &Path,
+    training: &occ_train::DemoTraining,
+    current: &[(String, occ_eval::evaluate::EvalResult)],
+    results: &[(String, occ_eval::evaluate::EvalResult, Option<f64>)],
+) -> anyhow::Result<()> {
+    let mut methods = serde_json::Map::new();
+    for (name, r, _) in results {
+        methods.insert(name.clone(), r.to_json());
+    }
+    let mut current_frame = serde_json::Map::new();
+    for (name, r) in current {
+        current_frame.insert(name.clone(), r.to_json());
+    }
+    let steps: serde_json::Map<String, serde_json::Value> = training
+        .runs()
+        .iter()
+        .map(|r| (r.kind.dir_name().to_owned(), serde_json::json!(r.steps)))
+        .collect();
+    let json = serde_json::json!({
+        "steps": steps,
+        "current_frame": current_frame,
+        "forecast": methods,
+    });
+    let text = serde_json::to_vec_pretty(&json)?;
+    std::fs::create_dir_all(report_dir)
+        .with_context(|| format!("creating {}", report_dir.display()))?;
+    occ_data::atomic::write_atomic(&report_dir.join("metrics.json"), &text)?;
     Ok(())
 }
 

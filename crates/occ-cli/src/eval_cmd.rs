@@ -96,6 +96,11 @@ pub struct EvalArgs {
     /// are allowed). Without it they are listed in a warning on stderr and skipped.
     #[arg(long)]
     pub strict: bool,
+    /// Score against the current frame's labels (t) instead of +1/+2/+3 s: for a stage-1
+    /// model's `predict --copy-current` output, whose three horizons then all show its
+    /// current-frame (Occ3D-task) score. nuScenes only.
+    #[arg(long)]
+    pub current_frame: bool,
 }
 
 /// Runs `forecastocc eval`: scores, prints the tables, writes metrics.json and the .md.
@@ -105,13 +110,23 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     } else {
         ExtraFilePolicy::Warn
     };
-    let result = evaluate(
-        &args.data,
-        &args.pred,
-        args.split,
-        args.convention.into(),
-        policy,
-    )?;
+    let result = if args.current_frame {
+        evaluate_current(
+            &args.data,
+            &args.pred,
+            args.split,
+            args.convention.into(),
+            policy,
+        )?
+    } else {
+        evaluate(
+            &args.data,
+            &args.pred,
+            args.split,
+            args.convention.into(),
+            policy,
+        )?
+    };
     if !result.extra.is_empty() {
         eprintln!(
             "warning: {}: {} (not evaluated; --strict makes this an error)",
@@ -172,6 +187,42 @@ pub fn evaluate(
     };
     bar.finish_and_clear();
     result.with_context(|| format!("evaluating {} on {}", pred.display(), data.display()))
+}
+
+/// [`evaluate`] against the current frame's labels (nuScenes only).
+fn evaluate_current(
+    data: &Path,
+    pred: &Path,
+    split: SplitArg,
+    convention: Convention,
+    extra: ExtraFilePolicy,
+) -> anyhow::Result<EvalResult> {
+    if !pred.is_dir() {
+        bail!("prediction folder does not exist: {}", pred.display());
+    }
+    if detect_dataset(data) != Some(DatasetKind::Nuscenes) {
+        bail!(
+            "--current-frame scores nuScenes + Occ3D sets; {} holds no v1.0-* tables",
+            data.display()
+        );
+    }
+    let bar = progress_bar("eval");
+    let result = occ_eval::evaluate::evaluate_nuscenes_current(
+        data,
+        pred,
+        split.nuscenes(),
+        convention,
+        extra,
+        &bar,
+    );
+    bar.finish_and_clear();
+    result.with_context(|| {
+        format!(
+            "evaluating {} on the current frames of {}",
+            pred.display(),
+            data.display()
+        )
+    })
 }
 
 /// The Table-I-shaped table of every convention present, then the per-class tables.

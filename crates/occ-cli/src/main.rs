@@ -53,7 +53,7 @@ enum Command {
     Baseline(eval_cmd::BaselineArgs),
     /// Train ForecastOcc: stage 1 (current occupancy) or stage 2 (forecasting, --init-from a
     /// stage-1 checkpoint), with the official recipe (AdamW, forecaster lr x100, global-norm
-    /// clip 5, warmup, EMA). Writes checkpoints, metrics.jsonl, loss.png and config.json into
+    /// clip 5, warmup, EMA). Writes checkpoints, metrics.jsonl, loss.svg and config.json into
     /// --run; --resume continues a killed run exactly.
     Train(Box<train_cmd::TrainArgs>),
     /// Write a checkpoint's forecasts for every official window of a split (or one --sample):

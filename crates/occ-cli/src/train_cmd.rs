@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use anyhow::Context as _;
 use clap::{Args, ValueEnum};
 use occ_data::nuscenes::Split;
+use occ_train::class_weights::ClassWeighting;
 use occ_train::losses::FsaVariant;
 use occ_train::trainer::BarProgress;
 use occ_train::{ForecasterChoice, PredictMethod, PredictOptions, Stage, TrainConfig};
@@ -42,6 +43,17 @@ pub enum FsaArg {
     Paper,
 }
 
+/// Class weights of the occupancy cross-entropy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ClassWeightsArg {
+    /// Every voxel counts the same (official ForecastOcc).
+    None,
+    /// BEVDet's class balance: 1 / ln(count + 0.001) from the training labels.
+    InverseLog,
+    /// count^-1/2 from the training labels, mean voxel weight 1 (strong; for short runs).
+    InverseSqrt,
+}
+
 /// A nuScenes split.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PredictSplit {
@@ -70,7 +82,7 @@ pub struct TrainArgs {
     /// `dataset/`; one-camera presets kitti_mono / kitti_mono_tiny).
     #[arg(long)]
     pub data: PathBuf,
-    /// Run folder: checkpoints/, metrics.jsonl, loss.png, config.json.
+    /// Run folder: checkpoints/, metrics.jsonl, loss.svg, config.json.
     #[arg(long)]
     pub run: PathBuf,
     /// Training stage (default: forecast).
@@ -83,7 +95,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub init_from_ema: bool,
     /// Stop after this many seconds of training (across resumes; checked between steps).
-    #[arg(long, value_name = "SECS")]
+    #[arg(long, value_name = "SECS", value_parser = finite_non_negative, allow_hyphen_values = true)]
     pub budget: Option<f64>,
     /// Continue from the run folder's latest complete checkpoint (model, optimizer, EMA, step,
     /// data order); starts fresh when there is none. The settings must match the run's
@@ -93,7 +105,7 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with = "overwrite")]
     pub resume: bool,
     /// Replace the run already in --run: first delete the files a run writes there
-    /// (checkpoints/step-*.ckpt and .json, config.json, metrics.jsonl, loss.png, temporaries;
+    /// (checkpoints/step-*.ckpt and .json, config.json, metrics.jsonl, loss.svg, temporaries;
     /// other files are kept), then train from scratch. Without --overwrite or --resume, a
     /// folder that holds a run is refused.
     #[arg(long)]
@@ -105,10 +117,10 @@ pub struct TrainArgs {
     #[arg(long)]
     pub epochs: Option<u64>,
     /// Base learning rate (official 1e-5).
-    #[arg(long)]
+    #[arg(long, value_parser = finite_positive, allow_hyphen_values = true)]
     pub lr: Option<f64>,
     /// Learning-rate multiplier of the forecaster (official 100).
-    #[arg(long)]
+    #[arg(long, value_parser = finite_non_negative, allow_hyphen_values = true)]
     pub forecast_lr_mult: Option<f64>,
     /// Linear warmup iterations (official 200).
     #[arg(long)]
@@ -119,6 +131,10 @@ pub struct TrainArgs {
     /// Alignment-loss variant.
     #[arg(long, value_enum)]
     pub fsa: Option<FsaArg>,
+    /// Class weights of the occupancy CE, computed from the current-frame labels of the
+    /// training split at the start (official: none).
+    #[arg(long, value_enum)]
+    pub class_weights: Option<ClassWeightsArg>,
     /// Official camera indices fed to the model, comma separated (0 CAM_FRONT_LEFT, 1
     /// CAM_FRONT, 2 CAM_FRONT_RIGHT, 3 CAM_BACK_LEFT, 4 CAM_BACK, 5 CAM_BACK_RIGHT). Default:
     /// the first as many as the preset has.
@@ -127,8 +143,8 @@ pub struct TrainArgs {
     /// Samples per batch (official 1 per GPU).
     #[arg(long)]
     pub batch_size: Option<usize>,
-    /// Data-loader worker threads.
-    #[arg(long)]
+    /// Data-loader worker threads (at most 256).
+    #[arg(long, value_parser = worker_count)]
     pub workers: Option<usize>,
     /// Checkpoint every N steps (0 = at epoch ends and at the end only).
     #[arg(long)]
@@ -149,6 +165,49 @@ pub struct TrainArgs {
     /// frozen in stage `forecast` (the official recipe).
     #[arg(long, value_name = "BOOL")]
     pub train_image_encoder: Option<bool>,
+}
+
+/// Most loader threads a `--workers` flag may ask for (each holds decoded samples in memory).
+const MAX_WORKERS: usize = 256;
+
+/// A `--workers` value: `0..=MAX_WORKERS` (a typo like 100000 would spawn that many threads).
+fn worker_count(s: &str) -> Result<usize, String> {
+    let v: usize = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?} is not a count: {e}"))?;
+    if v <= MAX_WORKERS {
+        Ok(v)
+    } else {
+        Err(format!("at most {MAX_WORKERS} loader threads (got {v})"))
+    }
+}
+
+/// A number flag that must be finite and `>= 0` (checked here so that the message names the
+/// flag, not the `config.json` key it sets).
+pub(crate) fn finite_non_negative(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be a finite number >= 0 (got {v})"))
+    }
+}
+
+/// A number flag that must be finite and `> 0`.
+pub(crate) fn finite_positive(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be a finite number > 0 (got {v})"))
+    }
 }
 
 /// Arguments of `forecastocc predict`.
@@ -180,8 +239,8 @@ pub struct PredictArgs {
     /// Use the raw weights instead of the EMA weights.
     #[arg(long)]
     pub no_ema: bool,
-    /// Data-loader worker threads.
-    #[arg(long, default_value_t = 1)]
+    /// Data-loader worker threads (at most 256).
+    #[arg(long, default_value_t = 1, value_parser = worker_count)]
     pub workers: usize,
     /// Streaming inference: windows in scene order reuse the encoded images of the frames they
     /// share, so each encodes only its newest frame (what `forecastocc stream` sets).
@@ -209,10 +268,10 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
         None => TrainConfig::default(),
     };
     if let Some(path) = &args.config {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        occ_model::ForecastOccConfig::from_toml_str(&text)
-            .with_context(|| format!("model file {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the model file {}", path.display()))?;
+        // the error names the file (and key and line)
+        occ_model::ForecastOccConfig::from_toml_text(&text, path)?;
         cfg.model_toml = Some(text);
     }
     if let Some(p) = &args.preset {
@@ -265,6 +324,13 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
             FsaArg::Paper => FsaVariant::Paper,
         };
     }
+    if let Some(w) = args.class_weights {
+        cfg.class_weights = match w {
+            ClassWeightsArg::None => ClassWeighting::None,
+            ClassWeightsArg::InverseLog => ClassWeighting::InverseLog,
+            ClassWeightsArg::InverseSqrt => ClassWeighting::InverseSqrt,
+        };
+    }
     if let Some(c) = &args.cams {
         cfg.data.cams = Some(c.clone());
     }
@@ -298,7 +364,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     if let Some(c) = &summary.checkpoint {
         println!("checkpoint: {}", c.display());
     }
-    println!("loss curves: {}", args.run.join("loss.png").display());
+    println!("loss curves: {}", args.run.join("loss.svg").display());
     Ok(())
 }
 

@@ -251,6 +251,57 @@ fn copy_run(ctx: &Ctx) -> String {
     String::new()
 }
 
+/// Copies the trained run to `@W/run` and rewrites its checkpoint: `f` gets the JSON header and
+/// the tensor data (f32 little endian, in header order). Returns the checkpoint's file name.
+fn edit_checkpoint(ctx: &Ctx, f: impl FnOnce(&mut serde_json::Value, &mut Vec<u8>)) -> String {
+    copy_run(ctx);
+    let ckpt = ctx.work.join("run/checkpoints/step-00000001.ckpt");
+    rewrite(&ckpt, |b| {
+        assert_eq!(&b[..8], b"OCCCKPT1");
+        let hlen = u64::from_le_bytes(b[8..16].try_into().expect("8 bytes")) as usize;
+        let mut header: serde_json::Value =
+            serde_json::from_slice(&b[16..16 + hlen]).expect("checkpoint header");
+        let mut data = b[16 + hlen..].to_vec();
+        f(&mut header, &mut data);
+        let h = serde_json::to_vec(&header).expect("header");
+        let mut out = b"OCCCKPT1".to_vec();
+        out.extend_from_slice(&(h.len() as u64).to_le_bytes());
+        out.extend_from_slice(&h);
+        out.extend_from_slice(&data);
+        out
+    });
+    file_name(&ckpt)
+}
+
+/// Grows the first tensor of `group` whose name ends with `suffix` by one value (header and
+/// data), keeping the file well-formed; returns its name.
+fn grow_tensor(header: &mut serde_json::Value, data: &mut Vec<u8>, group: &str) -> String {
+    let tensors = header["tensors"].as_array_mut().expect("tensors");
+    let mut offset = 0;
+    for t in tensors.iter_mut() {
+        let len = t["len"].as_u64().expect("len") as usize;
+        let name = t["name"].as_str().expect("name").to_string();
+        if name.starts_with(group) && t["dims"].as_array().is_some_and(|d| d.len() == 1) {
+            t["len"] = (len + 1).into();
+            t["dims"] = serde_json::json!([len + 1]);
+            let end = offset + 4 * len;
+            data.splice(end..end, 0f32.to_le_bytes());
+            return name;
+        }
+        offset += 4 * len;
+    }
+    panic!("no 1-D {group} tensor");
+}
+
+fn metrics_kept(work: &Path) {
+    let text = std::fs::read_to_string(work.join("run/metrics.jsonl")).expect("metrics.jsonl");
+    assert_eq!(
+        text.lines().count(),
+        1,
+        "the run's metrics were truncated: {text:?}"
+    );
+}
+
 fn copy_nu_pred(ctx: &Ctx) -> String {
     link_tree(&ctx.fixtures.nu_pred, &ctx.work.join("pred"));
     String::new()
@@ -377,6 +428,11 @@ fn rows() -> Vec<Row> {
                          |t| replace_json_array(t, "translation", "[1e300, 0.0, 0.0]"));
             String::new()
         }, INSPECT, Error("ego_pose.json")),
+        row("1e300 calibrated_sensor translation: the distance, not inf", NuScenes, |ctx| {
+            rewrite_text(&ctx.data.join("v1.0-mini/calibrated_sensor.json"),
+                         |t| replace_json_array(t, "translation", "[1e300, 0.0, 0.0]"));
+            String::new()
+        }, INSPECT, Error("is 1e300 m from the origin")),
         row("NaN in KITTI calib.txt: inspect", Kitti, |ctx| {
             rewrite_text(&kitti_seq(ctx).join("calib.txt"), |t| {
                 let at = t.find("P2: ").expect("P2") + 4;
@@ -400,6 +456,9 @@ fn rows() -> Vec<Row> {
         row("model file voxel_size_m = nan", NuScenes,
             |ctx| tiny_config_with(ctx, "voxel_size_m = 1.0", "voxel_size_m = nan"),
             CONFIG, Error("voxel_size_m")),
+        row("model file with a misspelt key names the file and line", NuScenes,
+            |ctx| tiny_config_with(ctx, "voxel_size_m = 1.0", "voxel_size_m = 1.0\nvoxel_sise = 2"),
+            CONFIG, Error("model.toml (line")),
         row("model file width_mult = 0", NuScenes,
             |ctx| tiny_config_with(ctx, "width_mult = 0.25", "width_mult = 0.0"),
             CONFIG, Error("width_mult")),
@@ -408,7 +467,16 @@ fn rows() -> Vec<Row> {
             CONFIG, Error("grid_dims")),
         row("train --budget nan", NuScenes, nothing,
             &["train", "--preset", "tiny", "--stage", "current", "--data", "@D", "--run", "@W/run",
-              "--budget", "nan"], Error("budget")),
+              "--budget", "nan"], Error("'--budget <SECS>'")),
+        row("train --budget inf", NuScenes, nothing,
+            &["train", "--preset", "tiny", "--stage", "current", "--data", "@D", "--run", "@W/run",
+              "--budget", "inf"], Error("'--budget <SECS>'")),
+        row("train --budget -1", NuScenes, nothing,
+            &["train", "--preset", "tiny", "--stage", "current", "--data", "@D", "--run", "@W/run",
+              "--budget", "-1"], Error("'--budget <SECS>': must be a finite number >= 0 (got -1)")),
+        row("train --lr 0", NuScenes, nothing,
+            &["train", "--preset", "tiny", "--stage", "current", "--data", "@D", "--run", "@W/run",
+              "--lr", "0"], Error("'--lr <LR>'")),
         row("train --cams 1,1", NuScenes, nothing,
             &["train", "--preset", "tiny", "--stage", "current", "--data", "@D", "--run", "@W/run",
               "--max-steps", "1", "--cams", "1,1"], Error("cams")),
@@ -453,6 +521,31 @@ fn rows() -> Vec<Row> {
             expect: Error("CAM_FRONT"),
             after: Some(no_pred_folder),
         },
+        // (6) checkpoints whose values would panic or silently poison the model
+        row("NaN weight in a checkpoint: predict", NuScenes, |ctx| {
+            edit_checkpoint(ctx, |_, data| data[..4].copy_from_slice(&f32::NAN.to_le_bytes()))
+        }, &["predict", "--checkpoint", "@W/run", "--data", "@D", "--out", "@W/pred"],
+            Error("holds NaN at element 0")),
+        Row {
+            name: "AdamW moment longer than its parameter: train --resume",
+            base: NuScenes,
+            mutate: |ctx| {
+                let mut moment = String::new();
+                edit_checkpoint(ctx, |h, d| moment = grow_tensor(h, d, "optim/"));
+                moment
+            },
+            args: &["train", "--preset", "tiny", "--stage", "current", "--data", "@D", "--run",
+                    "@W/run", "--max-steps", "2", "--resume"],
+            expect: Error("@M holds"),
+            // an unreadable only checkpoint is an error, not a fresh start over the run
+            after: Some(metrics_kept),
+        },
+        row("EMA average longer than its parameter: predict", NuScenes, |ctx| {
+            let mut avg = String::new();
+            edit_checkpoint(ctx, |h, d| avg = grow_tensor(h, d, "ema/"));
+            avg
+        }, &["predict", "--checkpoint", "@W/run/checkpoints/step-00000001.ckpt", "--data", "@D",
+             "--out", "@W/pred"], Error("@M holds")),
         // (9) arguments
         row("render-gt --sample abc/def (KITTI)", Kitti, nothing,
             &["render-gt", "@D", "--sample", "abc/def", "--out", "@W/gt.png"], Error("abc/def")),

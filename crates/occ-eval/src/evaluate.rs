@@ -638,6 +638,51 @@ pub fn evaluate_nuscenes_with(
     )
 }
 
+/// Scores the predictions in `pred_dir` against the **current** frame's GT of every official
+/// window of `split` instead of the future frames': each of the three stored horizons is
+/// compared with the labels at `t`. For copy-current predictions (`predict --copy-current`,
+/// the model's current-frame output repeated) all three horizons then carry the current-frame
+/// score of the stage-1 model, the number a current-occupancy model is judged by (Occ3D's
+/// task). The split is labelled `<split> (current frame)`.
+///
+/// # Errors
+/// As [`evaluate_nuscenes_with`].
+pub fn evaluate_nuscenes_current(
+    data_root: impl AsRef<Path>,
+    pred_dir: impl AsRef<Path>,
+    split: Split,
+    convention: Convention,
+    extra: ExtraFilePolicy,
+    progress: &ProgressBar,
+) -> Result<EvalResult, EvalError> {
+    let data_root = data_root.as_ref();
+    let nusc = load_nuscenes(data_root)?;
+    let windows: Vec<Window> = build_windows(&nusc, split)?
+        .into_iter()
+        .map(|w| Window {
+            future_gt: std::array::from_fn(|_| w.current_gt.clone()),
+            ..w
+        })
+        .collect();
+    if windows.is_empty() {
+        return Err(EvalError::NoSamples {
+            reason: format!(
+                "split `{split}` has no forecasting window (a scene needs at least 7 keyframes)"
+            ),
+            path: data_root.to_path_buf(),
+        });
+    }
+    evaluate_windows(
+        data_root,
+        &windows,
+        pred_dir.as_ref(),
+        convention,
+        &format!("{} (current frame)", split.as_str()),
+        extra,
+        progress,
+    )
+}
+
 /// Scores `windows` (GT paths relative to `occ_root`) against `pred_dir`.
 ///
 /// # Errors
@@ -998,6 +1043,18 @@ pub fn class_table_markdown(results: &[(&str, &EvalResult)], metric: Metric) -> 
         s.push_str(" mIoU |\n|:--|");
         s.push_str(&"--:|".repeat(classes.len() + 1));
         s.push('\n');
+        // every method is scored against the same GT: its share of the voxels per class
+        if let Some(m) = results.iter().find_map(|(_, r)| r.get(metric)) {
+            let c = &m.horizons[h].confusion;
+            let row = |g: usize| (0..c.num_classes).map(|p| c.get(g, p)).sum::<u64>();
+            let total: u64 = (0..c.num_classes).map(row).sum();
+            s.push_str("| _GT voxels (%)_ |");
+            for (g, _) in &classes {
+                let share = 100.0 * row(*g) as f64 / total.max(1) as f64;
+                let _ = write!(s, " _{share:.2}_ |");
+            }
+            s.push_str(" |\n");
+        }
         for (name, result) in results {
             let _ = write!(s, "| {} |", escape_cell(name));
             match result.get(metric) {

@@ -128,6 +128,43 @@ fn copy_current_gt_scores_below_the_oracle_at_3s() {
 }
 
 #[test]
+fn copy_current_gt_is_perfect_on_the_current_frame_and_the_oracle_is_not() {
+    use occ_eval::evaluate::{ExtraFilePolicy, evaluate_nuscenes_current};
+    let current = |dir: &Path| {
+        evaluate_nuscenes_current(
+            nuscenes(),
+            dir,
+            Split::Val,
+            Convention::Both,
+            ExtraFilePolicy::Error,
+            &ProgressBar::hidden(),
+        )
+        .expect("current-frame eval")
+    };
+    let dir = fixture("copy-gt-current");
+    copy_current_gt(nuscenes(), &dir, Split::Val, &ProgressBar::hidden()).expect("copy");
+    let r = current(&dir);
+    assert_eq!(r.split, "val (current frame)");
+    for m in [Metric::Official, Metric::Occ3d] {
+        for h in &r.get(m).expect("metric").horizons {
+            assert!(close(h.scores.iou, 100.0, 1e-9), "{m:?}: {:?}", h.scores);
+        }
+    }
+    assert!(close(
+        r.occ3d.as_ref().expect("occ3d").horizons[0].scores.miou,
+        100.0,
+        1e-9
+    ));
+    // the future GT differs from the current frame's, so it scores below 100 there
+    let oracle = current(oracle_dir());
+    let s = &oracle.occ3d.as_ref().expect("occ3d").horizons[2].scores;
+    assert!(s.miou < 100.0 && s.iou < 100.0, "{s:?}");
+    // the class table opens with the GT share of each class
+    let table = class_table_markdown(&[("copy", &r)], Metric::Official);
+    assert!(table.contains("| _GT voxels (%)_ |"), "{table}");
+}
+
+#[test]
 fn missing_prediction_is_an_error_naming_the_file() {
     let dir = fixture("missing-pred");
     let nusc = load_nuscenes(nuscenes()).expect("load");

@@ -1,6 +1,6 @@
 //! Runs the demo's training and predictions outside the CLI (release timing runs):
 //!
-//! `cargo run --release -p occ-train --example demo_train -- DATA RUN_ROOT BUDGET_SECS`
+//! `cargo run --release -p occ-train --example demo_train -- DATA RUN_ROOT STEP_SCALE`
 //!
 //! trains stage 1, ForecastOcc and Naive ([`occ_train::demo_training`]), then writes the val
 //! predictions of ForecastOcc, Naive and copy-current under `RUN_ROOT/pred/` and prints the
@@ -15,12 +15,12 @@ use occ_train::{demo_training, predict, predict_copy_current};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [data, root, budget] = args.as_slice() else {
-        return Err("usage: demo_train DATA RUN_ROOT BUDGET_SECS".into());
+    let [data, root, scale] = args.as_slice() else {
+        return Err("usage: demo_train DATA RUN_ROOT STEP_SCALE".into());
     };
     let (data, root) = (PathBuf::from(data), PathBuf::from(root));
-    let budget: f64 = budget.parse()?;
-    let runs = demo_training(&data, &root, budget, 0, &BarProgress::default())?;
+    let scale: f64 = scale.parse()?;
+    let runs = demo_training(&data, &root, scale, 0, &BarProgress::default())?;
     println!("{}", serde_json::to_string_pretty(&runs)?);
     let hidden = ProgressBar::hidden();
     let pred = root.join("pred");

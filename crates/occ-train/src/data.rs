@@ -66,6 +66,23 @@ pub trait SampleSource: Send + Sync {
     /// # Errors
     /// Unreadable or malformed sample files.
     fn get(&self, index: usize, aug_seed: u64) -> Result<Sample>;
+    /// The current frame's labels of sample `index` on the model grid (`[x][y][z]`), for the
+    /// class statistics of [`crate::class_weights`]. The default loads the whole sample;
+    /// sources that can read the labels alone override it.
+    ///
+    /// # Errors
+    /// As [`Self::get`].
+    fn current_labels(&self, index: usize) -> Result<Vec<u8>> {
+        let sample = self.get(index, 0)?;
+        sample
+            .labels
+            .into_iter()
+            .next()
+            .ok_or_else(|| OccTrainError::Sample {
+                index,
+                reason: "the sample has no labels".into(),
+            })
+    }
 }
 
 /// splitmix64.
@@ -168,7 +185,9 @@ impl Loader {
         let stop = Arc::new(AtomicBool::new(false));
         let mut receivers = Vec::new();
         let mut handles = Vec::new();
-        let workers = cfg.workers;
+        // no more threads than batches left: a large `workers` setting (a flag or a stored
+        // config) must not spawn thousands of idle threads; the order does not depend on it
+        let workers = cfg.workers.min(num_batches.saturating_sub(start_batch));
         let cap = (cfg.prefetch / workers.max(1)).max(1);
         for w in 0..workers {
             let (tx, rx): (SyncSender<Result<HostBatch>>, _) = sync_channel(cap);
@@ -201,7 +220,7 @@ impl Loader {
         Self {
             source,
             order,
-            cfg,
+            cfg: LoaderConfig { workers, ..cfg },
             seed,
             epoch,
             start_batch,
@@ -653,6 +672,17 @@ impl SampleSource for WindowSource {
     fn get(&self, index: usize, aug_seed: u64) -> Result<Sample> {
         self.sample(index, aug_seed)
     }
+    fn current_labels(&self, index: usize) -> Result<Vec<u8>> {
+        let window = self
+            .windows
+            .get(index)
+            .ok_or_else(|| OccTrainError::Sample {
+                index,
+                reason: "index out of range".into(),
+            })?;
+        let semantics = read_semantics(self.occ_root.join(&window.current_gt))?;
+        Ok(resample_labels(&semantics, &self.grid))
+    }
 }
 
 /// Opens a nuScenes-layout dataset (`version` folder under `data_root`) and builds the windows
@@ -738,6 +768,9 @@ mod tests {
         assert_eq!(inline.iter().map(Vec::len).sum::<usize>(), 23);
         assert_eq!(drain(3, 0), inline);
         assert_eq!(drain(2, 4), inline[4..].to_vec());
+        // more workers than batches: one thread per batch, same order
+        assert_eq!(drain(100_000, 0), inline);
+        assert_eq!(drain(100_000, 5), inline[5..].to_vec());
         // dropping a loader mid-epoch joins its workers
         let cfg = LoaderConfig {
             batch_size: 1,

@@ -1,5 +1,6 @@
-//! The demo's training (issue 4, "The demo"): on a synthetic nuScenes + Occ3D set, within one
-//! wall-clock budget,
+//! The demo's training (official-spec.md §10 recipe, scaled down): on a synthetic nuScenes +
+//! Occ3D set, a **fixed number of optimizer steps** per run, so the same seed gives the same
+//! checkpoints and metrics on any machine:
 //!
 //! 1. **stage 1** — the current-occupancy model of the `demo` preset ([`DEMO_PRESET`]: `tiny`
 //!    widths, all six cameras, a 40x40x4 grid of 2 m voxels over the whole Occ3D volume;
@@ -7,19 +8,18 @@
 //! 2. **ForecastOcc** — stage 2 initialised from stage 1 (forecaster from scratch);
 //! 3. **Naive** — stage 2 with the paper's Naive forecaster, from the same stage-1 checkpoint,
 //!
-//! with [`DEMO_FRACTIONS`] of the budget each (less [`DEMO_RESERVE`] for model building, data
-//! start-up and checkpoint writes). Each run stops on its `time_budget_s` (checked between
-//! steps, so it ends at most one step late) and resumes from its folder's checkpoints, so a
-//! re-run with the same budget returns at once and a larger budget continues the runs.
+//! with [`DEMO_STEPS`] steps each, times a scale ([`demo_steps`]). Each run resumes from its
+//! folder's checkpoints, so a re-run with the same scale returns at once and a larger scale
+//! continues the runs (no step decay in the schedule, so a continued run equals a longer one).
 //!
 //! Hyper-parameters ([`demo_config`]): the official recipe (AdamW, clipping at 5, warmup, EMA
 //! with its ramp, alignment + CE + depth losses) with a learning rate sized for a from-scratch
 //! tiny model and a few hundred steps: stage 1 at 1e-3, stage 2 at 2e-4 with the forecaster at
 //! 10x (the official 1e-5 x 100 assumes 12 epochs of the full dataset), 20 warmup steps, no
-//! step decay. Stage 2 at 1e-3 (forecaster 1e-2) was tried in the demo's 600 s setting, then
-//! still with a frozen random encoder (below): its alignment loss leveled off like 2e-4's (~44)
-//! and then climbed back to ~130 after ~200 steps, so the demo stays at 2e-4. Cameras: all six (the grid is the whole 80 m x 80 m Occ3D square
-//! around the ego).
+//! step decay. Stage 2 at 1e-3 (forecaster 1e-2) was tried: its alignment loss leveled off like
+//! 2e-4's and then climbed back after ~200 steps, so the demo stays at 2e-4. The stage-1
+//! occupancy CE is unweighted as in the official recipe ([`ClassWeighting::None`]): inverse-sqrt
+//! class weights were measured and gave no gain at this scale (README, "The demo's recipe").
 //!
 //! The image encoder is trained in stage 1 and frozen (eval mode) in the two stage-2 runs, as
 //! `train` does by default ([`TrainConfig::train_image_encoder`] unset) and as the official
@@ -27,27 +27,20 @@
 //! random weights (there is no pretrained tiny EfficientNet), and a random encoder left frozen
 //! through stage 1 makes the alignment targets degenerate: on a demo window its neck features
 //! have an RMS of 7e-4 and vary by 2e-4 over cameras and positions, so the alignment loss is
-//! only the cosine of near-zero noise. Overfitting that one window (`examples/fsa_probe.rs`),
-//! ForecastOcc's per-layer alignment stalled at 0.35 after 100 steps (copying the current
-//! features scores 0.43), and its forecasts came out 40x larger than the features stage 1's
-//! DepthNet was trained on. After 326 stage-1 steps with the encoder trained, the targets have
-//! an RMS of 1.24, and the same overfit falls steadily (1.27 -> 0.21 in 150 steps, deeper
-//! layers lower). Stage 1 alone does not show the difference: in 200 s the trained and frozen
-//! encoders reach the same copy-current mIoU (1.48 vs 1.49, 435 vs 581 steps).
+//! only the cosine of near-zero noise (`examples/fsa_probe.rs`). After 326 stage-1 steps with
+//! the encoder trained, the targets have an RMS of 1.24 and the alignment falls steadily.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use crate::class_weights::ClassWeighting;
 use crate::trainer::{
     DataConfig, ForecasterChoice, Stage, TrainConfig, TrainProgress, TrainSummary, train,
 };
 use crate::{OccTrainError, Result};
 
-/// Budget fractions of stage 1, ForecastOcc and Naive.
-pub const DEMO_FRACTIONS: [f64; 3] = [0.35, 0.40, 0.25];
-
-/// Fraction of the budget kept back for everything but training steps.
-pub const DEMO_RESERVE: f64 = 0.05;
+/// Optimizer steps of stage 1, ForecastOcc and Naive at scale 1 (the default demo).
+pub const DEMO_STEPS: [u64; 3] = [600, 300, 300];
 
 /// The model preset of the demo runs.
 pub const DEMO_PRESET: &str = "demo";
@@ -95,14 +88,14 @@ impl DemoRunKind {
     }
 }
 
-/// Seconds of training for `kind` out of a total demo budget.
-pub fn demo_budget(kind: DemoRunKind, budget_secs: f64) -> f64 {
-    budget_secs * (1.0 - DEMO_RESERVE) * DEMO_FRACTIONS[kind.index()]
+/// Steps of `kind` at `scale` (rounded, at least 1).
+pub fn demo_steps(kind: DemoRunKind, scale: f64) -> u64 {
+    ((DEMO_STEPS[kind.index()] as f64 * scale).round() as u64).max(1)
 }
 
 /// The training config of one demo run (without `init_from`, which [`demo_training`] sets for
 /// the stage-2 runs); `resume` is on, so an existing run folder is continued.
-pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainConfig {
+pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig {
     let stage = match kind {
         DemoRunKind::Stage1 => Stage::Current,
         DemoRunKind::ForecastOcc | DemoRunKind::Naive => Stage::Forecast,
@@ -112,12 +105,14 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainCon
         forecaster: (kind == DemoRunKind::Naive).then_some(ForecasterChoice::Naive),
         stage,
         epochs: 10_000,
-        max_steps: None,
-        time_budget_s: Some(time_budget_s),
+        max_steps: Some(max_steps),
+        time_budget_s: None,
         lr: if stage == Stage::Current { 1e-3 } else { 2e-4 },
         forecast_lr_mult: 10.0,
         warmup_iters: 20,
         lr_step_epochs: Vec::new(),
+        // measured: inverse-sqrt weights gave stage 1 no gain at 300 steps (README table)
+        class_weights: ClassWeighting::None,
         checkpoint_every: 50,
         keep_checkpoints: 2,
         workers: 2,
@@ -136,12 +131,12 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, time_budget_s: f64) -> TrainCon
 pub struct DemoRun {
     /// Which run.
     pub kind: DemoRunKind,
-    /// Its folder (checkpoints, `metrics.jsonl`, `loss.png`, `config.json`).
+    /// Its folder (checkpoints, `metrics.jsonl`, `loss.svg`, `config.json`).
     pub run_dir: PathBuf,
     /// The final checkpoint.
     pub checkpoint: PathBuf,
-    /// Its training budget (seconds).
-    pub budget_s: f64,
+    /// Seconds of this call's training (0 when the folder was already done).
+    pub train_s: f64,
     /// Steps in total (across resumes).
     pub steps: u64,
     /// First total loss of the run (from `metrics.jsonl`, across resumes).
@@ -180,33 +175,35 @@ impl DemoTraining {
 }
 
 /// Trains the three demo runs on the nuScenes + Occ3D set at `data_root` (train split) into
-/// `run_root/{stage1, forecastocc, naive}` within about `budget_secs` of wall clock (see the
+/// `run_root/{stage1, forecastocc, naive}`, [`demo_steps`] steps each at `scale` (see the
 /// module docs); resumes runs whose folders hold checkpoints.
 ///
 /// # Errors
-/// Data, training and checkpoint errors of [`train`].
+/// A scale that is not a positive finite number; data, training and checkpoint errors of
+/// [`train`].
 pub fn demo_training(
     data_root: &Path,
     run_root: &Path,
-    budget_secs: f64,
+    scale: f64,
     seed: u64,
     progress: &dyn TrainProgress,
 ) -> Result<DemoTraining> {
-    if !(budget_secs.is_finite() && budget_secs > 0.0) {
+    if !(scale.is_finite() && scale > 0.0) {
         return Err(OccTrainError::Config(format!(
-            "demo budget must be positive seconds (got {budget_secs})"
+            "the demo's step scale must be a positive number (got {scale})"
         )));
     }
     let started = Instant::now();
     let run = |kind: DemoRunKind, init_from: Option<&Path>| -> Result<DemoRun> {
-        let budget_s = demo_budget(kind, budget_secs);
         let config = TrainConfig {
             init_from: init_from.map(Path::to_path_buf),
-            ..demo_config(kind, seed, budget_s)
+            ..demo_config(kind, seed, demo_steps(kind, scale))
         };
         let run_dir = run_root.join(kind.dir_name());
         progress.phase(kind.dir_name());
+        let t = Instant::now();
         let summary = train(&config, data_root, &run_dir, progress)?;
+        let train_s = t.elapsed().as_secs_f64();
         let checkpoint = summary.checkpoint.clone().ok_or_else(|| {
             OccTrainError::Config(format!("{} wrote no checkpoint", kind.label()))
         })?;
@@ -215,7 +212,7 @@ pub fn demo_training(
             kind,
             run_dir,
             checkpoint,
-            budget_s,
+            train_s,
             steps: summary.steps,
             first_loss: stats.first_loss,
             final_loss: stats.final_loss,
@@ -279,19 +276,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn budget_split_and_configs() {
-        let total: f64 = DemoRunKind::ALL
-            .iter()
-            .map(|&k| demo_budget(k, 600.0))
-            .sum();
-        assert!((total - 570.0).abs() < 1e-9, "{total}");
-        let s1 = demo_config(DemoRunKind::Stage1, 3, 100.0);
+    fn step_counts_and_configs() {
+        assert_eq!(demo_steps(DemoRunKind::Stage1, 1.0), DEMO_STEPS[0]);
+        assert_eq!(demo_steps(DemoRunKind::Naive, 2.0), 2 * DEMO_STEPS[2]);
+        assert_eq!(demo_steps(DemoRunKind::ForecastOcc, 1e-9), 1);
+        let s1 = demo_config(DemoRunKind::Stage1, 3, 100);
+        assert_eq!(s1.max_steps, Some(100));
+        assert_eq!(s1.time_budget_s, None);
+        assert_eq!(s1.class_weights, ClassWeighting::None);
         assert_eq!(s1.stage, Stage::Current);
-        assert_eq!(s1.time_budget_s, Some(100.0));
         assert!(s1.resume);
         // stage 1 trains the image encoder, both stage-2 runs keep it frozen (module docs)
         assert!(!s1.model_config().expect("stage 1").freeze_image_encoder);
-        let naive = demo_config(DemoRunKind::Naive, 3, 100.0);
+        let naive = demo_config(DemoRunKind::Naive, 3, 100);
         assert_eq!(naive.stage, Stage::Forecast);
         let cfg = naive.model_config().expect("naive tiny");
         assert!(cfg.freeze_image_encoder);
@@ -299,7 +296,7 @@ mod tests {
             cfg.forecast_head,
             occ_model::forecast::ForecasterConfig::Naive(_)
         ));
-        let fo = demo_config(DemoRunKind::ForecastOcc, 3, 100.0)
+        let fo = demo_config(DemoRunKind::ForecastOcc, 3, 100)
             .model_config()
             .expect("tiny");
         assert!(fo.freeze_image_encoder);

@@ -2,6 +2,7 @@
 //!
 //! - [`losses`]: Future State Alignment (official smooth-L1 + cosine, paper Huber-on-norm +
 //!   cosine), the occupancy cross-entropy and the LiDAR depth BCE;
+//! - [`class_weights`]: optional class weights of the occupancy CE (none officially);
 //! - [`optim`]: AdamW with PyTorch semantics, the `forecast_head` x100 parameter group, global
 //!   L2-norm gradient clipping and the mmcv warmup + step schedule;
 //! - [`ema`]: MEGVII EMA of every float state entry (weights and BatchNorm statistics);
@@ -19,6 +20,7 @@
 //! freshly built model does not share; everything here is keyed by the dotted parameter path.
 
 pub mod checkpoint;
+pub mod class_weights;
 pub mod data;
 pub mod demo;
 pub mod ema;

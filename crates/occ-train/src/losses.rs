@@ -149,6 +149,30 @@ pub fn occupancy_ce_masked(
     )
 }
 
+/// Class-weighted occupancy CE: `sum_i w[y_i] v_i nll_i / sum_i w[y_i] v_i` over voxel logits
+/// `[s, x, y, z, classes]`, labels `[s, x, y, z]`, class weights `[classes]` and optional 0/1
+/// voxel weights `valid` (`v_i`, 1 without). PyTorch `F.cross_entropy(weight=w)` with
+/// `reduction='mean'`, i.e. mmdet's CE with `class_weight` and the summed weights as
+/// `avg_factor` (BEVDet's `class_balance`, see [`crate::class_weights`]).
+pub fn occupancy_ce_weighted(
+    logits: Tensor<5>,
+    labels: Tensor<4, Int>,
+    class_weights: Tensor<1>,
+    valid: Option<Tensor<4>>,
+) -> Tensor<1> {
+    let [s, x, y, z, k] = logits.dims();
+    let n = s * x * y * z;
+    let labels = labels.reshape([n]);
+    let logp = log_softmax(logits.reshape([n, k]), 1);
+    let picked = logp.gather(1, labels.clone().reshape([n, 1])).reshape([n]);
+    let mut w = class_weights.select(0, labels);
+    if let Some(v) = valid {
+        w = w * v.reshape([n]);
+    }
+    let denom = w.clone().sum().clamp_min(1e-12);
+    (picked * w).sum().div(denom).neg()
+}
+
 /// Occupancy CE over voxel logits `[s, x, y, z, classes]` and labels `[s, x, y, z]`.
 pub fn occupancy_ce(logits: Tensor<5>, labels: Tensor<4, Int>) -> Tensor<1> {
     let [s, x, y, z, k] = logits.dims();
@@ -379,6 +403,59 @@ mod tests {
         close(
             scalar(cross_entropy_masked(logits, labels, all, 2)),
             expected,
+            1e-6,
+        );
+    }
+
+    #[test]
+    fn weighted_cross_entropy_by_hand() {
+        let d = dev();
+        // voxels: [0, ln 3] label 1 (nll ln 4/3), [0, 0] label 0 (nll ln 2), [ln 3, 0] label 0
+        // (nll ln 4/3); class weights [2, 1]
+        let logits = Tensor::<5>::from_data(
+            TensorData::new(
+                vec![0.0f32, 3f32.ln(), 0.0, 0.0, 3f32.ln(), 0.0],
+                [1, 3, 1, 1, 2],
+            ),
+            &d,
+        );
+        let labels =
+            Tensor::<4, Int>::from_data(TensorData::new(vec![1i64, 0, 0], [1, 3, 1, 1]), &d);
+        let w = Tensor::<1>::from_data(TensorData::new(vec![2.0f32, 1.0], [2]), &d);
+        let (a, b) = ((4.0f64 / 3.0).ln(), 2f64.ln());
+        close(
+            scalar(occupancy_ce_weighted(
+                logits.clone(),
+                labels.clone(),
+                w.clone(),
+                None,
+            )),
+            (a + 2.0 * b + 2.0 * a) / 5.0,
+            1e-6,
+        );
+        // the second voxel ignored
+        let valid =
+            Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 0.0, 1.0], [1, 3, 1, 1]), &d);
+        close(
+            scalar(occupancy_ce_weighted(
+                logits.clone(),
+                labels.clone(),
+                w,
+                Some(valid),
+            )),
+            (a + 2.0 * a) / 3.0,
+            1e-6,
+        );
+        // equal weights: the plain mean
+        let ones = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 1.0], [2]), &d);
+        close(
+            scalar(occupancy_ce_weighted(
+                logits.clone(),
+                labels.clone(),
+                ones,
+                None,
+            )),
+            scalar(occupancy_ce(logits, labels)),
             1e-6,
         );
     }

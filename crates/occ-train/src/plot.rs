@@ -1,45 +1,38 @@
-//! The loss-curve PNG of a run (`loss.png`), drawn with the `image` crate from `metrics.jsonl`:
-//! total, occupancy, alignment and depth losses against the step, each with a 20-step moving
-//! average, on a shared linear axis with light grid lines. No text rendering (the legend is the
-//! colour order: total black, occ blue, fsa red, depth green).
+//! The loss-curve plot of a run (`loss.svg`), drawn with `plotters` from `metrics.jsonl`: the
+//! total loss and its terms (occupancy CE, alignment, depth BCE; each as it enters the total,
+//! i.e. weighted) against the optimizer step, raw values light and a 20-step moving average
+//! dark, on a logarithmic loss axis (the terms differ by orders of magnitude) with ticks, axis
+//! titles, a legend and a title. SVG, so the text needs no font here: the viewer draws it.
 
 use std::path::Path;
 
-use image::{Rgb, RgbImage};
+use plotters::prelude::*;
 
 use crate::{OccTrainError, Result};
 
-const W: u32 = 800;
-const H: u32 = 400;
-const MARGIN: u32 = 30;
+const W: u32 = 900;
+const H: u32 = 480;
 
-/// Series keys and colours.
-pub const SERIES: [(&str, [u8; 3]); 4] = [
-    ("loss", [0, 0, 0]),
-    ("loss_occ", [30, 90, 220]),
-    ("loss_fsa", [220, 40, 40]),
-    ("loss_depth", [20, 160, 60]),
+/// Moving-average window (steps).
+pub const SMOOTHING: usize = 20;
+
+/// Series keys of `metrics.jsonl`, legend labels and colours.
+pub const SERIES: [(&str, &str, [u8; 3]); 4] = [
+    ("loss", "total", [0, 0, 0]),
+    ("loss_occ", "occupancy CE", [30, 90, 220]),
+    ("loss_fsa", "alignment (FSA, x30 per layer)", [220, 40, 40]),
+    ("loss_depth", "depth BCE (x0.05)", [20, 160, 60]),
 ];
 
-/// One curve: `(step, value)` points and an RGB colour.
-pub type Series = (Vec<(f64, f64)>, [u8; 3]);
+/// One curve: legend label, `(step, value)` points and an RGB colour.
+pub type Series = (String, Vec<(f64, f64)>, [u8; 3]);
 
-fn line(img: &mut RgbImage, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3]) {
-    let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
-    for i in 0..=n {
-        let t = i as f64 / n as f64;
-        let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
-        if x >= 0.0 && y >= 0.0 && (x as u32) < W && (y as u32) < H {
-            img.put_pixel(x as u32, y as u32, Rgb(c));
-        }
-    }
-}
-
-/// Reads `metrics.jsonl` and writes the PNG.
+/// Reads `metrics.jsonl` and writes the plot (`title` on top). Terms that are zero or absent
+/// at every step (the alignment loss of stage 1) are left out.
 ///
 /// # Errors
-/// Unreadable metrics, PNG encoding/writing errors.
-pub fn plot_metrics(metrics: &Path, png: &Path) -> Result<()> {
+/// Unreadable metrics, drawing or writing errors.
+pub fn plot_metrics(metrics: &Path, svg: &Path, title: &str) -> Result<()> {
     let text = std::fs::read_to_string(metrics).map_err(|e| OccTrainError::io(metrics, e))?;
     let rows: Vec<serde_json::Value> = text
         .lines()
@@ -47,81 +40,111 @@ pub fn plot_metrics(metrics: &Path, png: &Path) -> Result<()> {
         .collect();
     let series: Vec<Series> = SERIES
         .iter()
-        .map(|(k, c)| {
+        .map(|(key, label, c)| {
             let pts = rows
                 .iter()
-                .filter_map(|r| Some((r.get("step")?.as_f64()?, r.get(*k)?.as_f64()?)))
-                .filter(|p| p.1.is_finite())
+                .filter_map(|r| Some((r.get("step")?.as_f64()?, r.get(*key)?.as_f64()?)))
+                .filter(|p| p.1.is_finite() && p.1 > 0.0)
                 .collect();
-            (pts, *c)
+            ((*label).to_owned(), pts, *c)
         })
+        .filter(|s: &Series| !s.1.is_empty())
         .collect();
-    plot_series(&series, png)
+    plot_series(&series, svg, title)
 }
 
-/// Draws `(x, y)` series (raw light, 20-point moving average dark) into a PNG.
+/// Trailing moving average over [`SMOOTHING`] points.
+fn moving_average(pts: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    (0..pts.len())
+        .map(|i| {
+            let win = &pts[i.saturating_sub(SMOOTHING - 1)..=i];
+            (
+                pts[i].0,
+                win.iter().map(|p| p.1).sum::<f64>() / win.len() as f64,
+            )
+        })
+        .collect()
+}
+
+/// Draws `series` (positive values; raw light, moving average dark) into an SVG file.
 ///
 /// # Errors
-/// PNG encoding/writing errors.
-pub fn plot_series(series: &[Series], png: &Path) -> Result<()> {
-    let mut img = RgbImage::from_pixel(W, H, Rgb([255, 255, 255]));
-    let all = series.iter().flat_map(|s| s.0.iter());
-    let (mut x_lo, mut x_hi, mut y_hi) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
-    for &(x, y) in all {
-        x_lo = x_lo.min(x);
-        x_hi = x_hi.max(x);
-        y_hi = y_hi.max(y);
-    }
-    if !x_lo.is_finite() {
-        x_lo = 0.0;
-        x_hi = 1.0;
-    }
-    if x_hi <= x_lo {
-        x_hi = x_lo + 1.0;
-    }
-    if y_hi <= 0.0 {
-        y_hi = 1.0;
-    }
-    let (pw, ph) = (f64::from(W - 2 * MARGIN), f64::from(H - 2 * MARGIN));
-    let map = |x: f64, y: f64| {
-        (
-            f64::from(MARGIN) + (x - x_lo) / (x_hi - x_lo) * pw,
-            f64::from(H - MARGIN) - (y / y_hi).clamp(0.0, 1.0) * ph,
-        )
+/// Drawing or writing errors.
+pub fn plot_series(series: &[Series], svg: &Path, title: &str) -> Result<()> {
+    let draw_err = |e: String| OccTrainError::Io {
+        path: svg.to_path_buf(),
+        source: std::io::Error::other(e),
     };
-    for i in 0..=4 {
-        let y = y_hi * f64::from(i) / 4.0;
-        line(&mut img, map(x_lo, y), map(x_hi, y), [225, 225, 225]);
-    }
-    line(&mut img, map(x_lo, 0.0), map(x_hi, 0.0), [0, 0, 0]);
-    line(&mut img, map(x_lo, 0.0), map(x_lo, y_hi), [0, 0, 0]);
-    for (pts, c) in series {
-        let light = c.map(|v| 255 - (255 - v) / 3);
-        for p in pts.windows(2) {
-            line(&mut img, map(p[0].0, p[0].1), map(p[1].0, p[1].1), light);
-        }
-        let k = 20usize;
-        let avg: Vec<(f64, f64)> = (0..pts.len())
-            .map(|i| {
-                let lo = i.saturating_sub(k - 1);
-                let win = &pts[lo..=i];
-                (
-                    pts[i].0,
-                    win.iter().map(|p| p.1).sum::<f64>() / win.len() as f64,
-                )
-            })
-            .collect();
-        for p in avg.windows(2) {
-            line(&mut img, map(p[0].0, p[0].1), map(p[1].0, p[1].1), *c);
-        }
-    }
-    if let Some(parent) = png.parent().filter(|p| !p.as_os_str().is_empty()) {
+    let all = || series.iter().flat_map(|s| s.1.iter());
+    let (x_lo, x_hi) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+        (lo.min(p.0), hi.max(p.0))
+    });
+    let (y_lo, y_hi) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+        (lo.min(p.1), hi.max(p.1))
+    });
+    let (x_lo, x_hi) = if !(x_lo.is_finite() && x_hi.is_finite()) {
+        (0.0, 1.0)
+    } else if x_hi > x_lo {
+        (x_lo, x_hi)
+    } else {
+        (x_lo - 1.0, x_lo + 1.0)
+    };
+    // values are positive (the log axis); a flat or empty set still gets a decade around it
+    let (y_lo, y_hi) = if !(y_lo.is_finite() && y_hi.is_finite() && y_lo > 0.0) {
+        (0.1, 10.0)
+    } else if y_hi > y_lo {
+        (y_lo * 0.8, y_hi * 1.25)
+    } else {
+        (y_lo * 0.5, y_lo * 2.0)
+    };
+    if let Some(parent) = svg.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| OccTrainError::io(parent, e))?;
     }
-    img.save(png).map_err(|e| OccTrainError::Image {
-        path: png.to_path_buf(),
-        source: e,
-    })
+    let mut text = String::new();
+    {
+        let root = SVGBackend::with_string(&mut text, (W, H)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(e.to_string()))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(42)
+            .y_label_area_size(64)
+            .build_cartesian_2d(x_lo..x_hi, (y_lo..y_hi).log_scale())
+            .map_err(|e| draw_err(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("optimizer step")
+            .y_desc("loss (log scale)")
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(|e| draw_err(e.to_string()))?;
+        for (label, pts, c) in series {
+            let dark = RGBColor(c[0], c[1], c[2]);
+            let light = RGBColor(
+                255 - (255 - c[0]) / 3,
+                255 - (255 - c[1]) / 3,
+                255 - (255 - c[2]) / 3,
+            );
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), light))
+                .map_err(|e| draw_err(e.to_string()))?;
+            chart
+                .draw_series(LineSeries::new(moving_average(pts), dark.stroke_width(2)))
+                .map_err(|e| draw_err(e.to_string()))?
+                .label(format!("{label} ({SMOOTHING}-step mean)"))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], dark));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| draw_err(e.to_string()))?;
+        root.present().map_err(|e| draw_err(e.to_string()))?;
+    }
+    occ_data::atomic::write_atomic(svg, text.as_bytes())?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -129,23 +152,49 @@ mod tests {
     use super::*;
 
     #[test]
-    fn writes_a_png_with_curves() {
+    fn writes_an_svg_with_axes_legend_and_title() {
         let dir = tempfile::tempdir().expect("tempdir");
         let m = dir.path().join("metrics.jsonl");
         let lines: String = (1..=30)
             .map(|s| {
                 format!(
-                    "{{\"step\":{s},\"loss\":{},\"loss_occ\":1.0}}\n",
+                    "{{\"step\":{s},\"loss\":{},\"loss_occ\":1.0,\"loss_fsa\":0.0}}\n",
                     5.0 / f64::from(s)
                 )
             })
             .collect();
         std::fs::write(&m, lines).expect("write");
-        let png = dir.path().join("loss.png");
-        plot_metrics(&m, &png).expect("plot");
-        let img = image::open(&png).expect("png").to_rgb8();
-        assert_eq!(img.dimensions(), (W, H));
-        assert!(img.pixels().any(|p| p.0 == [0, 0, 0]));
-        assert!(img.pixels().any(|p| p.0 == [30, 90, 220]));
+        let svg = dir.path().join("loss.svg");
+        plot_metrics(&m, &svg, "stage 1 loss").expect("plot");
+        let text = std::fs::read_to_string(&svg).expect("svg");
+        assert!(text.starts_with("<svg"), "{}", &text[..40.min(text.len())]);
+        for needle in [
+            "stage 1 loss",
+            "optimizer step",
+            "loss (log scale)",
+            "total (20-step mean)",
+            "occupancy CE (20-step mean)",
+        ] {
+            assert!(text.contains(needle), "missing {needle:?}");
+        }
+        // the all-zero alignment term is left out of the legend
+        assert!(!text.contains("alignment"));
+        // the total curve is drawn in its colour
+        assert!(text.contains("#000000"));
+        assert!(text.contains("#1E5ADC"), "occupancy colour");
+    }
+
+    #[test]
+    fn empty_metrics_still_give_a_plot() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let m = dir.path().join("metrics.jsonl");
+        std::fs::write(&m, "").expect("write");
+        let svg = dir.path().join("loss.svg");
+        plot_metrics(&m, &svg, "empty").expect("plot");
+        assert!(
+            std::fs::read_to_string(&svg)
+                .expect("svg")
+                .contains("empty")
+        );
     }
 }

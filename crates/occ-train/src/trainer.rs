@@ -36,11 +36,12 @@ use crate::checkpoint::{
     clear_run, describe_run, latest_checkpoint, list_checkpoints, load_checkpoint, read_side_file,
     remove_stale_files, save_checkpoint,
 };
+use crate::class_weights::{ClassWeighting, class_histogram, class_weights};
 use crate::data::{HostBatch, Loader, LoaderConfig, SampleSource, SourceMode, WindowSource, mix};
 use crate::ema::{EMA_DECAY, Ema};
 use crate::losses::{
     DEPTH_LOSS_WEIGHT, DepthBinning, FSA_LAYER_WEIGHT, FsaVariant, depth_bce, depth_targets,
-    fsa_loss, occupancy_ce, occupancy_ce_masked,
+    fsa_loss, occupancy_ce, occupancy_ce_masked, occupancy_ce_weighted,
 };
 use crate::optim::{AdamW, AdamWConfig, LrSchedule, ParamGroupRule, clip_global_norm};
 use crate::state::{float_entries, host_state, load_host};
@@ -176,6 +177,9 @@ pub struct TrainConfig {
     pub fsa_weight: f64,
     /// Depth-loss weight (official 0.05).
     pub depth_weight: f64,
+    /// Class weights of the occupancy CE (official: none), computed from the training
+    /// labels at the start of the run ([`crate::class_weights`]).
+    pub class_weights: ClassWeighting,
     /// Samples per batch (official 1 per GPU).
     pub batch_size: usize,
     /// Loader worker threads.
@@ -242,6 +246,7 @@ impl Default for TrainConfig {
             fsa_variant: FsaVariant::Official,
             fsa_weight: FSA_LAYER_WEIGHT,
             depth_weight: DEPTH_LOSS_WEIGHT,
+            class_weights: ClassWeighting::None,
             batch_size: 1,
             workers: 2,
             prefetch: 4,
@@ -265,8 +270,10 @@ impl TrainConfig {
     /// [`OccTrainError::Config`] for an unknown preset.
     pub fn model_config(&self) -> Result<ForecastOccConfig> {
         let mut cfg = match &self.model_toml {
-            Some(text) => ForecastOccConfig::from_toml_str(text)
-                .map_err(|e| OccTrainError::Config(format!("model_toml: {e}")))?,
+            Some(text) => {
+                ForecastOccConfig::from_toml_text(text, Path::new("the run config's model_toml"))
+                    .map_err(|e| OccTrainError::Config(e.to_string()))?
+            }
             None => ForecastOccConfig::preset(&self.preset).ok_or_else(|| {
                 OccTrainError::Config(format!(
                     "unknown preset {:?} (known: {})",
@@ -545,7 +552,7 @@ impl TrainProgress for BarProgress {
 }
 
 /// Trains on the train split of the dataset under `data_root`, writing checkpoints,
-/// `metrics.jsonl`, `loss.png` and `config.json` into `run_dir`: nuScenes + Occ3D (see
+/// `metrics.jsonl`, `loss.svg` and `config.json` into `run_dir`: nuScenes + Occ3D (see
 /// [`DataConfig`]), or SemanticKITTI when `data_root` holds `sequences/` (here or in
 /// `dataset/`; [`crate::kitti_data::KittiSource`], one-camera presets).
 ///
@@ -613,9 +620,28 @@ pub struct Trainer {
     pub ema: Option<Ema>,
     /// Loop state.
     pub state: LoopState,
+    /// Class weights of the occupancy CE (from [`TrainConfig::class_weights`] and the
+    /// training labels; `None` = unweighted). Set by [`Self::set_class_weights`].
+    pub class_weights: Option<Vec<f32>>,
 }
 
 impl Trainer {
+    /// Computes the class weights of [`TrainConfig::class_weights`] from the current-frame
+    /// labels of every sample of `source` (nothing to do for [`ClassWeighting::None`]).
+    ///
+    /// # Errors
+    /// Unreadable labels.
+    pub fn set_class_weights(&mut self, source: &dyn SampleSource) -> Result<()> {
+        self.class_weights = match self.config.class_weights {
+            ClassWeighting::None => None,
+            kind => {
+                let counts = class_histogram(source, self.model_cfg.head.num_classes)?;
+                class_weights(kind, &counts)
+            }
+        };
+        Ok(())
+    }
+
     /// A fresh trainer: seeded model init (materialised immediately so the init is reproducible),
     /// stage-2 initialisation from `init_from`.
     ///
@@ -674,6 +700,7 @@ impl Trainer {
                 samples_seen: 0,
                 elapsed_s: 0.0,
             },
+            class_weights: None,
             ema,
         })
     }
@@ -732,7 +759,11 @@ impl Trainer {
         self.device
             .seed(mix(&[self.state.seed, self.state.step, 0xD0]));
         let stage = self.config.stage;
-        let inputs = collate(&self.model_cfg, batch, stage, &self.device)?;
+        let mut inputs = collate(&self.model_cfg, batch, stage, &self.device)?;
+        inputs.class_weights = self
+            .class_weights
+            .as_ref()
+            .map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [w.len()]), &self.device));
         let (total, parts) = compute_losses(&self.model, &self.model_cfg, &self.config, &inputs)?;
         if !parts.loss.is_finite() {
             return Err(OccTrainError::NonFinite {
@@ -772,6 +803,9 @@ pub struct BatchTensors {
     /// `labels` (same shape; ignored voxels carry class 0 in `labels`) and the number of
     /// counted voxels. `None` = every voxel counts (Occ3D).
     pub valid: Option<(Tensor<4>, usize)>,
+    /// Class weights `[classes]` of the occupancy CE ([`TrainConfig::class_weights`]), or
+    /// `None` for the plain mean.
+    pub class_weights: Option<Tensor<1>>,
 }
 
 /// The label value the occupancy CE skips (SemanticKITTI's SSC ignore, data-formats.md §3.3).
@@ -898,6 +932,7 @@ pub fn collate(
         labels,
         depth,
         valid,
+        class_weights: None,
     })
 }
 
@@ -944,9 +979,15 @@ pub fn compute_losses(
             (logits, out.depth, fsa)
         }
     };
-    let occ = match &batch.valid {
-        None => occupancy_ce(logits, batch.labels.clone()),
-        Some((valid, count)) => {
+    let occ = match (&batch.class_weights, &batch.valid) {
+        (Some(w), valid) => occupancy_ce_weighted(
+            logits,
+            batch.labels.clone(),
+            w.clone(),
+            valid.as_ref().map(|(v, _)| v.clone()),
+        ),
+        (None, None) => occupancy_ce(logits, batch.labels.clone()),
+        (None, Some((valid, count))) => {
             occupancy_ce_masked(logits, batch.labels.clone(), valid.clone(), *count)
         }
     };
@@ -1293,6 +1334,19 @@ fn stored_config(
     Ok(Some((path, cfg)))
 }
 
+/// The model's name for plot titles: the preset, `model file`, and the forecaster override.
+fn model_cfg_name(config: &TrainConfig) -> String {
+    let base = if config.model_toml.is_some() {
+        "model file".to_owned()
+    } else {
+        config.preset.clone()
+    };
+    match config.forecaster {
+        Some(ForecasterChoice::Naive) => format!("{base}, Naive forecaster"),
+        _ => base,
+    }
+}
+
 /// Trains from any [`SampleSource`] (see [`train`]) into `run_dir`.
 ///
 /// The run folder is locked for the whole call ([`RunLock`]: a second process is refused). A
@@ -1416,6 +1470,10 @@ fn train_locked(
         }
         None => Trainer::new(&config)?,
     };
+    trainer.set_class_weights(&*source)?;
+    if let Some(w) = &trainer.class_weights {
+        log::info!("class weights ({}): {w:?}", config.class_weights.as_str());
+    }
     let resumed_from = resume_from.map(|(p, _)| p);
     if config.overwrite && previous.is_some() {
         let removed = clear_run(lock)?;
@@ -1495,6 +1553,7 @@ fn train_locked(
             trainer.state.epoch,
             trainer.state.batch_in_epoch as usize,
         );
+        let batches_in_epoch = crate::data::batches_per_epoch(source.len(), loader_cfg.batch_size);
         loop {
             if config.max_steps.is_some_and(|m| trainer.state.step >= m) {
                 break 'outer StopReason::MaxSteps;
@@ -1549,7 +1608,13 @@ fn train_locked(
             writeln!(metrics, "{line}").map_err(|e| OccTrainError::io(&metrics_path, e))?;
             outputs.steps_written += 1;
             progress.step(&record);
-            if config.checkpoint_every > 0 && trainer.state.step % config.checkpoint_every == 0 {
+            // the last batch of an epoch is saved by the epoch-end save below (as the start
+            // of the next epoch); a second save of the same step here would double the write
+            let epoch_ends = trainer.state.batch_in_epoch as usize == batches_in_epoch;
+            if config.checkpoint_every > 0
+                && trainer.state.step % config.checkpoint_every == 0
+                && !epoch_ends
+            {
                 last_ckpt = Some(save(&mut trainer, &mut saved_at, outputs)?);
             }
         }
@@ -1564,7 +1629,20 @@ fn train_locked(
     metrics
         .flush()
         .map_err(|e| OccTrainError::io(&metrics_path, e))?;
-    if let Err(e) = crate::plot::plot_metrics(&metrics_path, &run_dir.join(LOSS_PLOT_FILE)) {
+    let title = format!(
+        "{} loss, {} ({})",
+        match config.stage {
+            Stage::Current => "stage 1 (current occupancy)",
+            Stage::Forecast => "stage 2 (forecasting)",
+        },
+        run_dir.file_name().map_or_else(
+            || run_dir.display().to_string(),
+            |n| n.to_string_lossy().into_owned()
+        ),
+        model_cfg_name(&config)
+    );
+    if let Err(e) = crate::plot::plot_metrics(&metrics_path, &run_dir.join(LOSS_PLOT_FILE), &title)
+    {
         log::warn!("loss plot failed: {e}");
     }
     if let Some(p) = &last_ckpt
@@ -1661,14 +1739,19 @@ pub fn load_trained(checkpoint: &Path, use_ema: bool, device: &Device) -> Result
         _ => checkpoint.to_path_buf(),
     };
     let mut all = list_checkpoints(&dir)?;
+    let mut newest_error = None;
     while let Some((_, path)) = all.pop() {
         let side = read_side_file(&path)?;
         match load_checkpoint(&path) {
             Ok(ckpt) => return build_trained(&path, side, ckpt, use_ema, device),
-            Err(e) => log::warn!("skipping unreadable checkpoint: {e}"),
+            Err(e) => {
+                log::warn!("skipping unreadable checkpoint: {e}");
+                newest_error.get_or_insert(e);
+            }
         }
     }
-    Err(OccTrainError::NoCheckpoint { path: dir })
+    // complete checkpoints that all fail to read: the newest one's error says why
+    Err(newest_error.unwrap_or(OccTrainError::NoCheckpoint { path: dir }))
 }
 
 /// The model of a read checkpoint under the config of its side file.

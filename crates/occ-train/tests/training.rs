@@ -66,7 +66,7 @@ fn tiny_loss_falls_on_one_repeated_batch() {
     );
     let (first, last) = (s.first_loss.expect("first"), s.final_loss.expect("last"));
     assert!(last < 0.8 * first, "{first} -> {last}");
-    assert!(dir.path().join("loss.png").is_file());
+    assert!(dir.path().join("loss.svg").is_file());
     let lines = std::fs::read_to_string(dir.path().join("metrics.jsonl")).expect("metrics");
     assert_eq!(lines.lines().count(), 12);
     // stage 2 records the RMS of its alignment targets (a frozen encoder: the same every step)
@@ -218,4 +218,36 @@ fn stage_two_starts_from_stage_one_except_the_forecaster() {
         moved > 10,
         "only {moved} stage-1 entries moved in a stage-2 step"
     );
+}
+
+#[test]
+fn class_weights_change_the_stage_one_loss_and_stay_deterministic() {
+    use occ_train::class_weights::ClassWeighting;
+    let _guard = serial();
+    let run = |w: ClassWeighting| {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let cfg = TrainConfig {
+            max_steps: Some(2),
+            class_weights: w,
+            ..base(Stage::Current)
+        };
+        train_with_source(&cfg, source(2), dir.path(), &NoProgress).expect("train");
+        std::fs::read_to_string(dir.path().join("metrics.jsonl"))
+            .expect("metrics")
+            .lines()
+            .map(|l| {
+                let v: serde_json::Value = serde_json::from_str(l).expect("json");
+                v["loss_occ"].as_f64().expect("loss_occ")
+            })
+            .collect::<Vec<f64>>()
+    };
+    let plain = run(ClassWeighting::None);
+    let weighted = run(ClassWeighting::InverseSqrt);
+    assert_eq!(weighted, run(ClassWeighting::InverseSqrt));
+    // the first step sees the same initial logits: a different loss is the weighting's
+    assert!(
+        (plain[0] - weighted[0]).abs() > 1e-4 * plain[0].abs(),
+        "{plain:?} vs {weighted:?}"
+    );
+    assert!(weighted.iter().all(|l| l.is_finite() && *l > 0.0));
 }
