@@ -110,23 +110,14 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     } else {
         ExtraFilePolicy::Warn
     };
-    let result = if args.current_frame {
-        evaluate_current(
-            &args.data,
-            &args.pred,
-            args.split,
-            args.convention.into(),
-            policy,
-        )?
-    } else {
-        evaluate(
-            &args.data,
-            &args.pred,
-            args.split,
-            args.convention.into(),
-            policy,
-        )?
-    };
+    let result = evaluate_against(
+        &args.data,
+        &args.pred,
+        args.split,
+        args.convention.into(),
+        policy,
+        args.current_frame,
+    )?;
     if !result.extra.is_empty() {
         eprintln!(
             "warning: {}: {} (not evaluated; --strict makes this an error)",
@@ -163,21 +154,37 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
 }
 
 /// Scores `pred` against the dataset at `data`, whichever kind it is; files of `pred` that
-/// are not a prediction of the split are handled by `extra`.
-pub fn evaluate(
+/// are not a prediction of the split are handled by `extra`. With `current_frame`, against
+/// the current frame's labels instead of the futures' (nuScenes only).
+fn evaluate_against(
     data: &Path,
     pred: &Path,
     split: SplitArg,
     convention: Convention,
     extra: ExtraFilePolicy,
+    current_frame: bool,
 ) -> anyhow::Result<EvalResult> {
     if !pred.is_dir() {
         bail!("prediction folder does not exist: {}", pred.display());
     }
     let bar = progress_bar("eval");
     let result = match detect_dataset(data) {
+        Some(DatasetKind::Nuscenes) if current_frame => {
+            occ_eval::evaluate::evaluate_nuscenes_current(
+                data,
+                pred,
+                split.nuscenes(),
+                convention,
+                extra,
+                &bar,
+            )
+        }
         Some(DatasetKind::Nuscenes) => {
             evaluate_nuscenes_with(data, pred, split.nuscenes(), convention, extra, &bar)
+        }
+        Some(DatasetKind::Kitti) if current_frame => {
+            bar.finish_and_clear();
+            bail!("--current-frame scores nuScenes + Occ3D sets, not SemanticKITTI")
         }
         Some(DatasetKind::Kitti) => evaluate_kitti_with(data, pred, split.kitti(), extra, &bar),
         None => bail!(
@@ -187,42 +194,6 @@ pub fn evaluate(
     };
     bar.finish_and_clear();
     result.with_context(|| format!("evaluating {} on {}", pred.display(), data.display()))
-}
-
-/// [`evaluate`] against the current frame's labels (nuScenes only).
-fn evaluate_current(
-    data: &Path,
-    pred: &Path,
-    split: SplitArg,
-    convention: Convention,
-    extra: ExtraFilePolicy,
-) -> anyhow::Result<EvalResult> {
-    if !pred.is_dir() {
-        bail!("prediction folder does not exist: {}", pred.display());
-    }
-    if detect_dataset(data) != Some(DatasetKind::Nuscenes) {
-        bail!(
-            "--current-frame scores nuScenes + Occ3D sets; {} holds no v1.0-* tables",
-            data.display()
-        );
-    }
-    let bar = progress_bar("eval");
-    let result = occ_eval::evaluate::evaluate_nuscenes_current(
-        data,
-        pred,
-        split.nuscenes(),
-        convention,
-        extra,
-        &bar,
-    );
-    bar.finish_and_clear();
-    result.with_context(|| {
-        format!(
-            "evaluating {} on the current frames of {}",
-            pred.display(),
-            data.display()
-        )
-    })
 }
 
 /// The Table-I-shaped table of every convention present, then the per-class tables.

@@ -617,6 +617,20 @@ pub fn evaluate_nuscenes_with(
     progress: &ProgressBar,
 ) -> Result<EvalResult, EvalError> {
     let data_root = data_root.as_ref();
+    let windows = split_windows(data_root, split)?;
+    evaluate_windows(
+        data_root,
+        &windows,
+        pred_dir.as_ref(),
+        convention,
+        split.as_str(),
+        extra,
+        progress,
+    )
+}
+
+/// The official forecasting windows of `split` of the set at `data_root`; none is an error.
+fn split_windows(data_root: &Path, split: Split) -> Result<Vec<Window>, EvalError> {
     let nusc = load_nuscenes(data_root)?;
     let windows = build_windows(&nusc, split)?;
     if windows.is_empty() {
@@ -627,15 +641,7 @@ pub fn evaluate_nuscenes_with(
             path: data_root.to_path_buf(),
         });
     }
-    evaluate_windows(
-        data_root,
-        &windows,
-        pred_dir.as_ref(),
-        convention,
-        split.as_str(),
-        extra,
-        progress,
-    )
+    Ok(windows)
 }
 
 /// Scores the predictions in `pred_dir` against the **current** frame's GT of every official
@@ -656,22 +662,13 @@ pub fn evaluate_nuscenes_current(
     progress: &ProgressBar,
 ) -> Result<EvalResult, EvalError> {
     let data_root = data_root.as_ref();
-    let nusc = load_nuscenes(data_root)?;
-    let windows: Vec<Window> = build_windows(&nusc, split)?
+    let windows: Vec<Window> = split_windows(data_root, split)?
         .into_iter()
         .map(|w| Window {
             future_gt: std::array::from_fn(|_| w.current_gt.clone()),
             ..w
         })
         .collect();
-    if windows.is_empty() {
-        return Err(EvalError::NoSamples {
-            reason: format!(
-                "split `{split}` has no forecasting window (a scene needs at least 7 keyframes)"
-            ),
-            path: data_root.to_path_buf(),
-        });
-    }
     evaluate_windows(
         data_root,
         &windows,

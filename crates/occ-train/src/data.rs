@@ -595,14 +595,17 @@ impl WindowSource {
         })
     }
 
-    fn sample(&self, index: usize, aug_seed: u64) -> Result<Sample> {
-        let window = self
-            .windows
+    fn window(&self, index: usize) -> Result<&Window> {
+        self.windows
             .get(index)
             .ok_or_else(|| OccTrainError::Sample {
                 index,
                 reason: "index out of range".into(),
-            })?;
+            })
+    }
+
+    fn sample(&self, index: usize, aug_seed: u64) -> Result<Sample> {
+        let window = self.window(index)?;
         let mode = if self.augment {
             AugMode::Train { seed: aug_seed }
         } else {
@@ -673,13 +676,7 @@ impl SampleSource for WindowSource {
         self.sample(index, aug_seed)
     }
     fn current_labels(&self, index: usize) -> Result<Vec<u8>> {
-        let window = self
-            .windows
-            .get(index)
-            .ok_or_else(|| OccTrainError::Sample {
-                index,
-                reason: "index out of range".into(),
-            })?;
+        let window = self.window(index)?;
         let semantics = read_semantics(self.occ_root.join(&window.current_gt))?;
         Ok(resample_labels(&semantics, &self.grid))
     }
