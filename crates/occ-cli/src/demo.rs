@@ -74,6 +74,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
         )),
     ];
 
+    remove_staging_leftovers(&data)?;
     for (format, root, scenes, keyframes) in [
         (
             SynthFormat::Nuscenes,
@@ -179,6 +180,24 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
         .write(&report_dir)
         .with_context(|| format!("writing {}", report_dir.display()))?;
     Ok(report_dir.join("index.html"))
+}
+
+/// Removes the staging folders (`<name>.tmp-<pid>`) that a killed demo left in `data`.
+fn remove_staging_leftovers(data: &Path) -> anyhow::Result<()> {
+    let Ok(entries) = std::fs::read_dir(data) else {
+        return Ok(()); // no data folder yet
+    };
+    for entry in entries {
+        let entry = entry.with_context(|| format!("listing {}", data.display()))?;
+        let name = entry.file_name();
+        if occ_data::atomic::is_temp_name(&name.to_string_lossy()) {
+            let path = entry.path();
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("removing the leftover {}", path.display()))?;
+            println!("removed {} (left by an interrupted demo)", path.display());
+        }
+    }
+    Ok(())
 }
 
 /// Steps 2 and 3: train, predict, evaluate, and add the results to the report (result tables
