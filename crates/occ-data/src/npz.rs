@@ -1295,23 +1295,30 @@ mod tests {
         }
     }
 
+    /// The reason of an [`OccDataError::Npy`] after checking that it names `member` and
+    /// `path`; panics on any other error.
+    fn npy_reason<'a>(err: &'a OccDataError, member: &str, path: &Path) -> &'a str {
+        match err {
+            OccDataError::Npy {
+                member: m,
+                reason,
+                path: p,
+            } => {
+                assert_eq!(m, member);
+                assert_eq!(p, path);
+                reason
+            }
+            other => panic!("wrong variant {other:?}"),
+        }
+    }
+
     #[test]
     fn truncated_npy_names_member_and_path() {
         let mut bytes = encode_npy(&NpyArray::from_u16(vec![4], &[1, 2, 3, 4]));
         bytes.truncate(bytes.len() - 1);
         let err = decode_npy(bytes, "semantics", Path::new("/d/labels.npz")).expect_err("short");
-        match &err {
-            OccDataError::Npy {
-                member,
-                reason,
-                path,
-            } => {
-                assert_eq!(member, "semantics");
-                assert!(reason.contains("truncated data"), "{reason}");
-                assert_eq!(path, Path::new("/d/labels.npz"));
-            }
-            other => panic!("wrong variant {other:?}"),
-        }
+        let reason = npy_reason(&err, "semantics", Path::new("/d/labels.npz"));
+        assert!(reason.contains("truncated data"), "{reason}");
         let msg = err.to_string();
         assert!(
             msg.contains("semantics") && msg.ends_with("/d/labels.npz"),
@@ -1550,22 +1557,12 @@ mod tests {
             .expect("open")
             .read("semantics")
             .expect_err("bomb");
-        match &err {
-            OccDataError::Npy {
-                member,
-                reason,
-                path,
-            } => {
-                assert_eq!(member, "semantics");
-                assert!(
-                    reason.contains("holds more than its header declares"),
-                    "{reason}"
-                );
-                assert!(reason.contains("16 data bytes"), "{reason}");
-                assert_eq!(path, &p);
-            }
-            other => panic!("wrong variant {other:?}"),
-        }
+        let reason = npy_reason(&err, "semantics", &p);
+        assert!(
+            reason.contains("holds more than its header declares"),
+            "{reason}"
+        );
+        assert!(reason.contains("16 data bytes"), "{reason}");
         // One byte too many is already an error; exactly the declared size reads.
         let image = npy_with_header(header, &[7u8; 17]);
         npz_with_member(&p, "semantics.npy", &image, false);
