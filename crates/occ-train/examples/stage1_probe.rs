@@ -4,6 +4,8 @@
 //!
 //! `cargo run --release -p occ-train --example stage1_probe -- DATA RUN PRESET_OR_TOML STEPS LR [TRAIN_JSON_OVERRIDES]`
 //!
+//! With `STAGE1_PROBE_TRAIN=1` it also scores the train split.
+//!
 //! `TRAIN_JSON_OVERRIDES` is a JSON object merged into the training config (e.g.
 //! `{"class_weights":"inverse_log","warmup_iters":50}`).
 
@@ -66,6 +68,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         summary.steps,
         summary.mean_step_s,
     )?;
+    if std::env::var_os("STAGE1_PROBE_TRAIN").is_some() {
+        // the same score on the training windows: separates underfitting from overfitting
+        let pred = run.join("pred_current_train");
+        let _ = std::fs::remove_dir_all(&pred);
+        occ_train::predict_copy_current(&ckpt, &data, Split::Train, &pred, &hidden)?;
+        report(
+            &data,
+            &pred,
+            "train",
+            Split::Train,
+            train_s,
+            summary.steps,
+            summary.mean_step_s,
+        )?;
+    }
     Ok(())
 }
 
