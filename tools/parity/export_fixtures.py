@@ -609,6 +609,24 @@ def case_import():
     print('import: ' + ', '.join(f'{n} {s / 1024:.1f} KiB' for n, s in sizes.items()))
 
 
+def case_tiny_pth():
+    """The `forecastocc_tiny` case's weights (its committed weights.npz, so that the numbers
+    are exactly the parity fixture's) as an official mmcv checkpoint file: the whole-model
+    `.pth` that `predict --weights` and `train --init-from` read (occ-train tests/weights.rs)."""
+    d = os.path.join(FIXTURES, 'forecastocc_tiny')
+    w = np.load(os.path.join(d, 'weights.npz'))
+    state = {k: torch.from_numpy(np.array(w[k])) for k in w.files}
+    path = os.path.join(d, 'official.pth')
+    torch.save({'meta': {'note': 'forecastocc_tiny parity weights'}, 'state_dict': state,
+                'optimizer': {}}, path)
+    with open(os.path.join(d, 'README.md'), 'a') as f:
+        f.write(f'`official.pth`: the same weights in an mmcv container (`meta`/`state_dict`/'
+                f'`optimizer`, torch {torch.__version__}), '
+                f'`.venv/bin/python tools/parity/export_fixtures.py tiny_pth`; its architecture '
+                f'is `model.toml`.\n')
+    print(f'tiny_pth: {len(state)} tensors, {os.path.getsize(path) / 1024:.0f} KiB')
+
+
 CASES = {
     'efficientnet': case_efficientnet,
     'efficientnet_full_depth': case_efficientnet_full_depth,
@@ -623,6 +641,7 @@ CASES = {
     'forecastocc_tiny': case_forecastocc_tiny,
     'official_keys': case_official_keys,
     'import': case_import,
+    'tiny_pth': case_tiny_pth,
 }
 
 if __name__ == '__main__':

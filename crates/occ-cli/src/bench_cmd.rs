@@ -28,16 +28,24 @@ pub enum DeviceArg {
     Cpu,
 }
 
+/// The preset benchmarked when none is named.
+const DEFAULT_PRESET: &str = "official_nuscenes";
+
 /// Arguments of `forecastocc bench`.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
     /// Model preset (official_nuscenes is the released model, 6 cameras x 4 frames at 256x704,
     /// grid 200x200x16; tiny runs in a second).
-    #[arg(long, default_value = "official_nuscenes", conflicts_with = "config")]
+    #[arg(long, default_value = DEFAULT_PRESET, conflicts_with = "config")]
     pub preset: String,
     /// TOML model file instead of a preset.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Time these weights instead of random ones (a training checkpoint, which brings its own
+    /// architecture, or a burnpack / PyTorch file in the --preset / --config architecture;
+    /// see `predict --weights`).
+    #[arg(long, value_name = "WEIGHTS")]
+    pub weights: Option<PathBuf>,
     /// Also time a streaming forecast: one new frame arrives, the previous frames' image
     /// encodings come from the ring buffer.
     #[arg(long)]
@@ -86,7 +94,26 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         repeat: args.repeat,
         streaming: args.streaming,
     };
-    let report = run_bench(&cfg, &opts, |line| eprintln!("bench: {line}"));
+    let report = match &args.weights {
+        None => run_bench(&cfg, &opts, |line| eprintln!("bench: {line}")),
+        Some(path) => {
+            // a training checkpoint carries its own architecture: take it unless one is named
+            let named = args.config.is_some() || args.preset != DEFAULT_PRESET;
+            let is_ckpt = occ_train::weights::sniff(path)
+                .with_context(|| format!("reading {}", path.display()))?
+                == occ_train::WeightsFormat::Checkpoint;
+            let arch = (named || !is_ckpt).then_some(&cfg);
+            let loaded = occ_train::weights::load_weights_cpu(path, arch, true)
+                .with_context(|| format!("loading weights {}", path.display()))?;
+            let opts = BenchOptions {
+                name: format!("{} ({})", opts.name, path.display()),
+                ..opts
+            };
+            occ_model::bench::run_bench_model(&loaded.model_config, loaded.model, &opts, |line| {
+                eprintln!("bench: {line}")
+            })
+        }
+    };
     print!("{}", report.table_markdown());
     if let Some(path) = &args.json {
         let json = serde_json::to_vec_pretty(&report)?;

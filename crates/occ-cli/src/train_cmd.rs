@@ -10,7 +10,9 @@ use occ_data::nuscenes::Split;
 use occ_train::class_weights::ClassWeighting;
 use occ_train::losses::FsaVariant;
 use occ_train::trainer::BarProgress;
-use occ_train::{ForecasterChoice, PredictMethod, PredictOptions, Stage, TrainConfig};
+use occ_train::{
+    Architecture, ForecasterChoice, PredictMethod, PredictOptions, Stage, TrainConfig,
+};
 
 use crate::commands::progress_bar;
 
@@ -88,8 +90,11 @@ pub struct TrainArgs {
     /// Training stage (default: forecast).
     #[arg(long, value_enum)]
     pub stage: Option<StageArg>,
-    /// Stage-1 checkpoint to initialise stage 2 from (every weight but the forecaster).
-    #[arg(long, value_name = "CKPT")]
+    /// Weights to start from, recognised by content: a stage-1 training checkpoint (every
+    /// weight but the forecaster), or a burnpack / PyTorch file such as the official
+    /// `forecastocc.pth` (every weight, forecaster included, into this run's --preset /
+    /// --config, with the strict key check of `import`).
+    #[arg(long, value_name = "WEIGHTS")]
     pub init_from: Option<PathBuf>,
     /// Initialise from the EMA weights of --init-from instead of the raw ones.
     #[arg(long)]
@@ -213,10 +218,25 @@ pub(crate) fn finite_positive(s: &str) -> Result<f64, String> {
 /// Arguments of `forecastocc predict`.
 #[derive(Debug, Args)]
 pub struct PredictArgs {
-    /// Checkpoint (`RUN/checkpoints/step-*.ckpt`, with its `.json` beside it), or a run
-    /// folder: its newest complete checkpoint.
+    /// Model weights, recognised by content: a training checkpoint
+    /// (`RUN/checkpoints/step-*.ckpt` with its `.json`, or a run folder: its newest complete
+    /// checkpoint), a burnpack file from `forecastocc import`, or a PyTorch `.pth` such as the
+    /// official `forecastocc.pth` (imported in memory with the strict key check). Burnpack and
+    /// PyTorch files need --preset or --config.
+    #[arg(long, visible_alias = "checkpoint", value_name = "WEIGHTS")]
+    pub weights: PathBuf,
+    /// Architecture of a burnpack or PyTorch file (e.g. official_nuscenes; a training
+    /// checkpoint carries its own).
+    #[arg(long, conflicts_with = "config")]
+    pub preset: Option<String>,
+    /// TOML model file naming the architecture of a burnpack or PyTorch file.
+    #[arg(long, value_name = "MODEL.toml")]
+    pub config: Option<PathBuf>,
+    /// Reproduce the official code's horizon lifting (official-spec.md §1.7: only the +1 s
+    /// forecast is lifted, +2 s and +3 s see zero volumes), to match the paper's released
+    /// numbers; the default lifts every horizon. predict.json records which was used.
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub compat: bool,
     /// Dataset root: nuScenes (the folder holding `v1.0-*`) or SemanticKITTI (holding
     /// `sequences/`; predictions go to `<SS>/<FFFFFF>.npz`, (3, 256, 256, 32)).
     #[arg(long)]
@@ -387,20 +407,29 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         sample: args.sample.clone(),
         workers: args.workers,
         streaming: args.streaming,
+        architecture: match (&args.preset, &args.config) {
+            (Some(p), _) => Some(Architecture::Preset(p.clone())),
+            (None, Some(f)) => Some(Architecture::ModelFile(f.clone())),
+            (None, None) => None,
+        },
+        compat: args.compat,
         pngs: args.pngs,
     };
     let bar = progress_bar(if args.streaming { "stream" } else { "predict" });
-    let summary =
-        occ_train::predict_with(&args.checkpoint, &args.data, split, &args.out, &opts, &bar)
-            .with_context(|| format!("predicting with {}", args.checkpoint.display()))?;
+    let summary = occ_train::predict_with(&args.weights, &args.data, split, &args.out, &opts, &bar)
+        .with_context(|| format!("predicting with {}", args.weights.display()))?;
     bar.finish_and_clear();
     let json = serde_json::to_vec_pretty(&summary)?;
     occ_data::atomic::write_atomic(&args.out.join("predict.json"), &json)?;
     println!(
-        "{} predictions ({}, {} weights) in {}: model {:.2} FPS, end to end {:.2} FPS",
+        "{} predictions ({}, {} weights of a {}, {}, lifting {}) in {}: model {:.2} FPS, end to \
+         end {:.2} FPS",
         summary.files,
         summary.method.as_str(),
         if summary.used_ema { "EMA" } else { "raw" },
+        summary.weights_format.name(),
+        summary.architecture,
+        summary.lifting,
         args.out.display(),
         summary.forward_fps,
         summary.end_to_end_fps

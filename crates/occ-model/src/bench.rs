@@ -14,7 +14,7 @@ use burn::prelude::*;
 use serde::Serialize;
 
 use crate::flops::{FlopOptions, estimate};
-use crate::forecastocc::{ForwardMode, StageTimes, synthetic_input};
+use crate::forecastocc::{ForecastOcc, ForwardMode, StageTimes, synthetic_input};
 use crate::streaming::StreamingForecaster;
 use crate::{ForecastOccConfig, kernels};
 
@@ -153,26 +153,41 @@ fn stage_reports(times: &StageTimes, flops: &crate::flops::FlopEstimate) -> Vec<
         .collect()
 }
 
-/// Runs the benchmark on the flex CPU device; `progress` receives one line per step.
+/// Runs the benchmark on the flex CPU device with randomly initialised weights; `progress`
+/// receives one line per step.
 pub fn run_bench(
     cfg: &ForecastOccConfig,
     opts: &BenchOptions,
     progress: impl FnMut(&str),
 ) -> BenchReport {
-    kernels::with_mode(opts.kernels, || bench_inner(cfg, opts, progress))
+    kernels::with_mode(opts.kernels, || bench_inner(cfg, None, opts, progress))
+}
+
+/// [`run_bench`] with given weights (`model` built from `cfg` on the flex device, e.g. the
+/// official checkpoint).
+pub fn run_bench_model(
+    cfg: &ForecastOccConfig,
+    model: ForecastOcc,
+    opts: &BenchOptions,
+    progress: impl FnMut(&str),
+) -> BenchReport {
+    kernels::with_mode(opts.kernels, || {
+        bench_inner(cfg, Some(model), opts, progress)
+    })
 }
 
 fn bench_inner(
     cfg: &ForecastOccConfig,
+    model: Option<ForecastOcc>,
     opts: &BenchOptions,
     mut progress: impl FnMut(&str),
 ) -> BenchReport {
     let device = Device::flex();
     let t = Instant::now();
-    let model = cfg.init(&device);
+    let model = model.unwrap_or_else(|| cfg.init(&device));
     materialize(&model);
     let init_s = t.elapsed().as_secs_f64();
-    progress(&format!("model built in {init_s:.1} s"));
+    progress(&format!("model ready in {init_s:.1} s"));
     let input = synthetic_input(cfg, 1, false, &device);
     let flops = estimate(cfg, FlopOptions::default());
     let mut best: Option<StageTimes> = None;

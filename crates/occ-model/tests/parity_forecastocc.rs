@@ -139,3 +139,19 @@ fn composed_model_matches_reference_in_both_lifting_modes() {
     model.lift_all_horizons = true;
     check_mode(&model, &io, &input, "logits_default", &d);
 }
+
+#[test]
+fn the_fixture_model_file_builds_this_config() {
+    // occ-train's weights test loads fixtures/forecastocc_tiny/{official.pth, model.toml}
+    let path = common::fixture_dir(CASE).join("model.toml");
+    let from_file = ForecastOccConfig::from_toml_file(&path).expect("model.toml");
+    let (a, b) = (format!("{from_file:#?}"), format!("{:#?}", config()));
+    if a != b {
+        for (x, y) in a.lines().zip(b.lines()) {
+            if x != y {
+                panic!("model.toml differs from config(): file {x:?} vs code {y:?}");
+            }
+        }
+        panic!("model.toml differs from config() in length");
+    }
+}

@@ -29,7 +29,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &DataConfig::default(),
         data,
         Split::Val,
-        SourceMode::INFERENCE,
+        SourceMode {
+            with_labels: true,
+            ..SourceMode::INFERENCE
+        },
     )?;
     let view = vt.init(&burn::prelude::Device::flex());
     let grid = vt.grid();

@@ -501,6 +501,10 @@ pub struct WindowSource {
     pub augment: bool,
     /// Compute LiDAR depth targets.
     pub with_depth: bool,
+    /// Read the Occ3D labels (the current frame's, and the futures' with `with_future`). Off
+    /// for inference, which then needs no `gts/` folder (the nuScenes test split, a
+    /// camera-only deployment); [`Sample::labels`] is empty then.
+    pub with_labels: bool,
 }
 
 /// What a [`WindowSource`] loads.
@@ -512,15 +516,18 @@ pub struct SourceMode {
     pub augment: bool,
     /// LiDAR depth targets.
     pub with_depth: bool,
+    /// Occ3D labels ([`WindowSource::with_labels`]; SemanticKITTI sources always read theirs).
+    pub with_labels: bool,
 }
 
 impl SourceMode {
-    /// Inference: the four context frames with the test transform, no labels beyond the
-    /// current one, no depth.
+    /// Inference: the four context frames with the test transform, no labels, no depth (so
+    /// neither `gts/` nor the LiDAR files are read).
     pub const INFERENCE: Self = Self {
         with_future: false,
         augment: false,
         with_depth: false,
+        with_labels: false,
     };
 }
 
@@ -592,6 +599,7 @@ impl WindowSource {
             with_future: mode.with_future,
             augment: mode.augment,
             with_depth: mode.with_depth,
+            with_labels: mode.with_labels,
         })
     }
 
@@ -639,7 +647,8 @@ impl WindowSource {
         let geometry = window_geometry(&inputs, &self.cams, self.num_context);
         let gts = window.gt_paths(&self.occ_root);
         let used = if self.with_future { 4 } else { 1 };
-        let labels = gts[..used]
+        let labelled = if self.with_labels { used } else { 0 };
+        let labels = gts[..labelled]
             .iter()
             .map(|p| read_semantics(p).map(|s| resample_labels(&s, &self.grid)))
             .collect::<occ_data::Result<Vec<_>>>()?;

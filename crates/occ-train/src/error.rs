@@ -31,6 +31,14 @@ pub enum OccTrainError {
         /// The checkpoint file.
         path: PathBuf,
     },
+    /// A weights file that is of no known format, lacks its architecture or does not fit it.
+    #[error("{reason}: {path}")]
+    Weights {
+        /// What is wrong.
+        reason: String,
+        /// The weights file.
+        path: PathBuf,
+    },
     /// A folder given as a checkpoint holds no complete checkpoint.
     #[error("no complete checkpoint (a step-*.ckpt with its step-*.json) in {path}")]
     NoCheckpoint {

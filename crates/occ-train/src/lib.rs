@@ -32,6 +32,7 @@ pub mod plot;
 pub mod predict;
 pub mod state;
 pub mod trainer;
+pub mod weights;
 
 pub use demo::{DemoRun, DemoTraining, demo_training};
 pub use error::{OccTrainError, Result};
@@ -41,3 +42,4 @@ pub use predict::{
 pub use trainer::{
     ForecasterChoice, Stage, TrainConfig, TrainProgress, TrainSummary, load_trained, train,
 };
+pub use weights::{Architecture, LoadedWeights, WeightsFormat, load_weights};

@@ -44,7 +44,8 @@ use crate::data::{
     Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, upsample_by_containment,
 };
 use crate::kitti_data::{KittiSource, is_kitti_root, model_to_kitti};
-use crate::trainer::{forward_current, load_trained};
+use crate::trainer::forward_current;
+use crate::weights::{Architecture, WeightsFormat, load_weights};
 use crate::{OccTrainError, Result};
 
 /// What [`predict_with`] writes.
@@ -82,6 +83,12 @@ pub struct PredictOptions {
     /// the encoded images of their common frames, so each window encodes only the frames not
     /// yet buffered (one per window inside a scene). Forecasts only.
     pub streaming: bool,
+    /// The architecture of a burnpack or PyTorch weights file ([`crate::weights`]); `None`
+    /// for a training checkpoint, which carries its own.
+    pub architecture: Option<Architecture>,
+    /// Reproduce the official code's horizon lifting (official-spec.md §1.7: only +1 s is
+    /// splatted, later horizons get zero volumes) instead of lifting every horizon.
+    pub compat: bool,
     /// Windows that also get a picture, `DIR/png/<sample_token>.png`
     /// ([`occ_eval::figures::forecast_figure`]: cameras, GT and the prediction per horizon):
     /// this many, evenly spaced over the split (all of them when there are fewer; the one
@@ -97,6 +104,8 @@ impl Default for PredictOptions {
             sample: None,
             workers: 1,
             streaming: false,
+            architecture: None,
+            compat: false,
             pngs: 0,
         }
     }
@@ -105,8 +114,16 @@ impl Default for PredictOptions {
 /// What [`predict_with`] did, with timings.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PredictSummary {
-    /// The checkpoint.
+    /// The weights file read (the newest complete checkpoint of a run folder).
     pub checkpoint: PathBuf,
+    /// Its format.
+    pub weights_format: WeightsFormat,
+    /// The architecture the weights were loaded into (a preset name, a model file, or the
+    /// training checkpoint's own config).
+    pub architecture: String,
+    /// Horizon lifting: `all` (every horizon lifted, the default) or `official_compat`
+    /// (official-spec.md §1.7: only +1 s).
+    pub lifting: String,
     /// The prediction folder.
     pub out_dir: PathBuf,
     /// Method.
@@ -270,10 +287,25 @@ pub fn predict_with(
     let started = Instant::now();
     let device = Device::flex();
     // a run folder or checkpoint folder resolves to its newest complete checkpoint
-    let loaded = load_trained(checkpoint, opts.use_ema, &device)?;
-    let checkpoint = loaded.checkpoint.clone();
-    let (model, train_cfg, used_ema) = (loaded.model, loaded.config, loaded.used_ema);
-    let model_cfg = train_cfg.model_config()?;
+    let arch = opts
+        .architecture
+        .as_ref()
+        .map(Architecture::resolve)
+        .transpose()?;
+    let loaded = load_weights(checkpoint, arch.as_ref(), opts.use_ema, &device)?;
+    let checkpoint = loaded.path.clone();
+    let (mut model, data_cfg, used_ema) = (loaded.model, loaded.data, loaded.used_ema);
+    let mut model_cfg = loaded.model_config;
+    if opts.compat {
+        model.lift_all_horizons = false;
+        model_cfg.lift_all_horizons = false;
+    }
+    let architecture = match (&opts.architecture, &loaded.train_config) {
+        (Some(a), _) => a.to_string(),
+        (None, Some(t)) if t.model_toml.is_some() => "the checkpoint's model file".into(),
+        (None, Some(t)) => format!("preset {} (from the checkpoint)", t.preset),
+        (None, None) => "unknown".into(),
+    };
     if model_cfg.num_horizons() != NUM_HORIZONS {
         return Err(OccTrainError::Predict(format!(
             "the model forecasts {} horizons, the prediction layout holds {NUM_HORIZONS}",
@@ -317,7 +349,7 @@ pub fn predict_with(
     } else {
         let mut source = WindowSource::open(
             &model_cfg,
-            &train_cfg.data,
+            &data_cfg,
             data_root,
             split,
             SourceMode::INFERENCE,
@@ -410,6 +442,13 @@ pub fn predict_with(
     let total_s = started.elapsed().as_secs_f64();
     Ok(PredictSummary {
         checkpoint,
+        weights_format: loaded.format,
+        architecture,
+        lifting: if model_cfg.lift_all_horizons {
+            "all".into()
+        } else {
+            "official_compat".into()
+        },
         out_dir: out_dir.to_path_buf(),
         method: opts.method,
         used_ema,

@@ -569,6 +569,7 @@ pub fn train(
         with_future: config.stage == Stage::Forecast,
         augment: config.data.augment,
         with_depth: config.data.depth,
+        with_labels: true,
     };
     let source: Arc<dyn SampleSource> = if crate::kitti_data::is_kitti_root(data_root) {
         if config.data.depth {
@@ -654,7 +655,14 @@ impl Trainer {
         device.seed(config.seed);
         let mut model = model_cfg.init(&device);
         let _ = float_entries(&model);
-        if let Some(path) = &config.init_from {
+        if let Some(path) = config.init_from.as_ref().filter(|p| {
+            // burnpack / PyTorch weights (e.g. the official forecastocc.pth): every weight,
+            // forecaster included, into this run's architecture
+            crate::weights::sniff(p).is_ok_and(|f| f != crate::weights::WeightsFormat::Checkpoint)
+        }) {
+            let loaded = crate::weights::load_weights(path, Some(&model_cfg), false, &device)?;
+            model = loaded.model;
+        } else if let Some(path) = &config.init_from {
             read_side_file(path)?;
             let ckpt = load_checkpoint(path)?;
             let src = if config.init_from_ema {
