@@ -87,7 +87,8 @@ pub struct EvalArgs {
     /// Method name in the table (default: the prediction folder's name).
     #[arg(long)]
     pub name: Option<String>,
-    /// Frames per second to show in the table's FPS column, if measured.
+    /// Frames per second to show in the table's FPS column (default: the end-to-end windows/s
+    /// that `predict` recorded in PRED/predict.json, if there is one).
     #[arg(long)]
     pub fps: Option<f64>,
     /// Fail instead of warning when the prediction folder holds files that are not a
@@ -101,6 +102,38 @@ pub struct EvalArgs {
     /// current-frame (Occ3D-task) score. nuScenes only.
     #[arg(long)]
     pub current_frame: bool,
+}
+
+/// What `predict` recorded beside its files (`predict.json`), as far as `eval` shows it.
+#[derive(Debug, Default)]
+struct PredictRecord {
+    /// End-to-end windows per second.
+    fps: Option<f64>,
+    /// Horizon lifting (`all` or `official_compat`).
+    lifting: Option<String>,
+}
+
+impl PredictRecord {
+    /// Reads `dir/predict.json`; a missing or unreadable file records nothing (predictions made
+    /// by other tools have none).
+    fn read(dir: &std::path::Path) -> Self {
+        let Ok(text) = std::fs::read_to_string(dir.join("predict.json")) else {
+            return Self::default();
+        };
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+            eprintln!(
+                "warning: {} is not JSON; FPS and lifting not shown",
+                dir.join("predict.json").display()
+            );
+            return Self::default();
+        };
+        Self {
+            fps: v["end_to_end_fps"]
+                .as_f64()
+                .filter(|f| f.is_finite() && *f > 0.0),
+            lifting: v["lifting"].as_str().map(str::to_string),
+        }
+    }
 }
 
 /// Runs `forecastocc eval`: scores, prints the tables, writes metrics.json and the .md.
@@ -125,12 +158,18 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
             result.extra
         );
     }
-    let name = args.name.clone().unwrap_or_else(|| {
+    let recorded = PredictRecord::read(&args.pred);
+    let mut name = args.name.clone().unwrap_or_else(|| {
         args.pred
             .file_name()
             .map_or_else(|| "method".into(), |n| n.to_string_lossy().into_owned())
     });
-    let markdown = markdown(&name, &result, args.fps);
+    if recorded.lifting.as_deref() == Some("official_compat") {
+        // the released numbers' behaviour (official-spec.md §1.7), not our default
+        name.push_str(" (official-compat lifting)");
+    }
+    let fps = args.fps.or(recorded.fps);
+    let markdown = markdown(&name, &result, fps);
     // Files first, so a closed stdout (`| head`) cannot lose them.
     result
         .write_json(&args.out)
