@@ -229,19 +229,15 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-/// The nuScenes versions looked for under a dataset root, in order.
-const VERSIONS: [&str; 3] = ["v1.0-trainval", "v1.0-mini", "v1.0-test"];
-
-/// Opens the first nuScenes version found under `dir`.
+/// Opens the first nuScenes version found under `dir` (trainval, mini, test).
 pub(crate) fn open_nuscenes(dir: &Path) -> anyhow::Result<Option<occ_data::nuscenes::NuScenes>> {
-    for version in VERSIONS {
-        if dir.join(version).is_dir() {
-            let nusc = occ_data::nuscenes::NuScenes::load(dir, version)
-                .with_context(|| format!("loading nuScenes {version} from {}", dir.display()))?;
-            return Ok(Some(nusc));
-        }
-    }
-    Ok(None)
+    let Some(version) = occ_data::nuscenes::Version::find(dir) else {
+        return Ok(None);
+    };
+    let version = version.as_str();
+    let nusc = occ_data::nuscenes::NuScenes::load(dir, version)
+        .with_context(|| format!("loading nuScenes {version} from {}", dir.display()))?;
+    Ok(Some(nusc))
 }
 
 fn inspect(dir: &Path, json: bool, strict: bool) -> anyhow::Result<()> {

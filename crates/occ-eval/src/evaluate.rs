@@ -27,7 +27,7 @@ use indicatif::ProgressBar;
 use occ_core::classes::{KITTI_CLASS_NAMES, OCC3D_CLASS_NAMES, OCC3D_FREE};
 use occ_data::OccDataError;
 use occ_data::kitti::{KittiLayout, KittiSample, KittiSplit, VoxelFile, kitti_sequence_samples};
-use occ_data::nuscenes::{NuScenes, Split};
+use occ_data::nuscenes::{NuScenes, Split, Version};
 use occ_data::occ3d::{Occ3dLabels, read_semantics};
 use occ_data::window::{Window, build_windows};
 use rayon::prelude::*;
@@ -42,9 +42,6 @@ use crate::predictions::{
     ForecastGrid, HORIZON_LABELS, NUM_HORIZONS, is_side_file, key_of, kitti_key, prediction_path,
     read_forecast_file,
 };
-
-/// The nuScenes versions looked for under a data root, in order.
-pub const NUSCENES_VERSIONS: [&str; 3] = ["v1.0-trainval", "v1.0-mini", "v1.0-test"];
 
 /// Everything that can go wrong while evaluating.
 #[derive(Debug, thiserror::Error)]
@@ -549,7 +546,7 @@ impl Serialize for EvalResult {
 /// `sequences/` (or `dataset/sequences/`) folder does.
 pub fn detect_dataset(root: impl AsRef<Path>) -> Option<DatasetKind> {
     let root = root.as_ref();
-    if NUSCENES_VERSIONS.iter().any(|v| root.join(v).is_dir()) {
+    if Version::find(root).is_some() {
         Some(DatasetKind::Nuscenes)
     } else if KittiLayout::discover(root).is_ok() {
         Some(DatasetKind::Kitti)
@@ -558,24 +555,19 @@ pub fn detect_dataset(root: impl AsRef<Path>) -> Option<DatasetKind> {
     }
 }
 
-/// Loads the first nuScenes version of [`NUSCENES_VERSIONS`] found under `data_root`.
+/// Loads the first nuScenes version of [`Version::ALL`] found under `data_root`.
 ///
 /// # Errors
 /// No version folder, or a table that does not load.
 pub fn load_nuscenes(data_root: impl AsRef<Path>) -> Result<NuScenes, EvalError> {
     let root = data_root.as_ref();
-    for version in NUSCENES_VERSIONS {
-        if root.join(version).is_dir() {
-            return Ok(NuScenes::load(root, version)?);
-        }
+    match Version::find(root) {
+        Some(version) => Ok(NuScenes::load(root, version.as_str())?),
+        None => Err(EvalError::NoSamples {
+            reason: format!("no nuScenes version folder ({})", Version::all_names()),
+            path: root.to_path_buf(),
+        }),
     }
-    Err(EvalError::NoSamples {
-        reason: format!(
-            "no nuScenes version folder ({})",
-            NUSCENES_VERSIONS.join(", ")
-        ),
-        path: root.to_path_buf(),
-    })
 }
 
 /// [`evaluate_nuscenes_with`] without a progress bar.

@@ -239,8 +239,8 @@ pub struct ParamCount {
     pub buffers: usize,
 }
 
-/// Names under which burn stores BatchNorm running statistics.
-const RUNNING_STAT_NAMES: [&str; 2] = ["running_mean", "running_var"];
+/// Names under which burn stores BatchNorm running statistics (last path components).
+pub const RUNNING_STAT_NAMES: [&str; 2] = ["running_mean", "running_var"];
 
 #[derive(Default)]
 struct Counter {

@@ -364,7 +364,7 @@ impl ForecastOcc {
         occ_head_forward(&self.final_conv, &self.predicter, v)
     }
 
-    fn pre_process(&self, v: Tensor<5>) -> Tensor<5> {
+    pub(crate) fn pre_process(&self, v: Tensor<5>) -> Tensor<5> {
         self.pre_process_net
             .forward(v)
             .stages
@@ -372,7 +372,12 @@ impl ForecastOcc {
             .expect("pre_process_net has a stage")
     }
 
-    fn mlp_inputs(&self, geometry: &[SampleGeometry], frame: usize, device: &Device) -> Tensor<2> {
+    pub(crate) fn mlp_inputs(
+        &self,
+        geometry: &[SampleGeometry],
+        frame: usize,
+        device: &Device,
+    ) -> Tensor<2> {
         let mut data = Vec::with_capacity(geometry.len() * self.num_cams * MLP_INPUT_DIM);
         for g in geometry {
             for (cam, key) in g.cams[frame].iter().zip(&g.cams[0]) {
@@ -387,7 +392,7 @@ impl ForecastOcc {
 
     /// Stereo cost volume of one observed frame (`frame` 0 or 1) against the frame before it
     /// (no-grad inputs); `None` when the config has no stereo branch.
-    fn observed_cost_volume(
+    pub(crate) fn observed_cost_volume(
         &self,
         frame: usize,
         stereo_curr: Tensor<4>,

@@ -14,6 +14,7 @@ pub mod bench;
 pub mod common;
 pub mod config;
 pub mod config_file;
+pub mod current;
 pub mod flops;
 pub mod forecast;
 pub mod forecastocc;
@@ -37,6 +38,7 @@ pub mod voxel {
 pub use common::{ParamCount, count_params};
 pub use config::{ForecastOccConfig, PRESET_NAMES};
 pub use config_file::ConfigError;
+pub use current::CurrentOutput;
 pub use forecastocc::{
     EncodedFrames, EncodedImages, ForecastOcc, ForecastOccInput, ForecastOccOutput, ForwardMode,
     SampleGeometry, StageTimes, synthetic_input,

@@ -114,6 +114,20 @@ fn check_mode(model: &ForecastOcc, io: &Io, input: &ForecastOccInput, key: &str,
         io.tensor("forecast_last", d),
         &budget,
     );
+    // the stage-1 forward (no forecaster) is the current slot of the train forward
+    let stage1 = model.forward_current(input);
+    assert_close(
+        &format!("{key} current (forward_current)"),
+        stage1.logits,
+        expected.clone().narrow(0, 0, 1),
+        &budget,
+    );
+    assert_close(
+        &format!("{key} depth (forward_current)"),
+        stage1.depth,
+        io.tensor::<4>("depth", d).narrow(0, 0, 2), // frame t's two cameras
+        &budget,
+    );
     let inference = model.forward(input, ForwardMode::Inference);
     assert_close(
         &format!("{key} future (inference)"),

@@ -14,16 +14,6 @@
 use glam::{DMat3, DMat4, DQuat, DVec3, DVec4};
 use occ_core::{PinholeCamera, Pose};
 
-/// nuScenes camera channels in the mmdet3d / Occ3D converter order (data-formats.md §1.1).
-pub const NUSCENES_CAMERA_CHANNELS: [&str; 6] = [
-    "CAM_FRONT",
-    "CAM_FRONT_RIGHT",
-    "CAM_FRONT_LEFT",
-    "CAM_BACK",
-    "CAM_BACK_LEFT",
-    "CAM_BACK_RIGHT",
-];
-
 /// nuScenes full image size.
 pub const NUSCENES_IMAGE_SIZE: [u32; 2] = [1600, 900];
 
@@ -50,7 +40,8 @@ pub struct LidarSensor {
 /// The nuScenes sensor rig.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NuScenesRig {
-    /// The six cameras in [`NUSCENES_CAMERA_CHANNELS`] order.
+    /// The six cameras in [`occ_data::nuscenes::CAMS_MMDET3D`] order (the mmdet3d / Occ3D converter order,
+    /// data-formats.md §1.1).
     pub cameras: Vec<CameraSensor>,
     /// LIDAR_TOP.
     pub lidar: LidarSensor,
@@ -304,7 +295,7 @@ mod tests {
     fn nuscenes_cameras_look_where_their_names_say() {
         let rig = NuScenesRig::nuscenes();
         let names: Vec<&str> = rig.cameras.iter().map(|c| c.channel.as_str()).collect();
-        assert_eq!(names, NUSCENES_CAMERA_CHANNELS);
+        assert_eq!(names, occ_data::nuscenes::CAMS_MMDET3D);
         let expected_yaw = [0.0, -55.0, 55.0, 180.0, 110.0, -110.0f64];
         for (c, yaw) in rig.cameras.iter().zip(expected_yaw) {
             let axis = c.ego_from_cam.transform_vector(DVec3::Z);

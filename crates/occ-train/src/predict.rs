@@ -12,7 +12,7 @@
 //! Two methods share the code ([`PredictMethod`]):
 //! - [`PredictMethod::Forecast`]: the model's +1/+2/+3 s forecasts ([`ForwardMode::Inference`]);
 //! - [`PredictMethod::CopyCurrent`]: the issue's *copy-current* baseline, the model's own
-//!   current-frame prediction (the stage-1 forward, [`forward_current`], which is the current
+//!   current-frame prediction (the stage-1 forward, [`ForecastOcc::forward_current`], which is the current
 //!   slot of [`ForwardMode::Train`] without the forecaster) repeated for all three horizons.
 //!
 //! Streaming ([`PredictOptions::streaming`], `forecastocc stream`): consecutive windows of a
@@ -44,7 +44,6 @@ use crate::data::{
     Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, upsample_by_containment,
 };
 use crate::kitti_data::{KittiSource, is_kitti_root, model_to_kitti};
-use crate::trainer::forward_current;
 use crate::weights::{Architecture, WeightsFormat, load_weights};
 use crate::{OccTrainError, Result};
 
@@ -605,7 +604,7 @@ fn infer(
             .forward(&input, ForwardMode::Inference)
             .future_occupancy(),
         PredictMethod::CopyCurrent => {
-            let (logits, _) = forward_current(model, cfg, &input);
+            let logits = model.forward_current(&input).logits;
             let [b, x, y, z, _] = logits.dims();
             logits.argmax(4).reshape([b, x, y, z])
         }

@@ -15,8 +15,7 @@ use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::prelude::*;
 use burn::tensor::Gradients;
 
-/// Last path components of BatchNorm running statistics (burn names).
-pub const RUNNING_STAT_NAMES: [&str; 2] = ["running_mean", "running_var"];
+pub use occ_model::common::RUNNING_STAT_NAMES;
 
 /// True for a BatchNorm running statistic.
 pub fn is_running_stat(path: &str) -> bool {

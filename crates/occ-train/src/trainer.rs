@@ -26,10 +26,7 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use occ_model::forecast::{ForecasterConfig, NaiveForecasterConfig};
-use occ_model::view::{MLP_INPUT_DIM, mlp_input};
-use occ_model::{
-    CameraGeometry, ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry,
-};
+use occ_model::{ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry};
 
 use crate::checkpoint::{
     CHECKPOINT_SUBDIR, CONFIG_FILE, Checkpoint, LOSS_PLOT_FILE, LoopState, METRICS_FILE, RunLock,
@@ -69,11 +66,8 @@ pub enum ForecasterChoice {
     Naive,
 }
 
-/// nuScenes versions tried, in order, by `data.version = "auto"`.
-pub const NUSCENES_VERSIONS: [&str; 3] = ["v1.0-trainval", "v1.0-mini", "v1.0-test"];
-
 /// The nuScenes version folder of `data_root` for `version` (`auto` = the first of
-/// [`NUSCENES_VERSIONS`] present).
+/// [`Version::ALL`](occ_data::nuscenes::Version::ALL) present).
 ///
 /// # Errors
 /// [`OccTrainError::Config`] when `auto` finds no version folder.
@@ -81,14 +75,13 @@ pub fn resolve_version(data_root: &Path, version: &str) -> Result<String> {
     if version != "auto" {
         return Ok(version.to_string());
     }
-    NUSCENES_VERSIONS
-        .iter()
-        .find(|v| data_root.join(v).is_dir())
-        .map(|v| (*v).to_string())
+    use occ_data::nuscenes::Version;
+    Version::find(data_root)
+        .map(|v| v.as_str().to_string())
         .ok_or_else(|| {
             OccTrainError::Config(format!(
                 "no nuScenes version folder ({}) under {}",
-                NUSCENES_VERSIONS.join(", "),
+                Version::all_names(),
                 data_root.display()
             ))
         })
@@ -99,7 +92,7 @@ pub fn resolve_version(data_root: &Path, version: &str) -> Result<String> {
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
     /// nuScenes version folder (`v1.0-trainval`, `v1.0-mini`, ...), or `auto` (default): the
-    /// first of [`NUSCENES_VERSIONS`] present under the data root.
+    /// first of [`occ_data::nuscenes::Version::ALL`] present under the data root.
     pub version: String,
     /// Occ3D root relative to the data root (holding `gts/`).
     pub occ_dir: String,
@@ -772,7 +765,7 @@ impl Trainer {
             .class_weights
             .as_ref()
             .map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [w.len()]), &self.device));
-        let (total, parts) = compute_losses(&self.model, &self.model_cfg, &self.config, &inputs)?;
+        let (total, parts) = compute_losses(&self.model, &self.config, &inputs)?;
         if !parts.loss.is_finite() {
             return Err(OccTrainError::NonFinite {
                 step: self.state.step,
@@ -954,7 +947,6 @@ fn to_f32(t: &Tensor<1>) -> f32 {
 /// Never at present (kept fallible for future checks).
 pub fn compute_losses(
     model: &ForecastOcc,
-    cfg: &ForecastOccConfig,
     train: &TrainConfig,
     batch: &BatchTensors,
 ) -> Result<(Tensor<1>, LossParts)> {
@@ -963,7 +955,8 @@ pub fn compute_losses(
     let mut target_rms = None;
     let (logits, depth_pred, fsa) = match train.stage {
         Stage::Current => {
-            let (logits, depth) = forward_current(model, cfg, &batch.input);
+            let out = model.forward_current(&batch.input);
+            let (logits, depth) = (out.logits, out.depth);
             (logits, depth, None)
         }
         Stage::Forecast => {
@@ -1019,113 +1012,6 @@ pub fn compute_losses(
         ..parts
     };
     Ok((total, parts))
-}
-
-fn mlp_inputs(geometry: &[SampleGeometry], frame: usize, n: usize, device: &Device) -> Tensor<2> {
-    let mut data = Vec::with_capacity(geometry.len() * n * MLP_INPUT_DIM);
-    for g in geometry {
-        for (cam, key) in g.cams[frame].iter().zip(&g.cams[0]) {
-            data.extend_from_slice(&mlp_input(cam, key, &g.bda));
-        }
-    }
-    Tensor::from_data(
-        TensorData::new(data, [geometry.len() * n, MLP_INPUT_DIM]),
-        device,
-    )
-}
-
-/// The stage-1 forward (current-occupancy model): frames `t`, `t-1`, `t-2` through the image
-/// encoder (gradient from `t` only), stereo depth of `t` (vs `t-1`) and of `t-1` (vs `t-2`,
-/// no grad), `t-1` lifted as the no-grad previous volume, fused with `t` and decoded. Same modules and order as
-/// [`ForecastOcc::forward`]'s current slot (official-spec.md §1.6, §1.8), without the
-/// forecaster.
-///
-/// # Shapes
-/// - returns logits `[b, x, y, z, classes]` and depth `[b n, d, h, w]`
-pub fn forward_current(
-    model: &ForecastOcc,
-    cfg: &ForecastOccConfig,
-    input: &ForecastOccInput,
-) -> (Tensor<5>, Tensor<4>) {
-    let [b, f, n, _, hi, wi] = input.images.dims();
-    let used = 3.min(f);
-    let device = input.images.device();
-    let vt = &model.img_view_transformer;
-    let frames = |first: usize, len: usize| {
-        input
-            .images
-            .clone()
-            .narrow(1, first, len)
-            .reshape([b * len * n, 3, hi, wi])
-    };
-    // Frame t in a call of its own: with a trained encoder, train-mode BatchNorm would pool
-    // batch statistics over t-1/t-2 as well, and its backward would then pass gradient into
-    // the encoder through their activations, although their outputs are detached.
-    let cur = model.encode_images(frames(0, 1));
-    let past = model.encode_images(frames(1, used - 1));
-    let [_, c, h, w] = cur.neck.dims();
-    let [_, cs, hs, ws] = cur.stereo.dims();
-    let past_neck = past.neck.detach().reshape([b, used - 1, n, c, h, w]);
-    let past_stereo = past.stereo.detach().reshape([b, used - 1, n, cs, hs, ws]);
-    let frame_neck = |k: usize| match k {
-        0 => cur.neck.clone(),
-        _ => past_neck
-            .clone()
-            .narrow(1, k - 1, 1)
-            .reshape([b * n, c, h, w]),
-    };
-    let frame_stereo = |k: usize| match k {
-        0 => cur.stereo.clone().detach(),
-        _ => past_stereo
-            .clone()
-            .narrow(1, k - 1, 1)
-            .reshape([b * n, cs, hs, ws]),
-    };
-    let depth_of = |frame: usize| {
-        let cv = vt.config.depth_net.stereo.then(|| {
-            let cams: Vec<CameraGeometry> = input
-                .geometry
-                .iter()
-                .flat_map(|g| g.cams[frame].iter().copied())
-                .collect();
-            let k2s: Vec<[[f64; 4]; 4]> = input
-                .geometry
-                .iter()
-                .flat_map(|g| g.curr2adj[frame].iter().copied())
-                .collect();
-            vt.cost_volume(frame_stereo(frame), frame_stereo(frame + 1), &cams, &k2s)
-        });
-        vt.depth(
-            frame_neck(frame),
-            mlp_inputs(&input.geometry, frame, n, &device),
-            cv,
-        )
-    };
-    let rig = |k: usize| -> Vec<&[CameraGeometry]> {
-        input
-            .geometry
-            .iter()
-            .map(|g| g.cams[k].as_slice())
-            .collect()
-    };
-    let bdas: Vec<[[f64; 3]; 3]> = input.geometry.iter().map(|g| g.bda).collect();
-    let index_prev = vt.pool_index(&rig(1), &bdas).to_device(&device);
-    let index_cur = vt.pool_index(&rig(0), &bdas).to_device(&device);
-    let prev_out = depth_of(1);
-    let cur_out = depth_of(0);
-    let pre = |v: Tensor<5>| {
-        model
-            .pre_process_net
-            .forward(v)
-            .stages
-            .pop()
-            .expect("pre_process_net has a stage")
-    };
-    let bev_prev = pre(vt.pool(&prev_out, &index_prev, b).detach()).detach();
-    let bev_cur = pre(vt.pool(&cur_out, &index_cur, b));
-    let _ = cfg;
-    let logits = model.encode_volume(Tensor::cat(vec![bev_prev, bev_cur], 1));
-    (logits, cur_out.depth)
 }
 
 /// What a call of [`train_with_source`] wrote, for the clean-up after a failure.

@@ -26,6 +26,18 @@ impl Version {
     /// Every accepted version.
     pub const ALL: [Version; 3] = [Version::Trainval, Version::Mini, Version::Test];
 
+    /// The first of [`Self::ALL`] (trainval, mini, test) whose folder exists under `root`.
+    pub fn find(root: &std::path::Path) -> Option<Version> {
+        Self::ALL
+            .into_iter()
+            .find(|v| root.join(v.as_str()).is_dir())
+    }
+
+    /// The folder names of [`Self::ALL`], comma-separated (for messages).
+    pub fn all_names() -> String {
+        Self::ALL.map(Version::as_str).join(", ")
+    }
+
     /// The folder name, e.g. `v1.0-trainval`.
     pub fn as_str(self) -> &'static str {
         match self {
