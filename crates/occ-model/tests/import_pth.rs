@@ -7,14 +7,12 @@
 //! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py import`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/import/README.md).
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use crate::common::{Io, assert_close, fixture_dir, load, weights};
 use burn::nn::Linear;
 use burn::prelude::*;
-use common::{Io, assert_close, fixture_dir, load, weights};
 use occ_model::backbone::efficientnet::EfficientNetConfig;
 use occ_model::common::ConvModule3d;
 use occ_model::head::{OccHeadConfig, occ_head_forward};

@@ -3,10 +3,8 @@
 //! split at import). Regenerate: `.venv/bin/python tools/parity/export_fixtures.py decoder_layer`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/decoder_layer/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close, load};
 use burn::prelude::*;
-use common::{Io, assert_close, load};
 use occ_model::forecast::decoder_layer::DetrDecoderLayerConfig;
 use occ_model::import::forecast::DECODER_LAYER_KEYS;
 use occ_model::tolerance::ErrorBudget;

@@ -5,10 +5,8 @@
 //! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py depth_net`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/depth_net/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close, load};
 use burn::prelude::*;
-use common::{Io, assert_close, load};
 use occ_model::import::view::DEPTH_NET_KEYS;
 use occ_model::tolerance::ErrorBudget;
 use occ_model::view::{CameraGeometry, DepthNetConfig, IDENTITY4, ViewTransformerConfig};

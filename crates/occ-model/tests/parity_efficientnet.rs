@@ -5,10 +5,8 @@
 //! `.venv/bin/python tools/parity/export_fixtures.py efficientnet efficientnet_full_depth`
 //! (fixtures/efficientnet*/README.md: torch version, seed).
 
-mod common;
-
+use crate::common::{Io, assert_close, load};
 use burn::prelude::*;
-use common::{Io, assert_close, load};
 use occ_model::backbone::efficientnet::EfficientNetConfig;
 use occ_model::import::backbone::EFFICIENTNET_KEYS;
 use occ_model::tolerance::ErrorBudget;

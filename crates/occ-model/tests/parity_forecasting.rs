@@ -4,10 +4,8 @@
 //! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py forecasting_cyclic
 //! forecasting_blocked` (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/forecasting_*/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close, load};
 use burn::prelude::*;
-use common::{Io, assert_close, load};
 use occ_model::forecast::ForecastConfig;
 use occ_model::import::forecast::FORECASTING_MODULE_KEYS;
 use occ_model::tolerance::ErrorBudget;

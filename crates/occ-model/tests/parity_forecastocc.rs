@@ -8,10 +8,8 @@
 //! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py forecastocc_tiny`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/forecastocc_tiny/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close, weights};
 use burn::prelude::*;
-use common::{Io, assert_close, weights};
 use occ_model::backbone::efficientnet::EfficientNetConfig;
 use occ_model::forecast::{ForecastConfig, ForecasterConfig};
 use occ_model::head::OccHeadConfig;
@@ -157,7 +155,7 @@ fn composed_model_matches_reference_in_both_lifting_modes() {
 #[test]
 fn the_fixture_model_file_builds_this_config() {
     // occ-train's weights test loads fixtures/forecastocc_tiny/{official.pth, model.toml}
-    let path = common::fixture_dir(CASE).join("model.toml");
+    let path = crate::common::fixture_dir(CASE).join("model.toml");
     let from_file = ForecastOccConfig::from_toml_file(&path).expect("model.toml");
     let (a, b) = (format!("{from_file:#?}"), format!("{:#?}", config()));
     if a != b {

@@ -3,11 +3,9 @@
 //! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py head`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/head/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close, load};
 use burn::nn::Linear;
 use burn::prelude::*;
-use common::{Io, assert_close, load};
 use occ_model::common::ConvModule3d;
 use occ_model::head::{OccHeadConfig, occ_head_forward};
 use occ_model::import::head::HEAD_KEYS;

@@ -3,10 +3,8 @@
 //! `.venv/bin/python tools/parity/export_fixtures.py resnet3d_fpn3d`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/resnet3d_fpn3d/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close, load_map, weights};
 use burn::prelude::*;
-use common::{Io, assert_close, load_map, weights};
 use occ_model::import::sub_map;
 use occ_model::import::voxel::{FPN3D_KEYS, RESNET3D_KEYS};
 use occ_model::tolerance::ErrorBudget;

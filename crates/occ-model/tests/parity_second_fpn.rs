@@ -2,10 +2,8 @@
 //! 1e-3). Regenerate: `.venv/bin/python tools/parity/export_fixtures.py second_fpn`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/second_fpn/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close, load};
 use burn::prelude::*;
-use common::{Io, assert_close, load};
 use occ_model::import::neck::SECOND_FPN_KEYS;
 use occ_model::neck::second_fpn::SecondFpnConfig;
 use occ_model::tolerance::ErrorBudget;

@@ -7,10 +7,8 @@
 //! Regenerate: `.venv/bin/python tools/parity/export_fixtures.py voxel_pool`
 //! (after `TORCH=1 bash tools/setup_venv.sh`; fixtures/voxel_pool/README.md).
 
-mod common;
-
+use crate::common::{Io, assert_close};
 use burn::prelude::*;
-use common::{Io, assert_close};
 use occ_model::tolerance::ErrorBudget;
 use occ_model::view::{CameraGeometry, DepthNetConfig, ViewTransformerConfig, voxel_pool};
 

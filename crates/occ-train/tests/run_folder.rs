@@ -3,8 +3,6 @@
 //! and incomplete checkpoints are never used and are cleaned, and a failed run leaves nothing
 //! behind. Tiny preset, stage 1, one sample, 1-2 steps per run.
 
-mod common;
-
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -28,14 +26,14 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 fn source() -> Arc<dyn SampleSource> {
     let cfg = ForecastOccConfig::tiny();
     Arc::new(InMemorySource {
-        samples: vec![common::tiny_sample(&cfg, 0)],
+        samples: vec![crate::common::tiny_sample(&cfg, 0)],
     })
 }
 
 /// A source whose only sample has no label grid: the first step fails.
 fn bad_source() -> Arc<dyn SampleSource> {
     let cfg = ForecastOccConfig::tiny();
-    let mut sample = common::tiny_sample(&cfg, 0);
+    let mut sample = crate::common::tiny_sample(&cfg, 0);
     sample.labels.clear();
     Arc::new(InMemorySource {
         samples: vec![sample],

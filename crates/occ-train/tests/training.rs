@@ -1,8 +1,6 @@
 //! Learning smoke, resume exactness and stage-1 -> stage-2 initialisation on the tiny preset
 //! (CPU, deterministic). STYLE.md §2.7 tier 4.
 
-mod common;
-
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -25,7 +23,9 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 fn source(num: u64) -> Arc<dyn SampleSource> {
     let cfg = ForecastOccConfig::tiny();
     Arc::new(InMemorySource {
-        samples: (0..num).map(|k| common::tiny_sample(&cfg, k)).collect(),
+        samples: (0..num)
+            .map(|k| crate::common::tiny_sample(&cfg, k))
+            .collect(),
     })
 }
 

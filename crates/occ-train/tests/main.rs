@@ -1,0 +1,11 @@
+//! The integration tests of occ-train, one target (one link) with a module per topic.
+//! `demo_repro` is a target of its own: it compares two trainings bit for bit, and burn's
+//! random-number generator is process-wide (`Device::seed`), so a training running beside it
+//! in the same process would draw from it between its seeding and its use.
+
+mod common;
+mod kitti;
+mod predict;
+mod run_folder;
+mod training;
+mod weights;
