@@ -99,6 +99,11 @@ pub struct TrainArgs {
     /// Initialise from the EMA weights of --init-from instead of the raw ones.
     #[arg(long)]
     pub init_from_ema: bool,
+    /// Image-backbone weights to start from: timm's `tf_efficientnet_b3` ImageNet `.pth`
+    /// (the official recipe's starting point for stage 1) or the backbone `.bpk` that
+    /// `import --kind timm-effnet-b3` writes.
+    #[arg(long, value_name = "WEIGHTS")]
+    pub init_image_encoder: Option<PathBuf>,
     /// Stop after this many seconds of training (across resumes; checked between steps).
     #[arg(long, value_name = "SECS", value_parser = finite_non_negative, allow_hyphen_values = true)]
     pub budget: Option<f64>,
@@ -308,6 +313,9 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
         cfg.init_from = Some(p.clone());
     }
     cfg.init_from_ema |= args.init_from_ema;
+    if let Some(p) = &args.init_image_encoder {
+        cfg.init_image_encoder = Some(p.clone());
+    }
     if args.budget.is_some() {
         cfg.time_budget_s = args.budget;
     }

@@ -136,6 +136,10 @@ pub struct TrainConfig {
     pub init_from: Option<PathBuf>,
     /// Initialise from the EMA weights of `init_from` instead of the raw ones.
     pub init_from_ema: bool,
+    /// Image-backbone weights to start from (after `init_from`): timm's `tf_efficientnet_b3`
+    /// ImageNet `.pth` (mapped as `import --kind timm-effnet-b3` does) or the backbone burnpack
+    /// that import writes. The official recipe's stage 1 starts from them.
+    pub init_image_encoder: Option<PathBuf>,
     /// Epochs (official 12).
     pub epochs: u64,
     /// Stop after this many optimizer steps (all epochs counted).
@@ -222,6 +226,7 @@ impl Default for TrainConfig {
             stage: Stage::Forecast,
             init_from: None,
             init_from_ema: false,
+            init_image_encoder: None,
             epochs: 12,
             max_steps: None,
             time_budget_s: None,
@@ -678,6 +683,13 @@ impl Trainer {
             }
             model = m;
         }
+        if let Some(path) = &config.init_image_encoder {
+            let backbone = std::mem::replace(
+                &mut model.img_backbone,
+                model_cfg.img_backbone.init(&device),
+            );
+            model.img_backbone = crate::weights::load_image_backbone(path, backbone)?;
+        }
         let groups = vec![ParamGroupRule {
             key: "forecast_head".into(),
             lr_mult: config.forecast_lr_mult,
@@ -1074,7 +1086,12 @@ pub const RESUMABLE_FIELDS: [&str; 9] = [
 /// Settings used only by a fresh start (the model and EMA count come from the checkpoint on
 /// resume): on resume from a checkpoint the stored values are kept (a different given value is
 /// ignored with a warning), so `config.json` says what the run did.
-pub const START_ONLY_FIELDS: [&str; 3] = ["init_from", "init_from_ema", "ema_init_updates"];
+pub const START_ONLY_FIELDS: [&str; 4] = [
+    "init_from",
+    "init_from_ema",
+    "init_image_encoder",
+    "ema_init_updates",
+];
 
 /// Settings that together define the model; compared through the resolved model config.
 const MODEL_FIELDS: [&str; 5] = [
@@ -1327,6 +1344,10 @@ fn train_locked(
                 if a.init_from_ema != b.init_from_ema {
                     ignored.push(format!("init_from_ema {}", b.init_from_ema));
                     b.init_from_ema = a.init_from_ema;
+                }
+                if a.init_image_encoder != b.init_image_encoder {
+                    ignored.push(format!("init_image_encoder {:?}", b.init_image_encoder));
+                    b.init_image_encoder = a.init_image_encoder;
                 }
                 if a.ema_init_updates != b.ema_init_updates {
                     ignored.push(format!("ema_init_updates {}", b.ema_init_updates));

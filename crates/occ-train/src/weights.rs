@@ -258,6 +258,40 @@ pub fn load_weights(
     })
 }
 
+/// Image-backbone weights into `backbone` (its device and configuration): timm's
+/// `tf_efficientnet_b3` ImageNet `.pth` (official-spec.md §2.1, mapped onto the mmcls names
+/// with the strict check of `import --kind timm-effnet-b3`), or the backbone-only burnpack
+/// that import writes.
+///
+/// # Errors
+/// Unknown content, a training checkpoint (use `init_from`), weights that do not fit.
+pub fn load_image_backbone(path: &Path, backbone: EfficientNet) -> Result<EfficientNet> {
+    match sniff(path)? {
+        WeightsFormat::Burnpack => {
+            load_bpk(backbone, path).map_err(|e| weights_error(path, e.to_string()))
+        }
+        WeightsFormat::Pth => {
+            let ckpt = read_pth(path).map_err(|e| weights_error(path, e.to_string()))?;
+            occ_model::import::pth::import_timm_effnet_b3(backbone, &ckpt)
+                .map(|(b, _)| b)
+                .map_err(|e| match e {
+                    CheckpointError::Mismatch { source, .. } => weights_error(
+                        path,
+                        format!(
+                            "the image-backbone weights do not fit the model's EfficientNet: {}",
+                            short_import_error(&source)
+                        ),
+                    ),
+                    other => weights_error(path, other.to_string()),
+                })
+        }
+        WeightsFormat::Checkpoint => Err(weights_error(
+            path,
+            "a training checkpoint holds a whole model: start from it with --init-from",
+        )),
+    }
+}
+
 /// [`load_weights`] onto the CPU (burn flex) device, for inference.
 ///
 /// # Errors

@@ -171,6 +171,40 @@ fn every_weights_format_predicts_and_inference_needs_no_labels_or_lidar() {
     assert_eq!(tuned.steps, 1);
     assert!(tuned.first_loss.is_some_and(f32::is_finite));
 
+    // stage 1 from image-backbone weights alone (what `import --kind timm-effnet-b3` writes)
+    let bb = runs.path().join("backbone.bpk");
+    save_bpk(&t.model.img_backbone, &bb).expect("save backbone");
+    let with_bb = TrainConfig {
+        init_image_encoder: Some(bb.clone()),
+        ..cfg.clone()
+    };
+    let started = occ_train::trainer::Trainer::new(&with_bb).expect("init image encoder");
+    let backbone = |m: &occ_model::ForecastOcc| -> Vec<(String, Vec<f32>)> {
+        values(m)
+            .into_iter()
+            .filter(|(p, _)| p.starts_with("img_backbone"))
+            .collect()
+    };
+    assert!(!backbone(&t.model).is_empty());
+    assert_eq!(backbone(&started.model), backbone(&t.model));
+    // a whole-model file is not an image backbone
+    let e = occ_train::trainer::Trainer::new(&TrainConfig {
+        init_image_encoder: Some(ckpt.clone()),
+        ..cfg.clone()
+    })
+    .err()
+    .expect("a checkpoint is refused")
+    .to_string();
+    assert!(e.contains("--init-from"), "{e}");
+    let e = occ_train::trainer::Trainer::new(&TrainConfig {
+        init_image_encoder: Some(bpk.clone()),
+        ..cfg.clone()
+    })
+    .err()
+    .expect("a whole-model burnpack is refused")
+    .to_string();
+    assert!(e.contains(".pth") || e.contains("burnpack"), "{e}");
+
     // camera-only inference: no gts/, no LIDAR_TOP files, the same forecasts
     let bare = tempfile::tempdir().expect("tempdir");
     copy_tree(data.path(), bare.path());
