@@ -633,17 +633,10 @@ impl WindowSource {
             });
         }
         let (h, w) = (inputs.height, inputs.width);
-        let frames = |range: std::ops::Range<usize>| -> Vec<f32> {
-            let mut out = Vec::with_capacity(range.len() * self.cams.len() * 3 * h * w);
-            for f in range {
-                for &c in &self.cams {
-                    out.extend_from_slice(inputs.image(c, f));
-                }
-            }
-            out
-        };
-        let images = frames(0..self.num_context);
-        let future_images = self.with_future.then(|| frames(4..7));
+        let images = frame_images(&inputs, &self.cams, 0..self.num_context);
+        let future_images = self
+            .with_future
+            .then(|| frame_images(&inputs, &self.cams, 4..7));
         let geometry = window_geometry(&inputs, &self.cams, self.num_context);
         let gts = window.gt_paths(&self.occ_root);
         let used = if self.with_future { 4 } else { 1 };
@@ -668,6 +661,42 @@ impl WindowSource {
             labels,
             depth,
         })
+    }
+}
+
+/// The images of `frames` (window order) for the official camera indices `cams`, `[f, n, 3,
+/// h, w]` (the model's layout).
+///
+/// # Panics
+/// If a frame or camera index is out of range of `inputs` (programmer error).
+pub fn frame_images(
+    inputs: &WindowInputs,
+    cams: &[usize],
+    frames: std::ops::Range<usize>,
+) -> Vec<f32> {
+    let plane = 3 * inputs.height * inputs.width;
+    let mut out = Vec::with_capacity(frames.len() * cams.len() * plane);
+    for f in frames {
+        for &c in cams {
+            out.extend_from_slice(inputs.image(c, f));
+        }
+    }
+    out
+}
+
+/// The inference sample of a window's camera inputs (the official `img_inputs`): the first
+/// `num_context` frames' images of the official camera indices `cams` and their geometry
+/// ([`window_geometry`]); no labels, no depth.
+///
+/// # Panics
+/// As [`frame_images`].
+pub fn sample_from_inputs(inputs: &WindowInputs, cams: &[usize], num_context: usize) -> Sample {
+    Sample {
+        images: frame_images(inputs, cams, 0..num_context),
+        future_images: None,
+        geometry: window_geometry(inputs, cams, num_context),
+        labels: Vec::new(),
+        depth: Vec::new(),
     }
 }
 

@@ -37,7 +37,8 @@ pub mod weights;
 pub use demo::{DemoRun, DemoTraining, demo_training};
 pub use error::{OccTrainError, Result};
 pub use predict::{
-    PredictMethod, PredictOptions, PredictSummary, predict, predict_copy_current, predict_with,
+    PredictMethod, PredictOptions, PredictSummary, forecast_inputs, predict, predict_copy_current,
+    predict_with,
 };
 pub use trainer::{
     ForecasterChoice, Stage, TrainConfig, TrainProgress, TrainSummary, load_trained, train,

@@ -32,6 +32,7 @@ use burn::prelude::*;
 use indicatif::ProgressBar;
 use occ_core::VoxelGridSpec;
 use occ_core::classes::OCC3D_FREE;
+use occ_data::camera_input::WindowInputs;
 use occ_data::kitti::KittiSplit;
 use occ_data::nuscenes::Split;
 use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, prediction_path, write_forecast};
@@ -588,6 +589,65 @@ fn image_dims(cfg: &ForecastOccConfig, s: &Sample) -> Result<[usize; 5]> {
         )));
     }
     Ok([f, n, 3, hi, wi])
+}
+
+/// One window's forecasts on the Occ3D grid (`[x][y][z]`, 200x200x16 per horizon) from its
+/// camera inputs as the official pipeline prepares them ([`WindowInputs`], official-spec.md
+/// §8: normalised images, `sensor2egos`, `ego2globals`, `intrins`, `post_rots`,
+/// `post_trans`), for the official camera indices `cams` (all six for the official presets).
+/// What `predict` writes for that window, for callers that bring their own inputs (the Python
+/// bindings).
+///
+/// # Errors
+/// Inputs whose sizes do not fit the model.
+pub fn forecast_inputs(
+    model: &ForecastOcc,
+    cfg: &ForecastOccConfig,
+    inputs: &WindowInputs,
+    cams: &[usize],
+    method: PredictMethod,
+) -> Result<[Vec<u8>; NUM_HORIZONS]> {
+    let f = cfg.num_context();
+    let bad = |what: String| OccTrainError::Predict(what);
+    if inputs.num_frames < f {
+        return Err(bad(format!(
+            "{} frames given, the model takes {f} context frames",
+            inputs.num_frames
+        )));
+    }
+    let [h, w] = cfg.img_view_transformer.image_size;
+    if [inputs.height, inputs.width] != [h, w] {
+        return Err(bad(format!(
+            "images are {}x{}, the model takes {h}x{w}",
+            inputs.height, inputs.width
+        )));
+    }
+    let n_imgs = occ_data::camera_input::NUM_CAMS * inputs.num_frames;
+    let lens = [
+        inputs.sensor2egos.len(),
+        inputs.ego2globals.len(),
+        inputs.intrins.len(),
+        inputs.post_rots.len(),
+        inputs.post_trans.len(),
+    ];
+    if inputs.imgs.len() != n_imgs * 3 * h * w || lens.iter().any(|&l| l != n_imgs) {
+        return Err(bad(format!(
+            "expected {n_imgs} images of 3x{h}x{w} and {n_imgs} matrices of each kind (6 cameras \
+             x {} frames), got {} values and {lens:?}",
+            inputs.num_frames,
+            inputs.imgs.len()
+        )));
+    }
+    if cams.len() != cfg.num_cams || cams.iter().any(|&c| c >= occ_data::camera_input::NUM_CAMS) {
+        return Err(bad(format!(
+            "cams {cams:?}: the model takes {} distinct indices < 6",
+            cfg.num_cams
+        )));
+    }
+    let sample = crate::data::sample_from_inputs(inputs, cams, f);
+    let device = Device::flex();
+    let grid = cfg.img_view_transformer.grid();
+    Ok(infer(model, cfg, &sample, method, &device)?.map(|h| model_to_occ3d(&h, &grid)))
 }
 
 /// Arg-max classes per horizon on the model grid (`[x][y][z]`, model order) for one sample.
