@@ -6,13 +6,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=target/pyvenv
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
+if [ ! -x "$venv/bin/pip" ]; then
+  rm -rf "$venv"
+  python3 -m venv "$venv" || { rm -rf "$venv"; echo "test_python: cannot create a venv" >&2; exit 1; }
 fi
 "$venv/bin/pip" install -q --upgrade pip
 "$venv/bin/pip" install -q "maturin>=1.9,<2" "numpy>=1.21" pytest
 # --profile dev: the dependencies are the ones `cargo test` already built (optimised, see
 # Cargo.toml), so the wheel costs one compile of the bindings and a link
+rm -f target/wheels/forecastocc-*.whl
 "$venv/bin/maturin" build -q --profile dev -m crates/occ-py/Cargo.toml --out target/wheels
 "$venv/bin/pip" install -q --force-reinstall --no-deps target/wheels/forecastocc-*.whl
 # the binary `cargo test --workspace` built (built here if missing)

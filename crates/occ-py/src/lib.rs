@@ -191,12 +191,11 @@ impl Model {
         let cams = self.cams_used();
         let mut cfg = self.loaded.model_config.clone();
         cfg.lift_all_horizons = !compat && self.loaded.model_config.lift_all_horizons;
-        let lift = self.loaded.model.lift_all_horizons;
+        // set on every call (not restored afterwards), so no call inherits another's mode
         self.loaded.model.lift_all_horizons = cfg.lift_all_horizons;
-        let result =
-            py.detach(|| forecast_inputs(&self.loaded.model, &cfg, &inputs, &cams, method));
-        self.loaded.model.lift_all_horizons = lift;
-        let horizons = result.map_err(err)?;
+        let horizons = py
+            .detach(|| forecast_inputs(&self.loaded.model, &cfg, &inputs, &cams, method))
+            .map_err(err)?;
         let data: Vec<u8> = horizons.concat();
         let array = Array::from_shape_vec(IxDyn(&[3, 200, 200, 16]), data).map_err(err)?;
         Ok(array.into_pyarray(py))
@@ -405,6 +404,8 @@ struct Evaluator {
     metric: Metric,
     confusions: [Confusion; 3],
     samples: usize,
+    /// Horizons per sample (3, or 1 for `(200, 200, 16)` samples), fixed by the first `add`.
+    horizons: Option<usize>,
 }
 
 fn metric_of(convention: &str) -> PyResult<Metric> {
@@ -444,12 +445,15 @@ impl Evaluator {
             metric,
             confusions: std::array::from_fn(|_| Confusion::new(18)),
             samples: 0,
+            horizons: None,
         })
     }
 
     /// Adds one sample: `pred` and `gt` uint8 `(3, 200, 200, 16)` (+1/+2/+3 s) or
-    /// `(200, 200, 16)` (scored as +1 s only); `mask` (the targets' `mask_camera`, same shape)
-    /// is required by the occ3d convention and ignored by the official one.
+    /// `(200, 200, 16)` (scored as +1 s only; one evaluator takes one kind); `mask` (the
+    /// targets' `mask_camera`, same shape)
+    /// is required by the occ3d convention and ignored by the official one. A refused sample
+    /// changes nothing.
     #[pyo3(signature = (pred, gt, mask=None))]
     fn add(
         &mut self,
@@ -480,7 +484,23 @@ impl Evaluator {
             (None, _) => None,
         };
         let n = OCC3D_SHAPE.iter().product::<usize>();
-        for h in 0..p.len() / n {
+        let horizons = p.len() / n;
+        if let Some(seen) = self.horizons
+            && seen != horizons
+        {
+            return Err(value_err(format!(
+                "this evaluator holds samples of {seen} horizon(s); got {horizons}"
+            )));
+        }
+        // checked before anything is counted, so a refused sample leaves the totals as they were
+        let classes = u8::try_from(self.confusions[0].num_classes).unwrap_or(u8::MAX);
+        if let Some(bad) = p.iter().chain(&g).find(|&&c| c >= classes) {
+            return Err(value_err(format!(
+                "class {bad} outside 0..{classes} (17 = free)"
+            )));
+        }
+        self.horizons = Some(horizons);
+        for h in 0..horizons {
             let r = h * n..(h + 1) * n;
             match (&m, self.metric) {
                 (Some(m), Metric::Occ3d) => {
@@ -499,8 +519,14 @@ impl Evaluator {
     fn result<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let result = MetricResult::from_confusions(self.metric, self.confusions.clone());
         let d = PyDict::new(py);
+        // only the horizons the samples held (`+1s_` alone for (200, 200, 16) samples)
+        let shown: Vec<String> = (1..=self.horizons.unwrap_or(3))
+            .map(|h| format!("+{h}s_"))
+            .collect();
         for (k, v) in result.flat() {
-            d.set_item(k, v)?;
+            if shown.iter().any(|p| k.starts_with(p.as_str())) {
+                d.set_item(k, v)?;
+            }
         }
         d.set_item("samples", self.samples)?;
         Ok(d)

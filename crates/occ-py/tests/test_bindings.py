@@ -11,10 +11,14 @@ import pytest
 
 import forecastocc as fo
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 BIN = os.environ.get(
-    "FORECASTOCC_BIN",
-    os.path.join(os.path.dirname(__file__), "..", "..", "..", "target", "debug", "forecastocc"),
+    "FORECASTOCC_BIN", os.path.join(HERE, "..", "..", "..", "target", "debug", "forecastocc")
 )
+# the parity fixture's weights as an official mmcv .pth (amplified: its forecasts vary) and
+# their architecture (crates/occ-model/tests/fixtures/forecastocc_tiny/README.md)
+FIXTURE = os.path.join(HERE, "..", "..", "occ-model", "tests", "fixtures", "forecastocc_tiny")
+PTH, TOML = os.path.join(FIXTURE, "official.pth"), os.path.join(FIXTURE, "model.toml")
 
 
 def cli(*args):
@@ -30,16 +34,19 @@ def world(tmp_path_factory):
     cli("train", "--preset", "tiny", "--stage", "current", "--data", data, "--run", run,
         "--max-steps", "2", "--lr", "1e-3", "--checkpoint-every", "0")
     pred = root / "pred"
-    cli("predict", "--weights", run, "--data", data, "--out", pred, "--pngs", "0")
+    cli("predict", "--weights", PTH, "--config", TOML, "--data", data, "--out", pred, "--pngs", "0")
+    cc = root / "cc"
+    cli("predict", "--weights", PTH, "--config", TOML, "--data", data, "--out", cc, "--pngs", "0",
+        "--copy-current")
     metrics = root / "metrics.json"
     cli("eval", "--pred", pred, "--data", data, "--out", metrics, "--convention", "both")
-    return data, run, pred, json.loads(metrics.read_text())
+    return data, run, pred, cc, json.loads(metrics.read_text())
 
 
 def test_forecast_equals_the_cli_predict(world):
-    data, run, pred, _ = world
-    model = fo.Model.load(run)
-    assert model.weights_format == "checkpoint" and model.used_ema
+    data, run, pred, cc, _ = world
+    model = fo.Model.load(PTH, config=TOML)
+    assert model.weights_format == "pth" and model.cams == [0, 1]
     ds = fo.NuScenes(data)
     windows = ds.windows("val")
     assert len(windows) == 2
@@ -49,15 +56,18 @@ def test_forecast_equals_the_cli_predict(world):
         assert inputs["sensor2egos"].shape == (24, 4, 4)
         occ = model.forecast(**inputs)
         assert occ.dtype == np.uint8 and occ.shape == (3, 200, 200, 16)
-        expected = np.load(pred / f"{w['current']}.npz")["semantics"]
-        np.testing.assert_array_equal(occ, expected)
-        # copy-current repeats one frame
-        cc = model.forecast(**inputs, copy_current=True)
-        np.testing.assert_array_equal(cc[0], cc[2])
+        # not a constant field, so a layout mistake would show
+        assert len(np.unique(occ)) > 2
+        np.testing.assert_array_equal(occ, np.load(pred / f"{w['current']}.npz")["semantics"])
+        current = model.forecast(**inputs, copy_current=True)
+        np.testing.assert_array_equal(current, np.load(cc / f"{w['current']}.npz")["semantics"])
+    # a training checkpoint loads as well, with its EMA weights
+    trained = fo.Model.load(run)
+    assert trained.weights_format == "checkpoint" and trained.used_ema
 
 
 def test_evaluator_equals_the_cli_eval(world):
-    data, _, pred, metrics = world
+    data, _, pred, _, metrics = world
     ds = fo.NuScenes(data)
     official, occ3d = fo.metrics.Evaluator("official"), fo.metrics.Evaluator("occ3d")
     for i, w in enumerate(ds.windows("val")):
@@ -80,10 +90,24 @@ def test_evaluator_equals_the_cli_eval(world):
     gt = fo.read_future_gt(ds, 0)
     perfect = fo.metrics.evaluate(gt, gt)
     assert perfect["+1s_iou"] == pytest.approx(100.0)
+    # one frame scores as +1 s only
+    single = fo.metrics.evaluate(gt[0], gt[0])
+    assert "+1s_miou" in single and "+2s_miou" not in single
+    # a refused sample changes nothing
+    ev = fo.metrics.Evaluator()
+    ev.add(gt, gt)
+    before = ev.result()
+    bad = gt.copy()
+    bad[2, 0, 0, 0] = 40
+    with pytest.raises(ValueError, match="class 40"):
+        ev.add(gt, bad)
+    with pytest.raises(ValueError, match="horizon"):
+        ev.add(gt[0], gt[0])
+    assert ev.result() == before
 
 
 def test_errors_carry_the_rust_message(world, tmp_path):
-    data, run, _, _ = world
+    data, run, _, _, _ = world
     with pytest.raises(RuntimeError, match="nope.pth"):
         fo.Model.load(tmp_path / "nope.pth")
     junk = tmp_path / "weights.bin"

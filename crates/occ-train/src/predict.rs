@@ -638,7 +638,11 @@ pub fn forecast_inputs(
             inputs.imgs.len()
         )));
     }
-    if cams.len() != cfg.num_cams || cams.iter().any(|&c| c >= occ_data::camera_input::NUM_CAMS) {
+    let repeated = cams.iter().enumerate().any(|(i, c)| cams[..i].contains(c));
+    if cams.len() != cfg.num_cams
+        || repeated
+        || cams.iter().any(|&c| c >= occ_data::camera_input::NUM_CAMS)
+    {
         return Err(bad(format!(
             "cams {cams:?}: the model takes {} distinct indices < 6",
             cfg.num_cams

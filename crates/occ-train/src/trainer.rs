@@ -1375,12 +1375,17 @@ fn train_locked(
     // bad init_from or an unfitting checkpoint leaves the folder as it was
     let mut trainer = match &resume_from {
         Some((path, ckpt)) => {
+            // the checkpoint replaces every weight: the start-only files are not read again
             let mut t = Trainer::new(&TrainConfig {
                 init_from: None,
+                init_image_encoder: None,
                 ..config.clone()
             })?;
             t.restore(path, ckpt)?;
             t.config.init_from.clone_from(&config.init_from);
+            t.config
+                .init_image_encoder
+                .clone_from(&config.init_image_encoder);
             t
         }
         None => Trainer::new(&config)?,

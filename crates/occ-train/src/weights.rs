@@ -215,7 +215,7 @@ pub fn load_weights(
             path,
             format!(
                 "a {} holds weights without their architecture: name it with --preset \
-                 (e.g. official_nuscenes) or --config MODEL.toml",
+                 (e.g. official_nuscenes) or --config MODEL.toml (Python: preset= / config=)",
                 format.name()
             ),
         ));
@@ -267,9 +267,16 @@ pub fn load_weights(
 /// Unknown content, a training checkpoint (use `init_from`), weights that do not fit.
 pub fn load_image_backbone(path: &Path, backbone: EfficientNet) -> Result<EfficientNet> {
     match sniff(path)? {
-        WeightsFormat::Burnpack => {
-            load_bpk(backbone, path).map_err(|e| weights_error(path, e.to_string()))
-        }
+        WeightsFormat::Burnpack => load_bpk(backbone, path).map_err(|e| {
+            weights_error(
+                path,
+                format!(
+                    "the burnpack does not fit the model's image backbone (a whole-model file \
+                     goes to --init-from): {}",
+                    clip(&e.to_string())
+                ),
+            )
+        }),
         WeightsFormat::Pth => {
             let ckpt = read_pth(path).map_err(|e| weights_error(path, e.to_string()))?;
             occ_model::import::pth::import_timm_effnet_b3(backbone, &ckpt)
@@ -321,12 +328,8 @@ fn burnpack_error(
         );
     }
     let text = e.to_string();
-    let lines: Vec<&str> = text.lines().collect();
-    let mut shown: Vec<String> = lines
-        .iter()
-        .take(3 * MAX_LISTED)
-        .map(|l| (*l).to_string())
-        .collect();
+    let lines: Vec<String> = text.lines().map(clip).collect();
+    let mut shown: Vec<String> = lines.iter().take(3 * MAX_LISTED).cloned().collect();
     if lines.len() > shown.len() {
         shown.push(format!("... and {} more lines", lines.len() - shown.len()));
     }
@@ -337,6 +340,19 @@ fn burnpack_error(
             shown.join("\n")
         ),
     )
+}
+
+/// At most 400 characters of `text` (burn-store's messages can list every tensor on one line).
+fn clip(text: &str) -> String {
+    const MAX: usize = 400;
+    match text.char_indices().nth(MAX) {
+        Some((cut, _)) => format!(
+            "{} ... ({} more characters)",
+            &text[..cut],
+            text.len() - cut
+        ),
+        None => text.to_string(),
+    }
 }
 
 /// [`ImportError`] with at most [`MAX_LISTED`] entries per list, mis-shaped tensors first.

@@ -203,7 +203,8 @@ fn every_weights_format_predicts_and_inference_needs_no_labels_or_lidar() {
     .err()
     .expect("a whole-model burnpack is refused")
     .to_string();
-    assert!(e.contains(".pth") || e.contains("burnpack"), "{e}");
+    assert!(e.contains("does not fit the model's image backbone"), "{e}");
+    assert!(e.len() < 1_000, "a short message: {e}");
 
     // camera-only inference: no gts/, no LIDAR_TOP files, the same forecasts
     let bare = tempfile::tempdir().expect("tempdir");
@@ -298,6 +299,20 @@ fn an_official_layout_pth_predicts_like_its_import_and_fine_tunes() {
         .flat_map(|(_, s)| s.iter().copied())
         .collect();
     assert!(classes.len() > 2, "{classes:?}");
+    // lifting every horizon (the default) makes +2 s and +3 s differ; compat makes them equal
+    let n = 200 * 200 * 16;
+    assert!(
+        from_pth.iter().any(|(_, s)| s[n..2 * n] != s[2 * n..]),
+        "default lifting: +2 s and +3 s differ somewhere"
+    );
+    let compat = PredictOptions {
+        compat: true,
+        ..opts.clone()
+    };
+    let (_, out_c) = run(&pth, data.path(), &compat);
+    for (name, sem) in semantics(out_c.path()) {
+        assert_eq!(sem[n..2 * n], sem[2 * n..], "{name}: compat +2 s vs +3 s");
+    }
 
     // `forecastocc import` of the same file, then predict from the burnpack: the same bytes
     let cfg = occ_model::ForecastOccConfig::from_toml_file(&toml).expect("model file");

@@ -1,6 +1,7 @@
 """Type stubs of the Rust extension module (crates/occ-py/src/lib.rs)."""
 
 from os import PathLike
+from pathlib import Path
 from typing import Any, Optional, Union
 
 import numpy as np
@@ -23,7 +24,8 @@ class Model:
         use_ema: bool = True,
     ) -> "Model":
         """Loads a training checkpoint / run folder, a burnpack file or a PyTorch .pth
-        (recognised by content); burnpack and .pth need ``preset`` or ``config``."""
+        (recognised by content); burnpack and .pth need ``preset`` or ``config``. ``use_ema``
+        picks a training checkpoint's EMA weights; a .pth holds one set of weights."""
     @property
     def image_size(self) -> tuple[int, int]:
         """Network input ``(h, w)``."""
@@ -58,7 +60,7 @@ class NuScenes:
 
     def __init__(self, root: _Path, version: Optional[str] = None) -> None: ...
     @property
-    def root(self) -> str: ...
+    def root(self) -> Path: ...
     def windows(self, split: str = "val") -> list[dict[str, Any]]:
         """The official forecasting windows: ``scene``, ``current``, ``past``, ``future``
         (sample tokens), ``current_gt``, ``future_gt`` (paths under ``gts/``)."""
@@ -78,7 +80,8 @@ class Evaluator:
         mask: Optional[npt.NDArray[np.uint8]] = None,
     ) -> None: ...
     def result(self) -> dict[str, float]:
-        """The keys of metrics.json (``+1s_miou``, ``+1s_iou_car``, ...) and ``samples``."""
+        """The keys of metrics.json (``+1s_miou``, ``+1s_iou_car``, ...) for the horizons the
+        samples held, and ``samples``."""
 
 def read_occ3d(path: _Path) -> dict[str, npt.NDArray[np.uint8]]:
     """``semantics``, ``mask_lidar``, ``mask_camera`` of an Occ3D labels.npz, (200, 200, 16)."""
