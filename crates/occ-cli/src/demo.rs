@@ -283,9 +283,10 @@ fn train_and_evaluate(
     ];
     let mut results: Vec<(String, EvalResult, Option<f64>)> = Vec::new();
     for (name, dir, fps) in &methods {
-        let result =
+        let mut result =
             occ_eval::evaluate::evaluate_nuscenes(nuscenes_root, dir, Split::Val, Convention::Both)
                 .with_context(|| format!("evaluating {}", dir.display()))?;
+        result.provenance = occ_eval::card::Provenance::read(dir).0;
         result.write_json(dir.join("metrics.json"))?;
         results.push((name.clone(), result, *fps));
     }
@@ -337,6 +338,24 @@ fn train_and_evaluate(
             caption: format!(
                 "{} sample {}: the six cameras at t, then rows = ground truth and each method, \
                  columns = +1 s, +2 s, +3 s (top-down, forward is up)",
+                window.scene_name, window.current
+            ),
+        });
+        let view = format!("view_{}.html", &window.current[..8]);
+        let sources: Vec<occ_eval::viewer::ForecastSource> = methods
+            .iter()
+            .map(|(name, dir, _)| occ_eval::viewer::ForecastSource {
+                name: name.clone(),
+                path: occ_eval::predictions::prediction_path(dir, &window.current),
+            })
+            .collect();
+        occ_eval::viewer::forecast_page(&sources, Some(nuscenes_root), Some(&window.current))?
+            .write(&report_dir.join(&view))?;
+        report.push(Block::Embed {
+            path: view,
+            caption: format!(
+                "{} sample {} in 3D: ground truth (camera-visible voxels) and each method; \
+                 drag to orbit, keys 1/2/3 for +1/+2/+3 s, classes can be switched off",
                 window.scene_name, window.current
             ),
         });

@@ -8,6 +8,7 @@ use anyhow::{Context as _, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use occ_data::kitti::KittiSplit;
 use occ_data::nuscenes::Split;
+use occ_eval::card::{Provenance, card_text};
 use occ_eval::evaluate::{
     Convention, DatasetKind, EvalResult, ExtraFilePolicy, class_table_markdown, detect_dataset,
     evaluate_kitti_with, evaluate_nuscenes_with, table_markdown_metric,
@@ -104,38 +105,6 @@ pub struct EvalArgs {
     pub current_frame: bool,
 }
 
-/// What `predict` recorded beside its files (`predict.json`), as far as `eval` shows it.
-#[derive(Debug, Default)]
-struct PredictRecord {
-    /// End-to-end windows per second.
-    fps: Option<f64>,
-    /// Horizon lifting (`all` or `official_compat`).
-    lifting: Option<String>,
-}
-
-impl PredictRecord {
-    /// Reads `dir/predict.json`; a missing or unreadable file records nothing (predictions made
-    /// by other tools have none).
-    fn read(dir: &std::path::Path) -> Self {
-        let Ok(text) = std::fs::read_to_string(dir.join("predict.json")) else {
-            return Self::default();
-        };
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
-            eprintln!(
-                "warning: {} is not JSON; FPS and lifting not shown",
-                dir.join("predict.json").display()
-            );
-            return Self::default();
-        };
-        Self {
-            fps: v["end_to_end_fps"]
-                .as_f64()
-                .filter(|f| f.is_finite() && *f > 0.0),
-            lifting: v["lifting"].as_str().map(str::to_string),
-        }
-    }
-}
-
 /// Runs `forecastocc eval`: scores, prints the tables, writes metrics.json and the .md.
 pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     let policy = if args.strict {
@@ -158,18 +127,23 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
             result.extra
         );
     }
-    let recorded = PredictRecord::read(&args.pred);
+    let (recorded, warning) = Provenance::read(&args.pred);
+    if let Some(w) = warning {
+        eprintln!("warning: {w}");
+    }
     let mut name = args.name.clone().unwrap_or_else(|| {
         args.pred
             .file_name()
             .map_or_else(|| "method".into(), |n| n.to_string_lossy().into_owned())
     });
-    if recorded.lifting.as_deref() == Some("official_compat") {
+    if recorded.official_compat() {
         // the released numbers' behaviour (official-spec.md §1.7), not our default
         name.push_str(" (official-compat lifting)");
     }
     let fps = args.fps.or(recorded.fps);
-    let markdown = markdown(&name, &result, fps);
+    let mut result = result;
+    result.provenance = recorded;
+    let markdown = format!("{}\n{}", markdown(&name, &result, fps), card_text(&result));
     // Files first, so a closed stdout (`| head`) cannot lose them.
     result
         .write_json(&args.out)

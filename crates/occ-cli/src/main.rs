@@ -13,6 +13,7 @@ mod demo;
 mod eval_cmd;
 mod import_cmd;
 mod train_cmd;
+mod view_cmd;
 
 /// Camera-only 3D semantic occupancy forecasting (ForecastOcc) in Rust.
 ///
@@ -106,6 +107,13 @@ enum Command {
         #[arg(long, default_value = "official_nuscenes")]
         preset: String,
     },
+    /// Write a 3D viewer of forecasts as one HTML file that opens offline: orbit, zoom, step
+    /// through +1/+2/+3 s (slider or keys 1/2/3), toggle classes, with the ground truth of
+    /// --gt beside the forecasts and an ego-car marker.
+    ///
+    /// `forecastocc view PRED/<token>.npz --gt D --out view.html`; several forecast files of one
+    /// sample become panels side by side under one camera.
+    View(view_cmd::ViewArgs),
     /// Render one sample's ground truth: camera images plus top-down occupancy, as a PNG.
     ///
     /// For nuScenes pass a sample token; for SemanticKITTI pass `SEQ/FRAME` (e.g. `08/000005`).
@@ -225,6 +233,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             print!("{}", occ_model::summary::model_summary(&preset)?);
             Ok(())
         }
+        Command::View(args) => view_cmd::view(&args),
         Command::RenderGt { dir, sample, out } => render_gt(&dir, sample.as_deref(), &out),
     }
 }

@@ -4,3 +4,4 @@ mod broken_pipe;
 mod corruptions;
 mod eval_record;
 mod kill_resume;
+mod view;

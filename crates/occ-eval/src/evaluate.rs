@@ -18,7 +18,8 @@
 //! `metrics.json`: the headline convention (ForecastOcc for nuScenes, SSC for KITTI) at the top
 //! level with the official key names `+1s_miou`, `+1s_iou`, `+1s_precision`, `+1s_recall`,
 //! `+1s_iou_<class>`, ... (values in %), an `occ3d` object with the same keys (`null` where
-//! Occ3D leaves a class undefined), `meta` and the raw `confusion` matrices.
+//! Occ3D leaves a class undefined), `meta`, the raw `confusion` matrices and the metric `card`
+//! (`crate::card`: convention, horizons, lifting, model and weights hash, split and windows).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -34,6 +35,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Map, Value, json};
 
+use crate::card::{Provenance, card_json};
 use crate::metrics::{
     Confusion, MetricError, Scores, add_forecastocc, add_occ3d, add_ssc, forecastocc_scores,
     occ3d_confusion, occ3d_scores, ssc_confusion, ssc_scores,
@@ -430,6 +432,12 @@ pub struct EvalResult {
     pub ssc: Option<MetricResult>,
     /// Files of the prediction folder that were not evaluated (with [`ExtraFilePolicy::Warn`]).
     pub extra: ExtraFiles,
+    /// Scored against the current frame's labels in every horizon slot
+    /// ([`evaluate_nuscenes_current`]) instead of the futures'.
+    pub current_frame: bool,
+    /// What `predict` recorded about the predictions, for the metric card (empty unless the
+    /// caller reads it: [`Provenance::read`]).
+    pub provenance: Provenance,
 }
 
 impl EvalResult {
@@ -516,6 +524,7 @@ impl EvalResult {
             })
             .collect();
         root.insert("confusion".into(), Value::Object(confusion));
+        root.insert("card".into(), card_json(self));
         Value::Object(root)
     }
 
@@ -661,7 +670,7 @@ pub fn evaluate_nuscenes_current(
             ..w
         })
         .collect();
-    evaluate_windows(
+    let mut result = evaluate_windows(
         data_root,
         &windows,
         pred_dir.as_ref(),
@@ -669,7 +678,9 @@ pub fn evaluate_nuscenes_current(
         &format!("{} (current frame)", split.as_str()),
         extra,
         progress,
-    )
+    )?;
+    result.current_frame = true;
+    Ok(result)
 }
 
 /// Scores `windows` (GT paths relative to `occ_root`) against `pred_dir`.
@@ -719,6 +730,8 @@ pub fn evaluate_windows(
             .then(|| MetricResult::from_confusions(Metric::Occ3d, occ3d)),
         ssc: None,
         extra,
+        current_frame: false,
+        provenance: Provenance::default(),
     })
 }
 
@@ -918,6 +931,8 @@ pub fn evaluate_kitti_with(
         occ3d: None,
         ssc: Some(MetricResult::from_confusions(Metric::Ssc, total)),
         extra,
+        current_frame: false,
+        provenance: Provenance::default(),
     })
 }
 
@@ -1092,6 +1107,8 @@ mod tests {
             occ3d: Some(MetricResult::from_confusions(Metric::Occ3d, confusions)),
             ssc: None,
             extra: ExtraFiles::default(),
+            current_frame: false,
+            provenance: Provenance::default(),
         }
     }
 

@@ -202,6 +202,41 @@ pub fn read_forecast_file(
     }))
 }
 
+/// [`read_forecast_file`] for a file of either grid, told apart by the array's shape.
+///
+/// # Errors
+/// As [`read_forecast`]; a shape of neither grid is `Invalid`, naming both shapes.
+pub fn read_forecast_any(
+    path: &Path,
+) -> Result<(ForecastGrid, [Vec<u8>; NUM_HORIZONS]), OccDataError> {
+    let mut npz = NpzReader::open(path)?;
+    let array = npz.read(PREDICTION_KEY)?;
+    array.check_dtype(&[Dtype::U8], PREDICTION_KEY, path)?;
+    let grid = if array.shape() == ForecastGrid::Kitti.file_shape() {
+        ForecastGrid::Kitti
+    } else if array.shape() == ForecastGrid::Occ3d.file_shape() {
+        ForecastGrid::Occ3d
+    } else {
+        return Err(OccDataError::invalid(
+            path,
+            format!(
+                "`{PREDICTION_KEY}` has shape {:?}; a forecast is {:?} (Occ3D-nuScenes) or {:?} \
+                 (SemanticKITTI)",
+                array.shape(),
+                ForecastGrid::Occ3d.file_shape(),
+                ForecastGrid::Kitti.file_shape()
+            ),
+        ));
+    };
+    let data = array.into_bytes();
+    check_range(&data, grid, path)?;
+    let voxels = grid.num_voxels();
+    Ok((
+        grid,
+        std::array::from_fn(|h| data[h * voxels..(h + 1) * voxels].to_vec()),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -223,6 +258,10 @@ mod tests {
             let path = write_forecast(dir.path(), &key, &h, grid).expect("write");
             assert_eq!(path, prediction_path(dir.path(), &key));
             assert_eq!(read_forecast(dir.path(), &key, grid).expect("read"), h);
+            assert_eq!(
+                read_forecast_any(&path).expect("either grid"),
+                (grid, h.clone())
+            );
             let mut npz = NpzReader::open(&path).expect("open");
             assert_eq!(npz.keys(), [PREDICTION_KEY]);
             let a = npz.read(PREDICTION_KEY).expect("array");

@@ -28,6 +28,14 @@ pub enum Block {
         /// Caption under the picture.
         caption: String,
     },
+    /// Another page of the report folder shown inside this one (an interactive viewer), with a
+    /// caption and a link to open it on its own.
+    Embed {
+        /// Relative path of the page.
+        path: String,
+        /// Caption under it.
+        caption: String,
+    },
 }
 
 /// A report: a title and blocks in order.
@@ -70,7 +78,7 @@ impl Report {
              body{{font-family:sans-serif;background:#111;color:#ddd;margin:2em;max-width:1800px}}\
              table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #444;padding:4px 8px;\
              text-align:right}}th{{background:#222}}img{{max-width:100%;border:1px solid #333}}\
-             figure{{margin:1em 0}}pre{{background:#1b1b1f;padding:1em;overflow:auto}}\
+             figure{{margin:1em 0}}iframe{{width:100%;height:720px;border:1px solid #333}}pre{{background:#1b1b1f;padding:1em;overflow:auto}}\
              </style></head><body>\n<h1>{}</h1>\n",
             escape(&self.title),
             escape(&self.title)
@@ -106,6 +114,15 @@ impl Report {
                         h,
                         "<figure><a href=\"{p}\"><img src=\"{p}\" alt=\"{c}\"></a>\
                          <figcaption>{c}</figcaption></figure>",
+                        p = escape(path),
+                        c = escape(caption)
+                    );
+                }
+                Block::Embed { path, caption } => {
+                    let _ = writeln!(
+                        h,
+                        "<figure><iframe src=\"{p}\" title=\"{c}\" loading=\"lazy\"></iframe>\
+                         <figcaption>{c} (<a href=\"{p}\">open on its own</a>)</figcaption></figure>",
                         p = escape(path),
                         c = escape(caption)
                     );
@@ -148,11 +165,17 @@ mod tests {
             path: "img/a.png".into(),
             caption: "cap".into(),
         });
+        r.push(Block::Embed {
+            path: "view a.html".into(),
+            caption: "3D".into(),
+        });
         let html = r.to_html();
         assert!(html.contains("<title>a &lt;b&gt; &amp; c</title>"));
         assert!(html.contains("<p>x &lt; y</p>"));
         assert!(html.contains("<td>1</td>"));
         assert!(html.contains("src=\"img/a.png\""));
+        assert!(html.contains("<iframe src=\"view a.html\""));
+        assert!(html.contains("<a href=\"view a.html\">open on its own</a>"));
         let dir = tempfile::tempdir().expect("tempdir");
         r.write(dir.path()).expect("write");
         let on_disk = std::fs::read_to_string(dir.path().join("index.html")).expect("read");

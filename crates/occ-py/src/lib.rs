@@ -397,6 +397,59 @@ fn read_occ3d<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDict
     Ok(d)
 }
 
+/// Reads one SemanticKITTI voxel frame (SSC layout, 256 x 256 x 32, C order): `path` is a
+/// `voxels/` folder with `frame`, or one of the frame's files (`000005.bin`, `.label`, ...)
+/// with `frame=None`. Returns a dict with `occupancy` (uint8 0/1, the `.bin` input) and, when
+/// the files exist, `labels` (uint16 raw SemanticKITTI ids), `invalid`, `occluded` (uint8 0/1)
+/// and `ssc` (uint8 classes 0..=19 with 255 where invalid: the evaluation target).
+#[pyfunction]
+#[pyo3(signature = (path, frame=None))]
+fn read_semantickitti_voxels<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    frame: Option<u32>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (dir, frame) = match frame {
+        Some(f) => (path, f),
+        None => {
+            let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+            let f = stem.parse::<u32>().map_err(|_| {
+                value_err(format!(
+                    "{}: pass a voxels/ folder with frame=N, or a frame file such as 000005.bin",
+                    path.display()
+                ))
+            })?;
+            (path.parent().map(PathBuf::from).unwrap_or_default(), f)
+        }
+    };
+    let voxels = occ_data::kitti::VoxelFrame::read(&dir, frame).map_err(err)?;
+    let shape = occ_core::VoxelGridSpec::KITTI.dims;
+    let bits = |b: &[bool]| -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
+        Ok(
+            ArrayD::from_shape_vec(IxDyn(&shape), b.iter().map(|&x| u8::from(x)).collect())
+                .map_err(err)?
+                .into_pyarray(py),
+        )
+    };
+    let d = PyDict::new(py);
+    d.set_item("occupancy", bits(&voxels.occupancy)?)?;
+    if let Some(labels) = &voxels.labels {
+        let a = ArrayD::from_shape_vec(IxDyn(&shape), labels.clone()).map_err(err)?;
+        d.set_item("labels", a.into_pyarray(py))?;
+    }
+    if let Some(invalid) = &voxels.invalid {
+        d.set_item("invalid", bits(invalid)?)?;
+    }
+    if let Some(occluded) = &voxels.occluded {
+        d.set_item("occluded", bits(occluded)?)?;
+    }
+    if let Some(ssc) = voxels.ssc_target() {
+        let a = ArrayD::from_shape_vec(IxDyn(&shape), ssc).map_err(err)?;
+        d.set_item("ssc", a.into_pyarray(py))?;
+    }
+    Ok(d)
+}
+
 /// Accumulates the dataset-level confusion of one convention over samples, like the official
 /// metric code (scores come from the summed confusion, not a mean over samples).
 #[pyclass(module = "forecastocc._native", name = "Evaluator")]
@@ -575,6 +628,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NuScenes>()?;
     m.add_class::<Evaluator>()?;
     m.add_function(wrap_pyfunction!(read_occ3d, m)?)?;
+    m.add_function(wrap_pyfunction!(read_semantickitti_voxels, m)?)?;
     m.add_function(wrap_pyfunction!(write_nuscenes, m)?)?;
     m.add_function(wrap_pyfunction!(presets, m)?)?;
     m.add_function(wrap_pyfunction!(class_names, m)?)?;

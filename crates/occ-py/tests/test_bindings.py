@@ -134,3 +134,29 @@ def test_errors_carry_the_rust_message(world, tmp_path):
         fo.read_occ3d(truncated)
     with pytest.raises(ValueError, match="split"):
         fo.NuScenes(data).windows("validation")
+
+
+def test_read_semantickitti_voxels_gives_the_evaluation_target(tmp_path):
+    data = tmp_path / "kitti"
+    cli("synth", "--format", "kitti", "--scenes", "2", "--keyframes", "8", "--out", data)
+    pred = tmp_path / "pred"
+    cli("baseline", "copy-gt", "--data", data, "--out", pred, "--split", "val")
+    first = sorted((pred / "08").glob("*.npz"))[0]
+    copied = np.load(first)["semantics"][0]  # the current frame's SSC target, +1 s slot
+    voxels = data / "sequences" / "08" / "voxels"
+    by_file = fo.read_semantickitti_voxels(voxels / f"{first.stem}.label")
+    by_frame = fo.read_semantickitti_voxels(voxels, frame=int(first.stem))
+    assert set(by_file) == {"occupancy", "labels", "invalid", "occluded", "ssc"}
+    for key, value in by_file.items():
+        assert value.shape == (256, 256, 32), key
+        assert np.array_equal(value, by_frame[key]), key
+    ssc, invalid = by_file["ssc"], by_file["invalid"].astype(bool)
+    assert by_file["labels"].dtype == np.uint16 and ssc.dtype == np.uint8
+    assert (ssc[invalid] == 255).all(), "invalid voxels are ignored (255)"
+    scored = ssc != 255
+    assert np.array_equal(ssc[scored], copied[scored])
+    assert 0 < np.count_nonzero(ssc[scored]) < ssc.size
+    with pytest.raises(ValueError, match="frame"):
+        fo.read_semantickitti_voxels(voxels)
+    with pytest.raises(RuntimeError, match="000999"):
+        fo.read_semantickitti_voxels(voxels, frame=999)

@@ -118,6 +118,8 @@ pub struct PredictSummary {
     pub checkpoint: PathBuf,
     /// Its format.
     pub weights_format: WeightsFormat,
+    /// Its sha256 (hex), for the metric card of `eval`.
+    pub weights_sha256: String,
     /// The architecture the weights were loaded into (a preset name, a model file, or the
     /// training checkpoint's own config).
     pub architecture: String,
@@ -441,6 +443,7 @@ pub fn predict_with(
     staging.commit()?;
     let total_s = started.elapsed().as_secs_f64();
     Ok(PredictSummary {
+        weights_sha256: crate::weights::sha256_file(&checkpoint)?,
         checkpoint,
         weights_format: loaded.format,
         architecture,

@@ -383,6 +383,26 @@ pub fn short_import_error(e: &ImportError) -> String {
     out
 }
 
+/// The sha256 of a file (hex), read in 1 MiB blocks: how `predict` names the weights it used.
+///
+/// # Errors
+/// An I/O error naming the file.
+pub fn sha256_file(path: &Path) -> Result<String> {
+    use occ_data::OccDataError;
+    use sha2::Digest as _;
+    let mut file = std::fs::File::open(path).map_err(|e| OccDataError::io(path, e))?;
+    let mut hasher = sha2::Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = file.read(&mut buf).map_err(|e| OccDataError::io(path, e))?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Ok(format!("{:x}", hasher.finalize()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,6 +411,24 @@ mod tests {
         let p = dir.join(name);
         std::fs::write(&p, bytes).expect("write");
         p
+    }
+
+    #[test]
+    fn sha256_of_a_file_is_the_standard_digest() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        // FIPS 180-2 test vector, and a file longer than one read block
+        let abc = write(dir.path(), "abc", b"abc");
+        assert_eq!(
+            sha256_file(&abc).expect("hash"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+        let long = write(dir.path(), "long", &vec![b'a'; 1_000_000]);
+        assert_eq!(
+            sha256_file(&long).expect("hash"),
+            "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"
+        );
+        let err = sha256_file(&dir.path().join("missing")).expect_err("missing");
+        assert!(err.to_string().contains("missing"), "{err}");
     }
 
     #[test]

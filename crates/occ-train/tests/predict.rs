@@ -67,6 +67,11 @@ fn predict_writes_one_occ3d_file_per_val_window() {
     assert_eq!(summary.files, 2);
     assert!(summary.used_ema);
     assert!(summary.forward_fps > 0.0 && summary.end_to_end_fps > 0.0);
+    assert_eq!(
+        summary.weights_sha256,
+        occ_train::weights::sha256_file(&summary.checkpoint).expect("hash")
+    );
+    assert_eq!(summary.weights_sha256.len(), 64);
     let mut names: Vec<String> = std::fs::read_dir(out.path())
         .expect("dir")
         .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())

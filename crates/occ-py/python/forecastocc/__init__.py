@@ -14,7 +14,15 @@ carrying the Rust message, which names the file and the problem.
 """
 
 from . import metrics, synth
-from ._native import CAMS, Model, NuScenes, class_names, presets, read_occ3d
+from ._native import (
+    CAMS,
+    Model,
+    NuScenes,
+    class_names,
+    presets,
+    read_occ3d,
+    read_semantickitti_voxels,
+)
 
 __all__ = [
     "CAMS",
@@ -25,6 +33,7 @@ __all__ = [
     "presets",
     "read_future_gt",
     "read_occ3d",
+    "read_semantickitti_voxels",
     "synth",
 ]
 

@@ -86,6 +86,14 @@ class Evaluator:
 def read_occ3d(path: _Path) -> dict[str, npt.NDArray[np.uint8]]:
     """``semantics``, ``mask_lidar``, ``mask_camera`` of an Occ3D labels.npz, (200, 200, 16)."""
 
+def read_semantickitti_voxels(
+    path: _Path, frame: Optional[int] = None
+) -> dict[str, npt.NDArray[Any]]:
+    """One SemanticKITTI voxel frame, (256, 256, 32) each: ``occupancy`` (uint8, the .bin input)
+    and, where the files exist, ``labels`` (uint16 raw ids), ``invalid``, ``occluded`` (uint8)
+    and ``ssc`` (uint8 classes 0..19, 255 = invalid; the evaluation target). ``path`` is a
+    ``voxels/`` folder with ``frame``, or a frame file such as ``000005.bin``."""
+
 def write_nuscenes(
     out: _Path,
     scenes: int = 2,
