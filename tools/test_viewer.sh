@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Browser test of `forecastocc view` (crates/occ-eval/assets/viewer.js): headless Chromium opens
-# the pages offline with `#selftest`, the page renders +1 s and +3 s, reads its pixels back and
-# reports; this script checks that
+# the pages offline with `#selftest` (driven over the DevTools protocol by
+# tools/viewer/cdp_selftest.py, in real time), the page renders +1 s and +3 s, reads its pixels
+# back and reports; this script checks that
 #   - the canvas is not blank (>= 5 % of its pixels differ from the background),
 #   - the horizon slider changes the picture (>= 0.5 % of the pixels change),
-#   - the JavaScript console shows no error (errors, unhandled rejections, console.error),
+#   - the JavaScript console shows no error (console.error, uncaught exceptions and unhandled
+#     rejections, as the page and the DevTools protocol saw them),
 # for a nuScenes page (ground truth + a forecast) and a SemanticKITTI page, and that a page with
 # a damaged grid does fail the same check. Prints each page's load time.
 # Used by .ci/run; needs chromium (Debian package `chromium`) and python3.
@@ -42,29 +44,30 @@ j = s.index('"', i)
 open(sys.argv[2], "w").write(s[:i] + s[i:i + (j - i) // 2] + s[j:])
 PY
 
-selftest() { # page -> the JSON verdict on stdout ("" when the page wrote none)
-  timeout 120 "$browser" --headless=new --no-sandbox --use-angle=swiftshader \
-    --enable-unsafe-swiftshader --no-first-run --disable-extensions --window-size=1400,800 \
-    --virtual-time-budget=30000 --dump-dom "file://$1#selftest" 2>"$1.log" | tee "$1.dom" \
-    | python3 -c 'import re,sys,html; m=re.findall(r"<pre id=\"selftest\">(\{.*?)</pre>", sys.stdin.read(), re.S); print(html.unescape(m[-1]) if m else "")'
+selftest() { # page -> {"verdict": the page's JSON or null, "console_errors": [...]} on stdout
+  timeout 300 python3 tools/viewer/cdp_selftest.py "$browser" "$1" 180
 }
 check() { # name verdict expect(pass|fail)
   python3 - "$1" "$2" "$3" <<'PY'
 import json, sys
 name, verdict, expect = sys.argv[1:]
-if not verdict.strip():
-    print(f"test_viewer: {name}: the page wrote no verdict (did its script run?)")
+out = json.loads(verdict) if verdict.strip() else {"verdict": None, "console_errors": []}
+r = out["verdict"]
+if r is None:
+    print(f"test_viewer: {name}: the page wrote no verdict (did its script run?); console: "
+          f"{out['console_errors']}")
     sys.exit(1 if expect == "pass" else 0)
-r = json.loads(verdict)
 problems = []
-if r["errors"]:
-    problems.append(f"console errors: {r['errors']}")
+errors = r["errors"] + [e for e in out["console_errors"] if e not in r["errors"]]
+if errors:
+    problems.append(f"console errors: {errors}")
 if r["drawnFraction"] < 0.05:
     problems.append(f"blank canvas: {r['drawnFraction']:.3f} of the pixels drawn")
 if r["changedFraction"] < 0.005:
     problems.append(f"the slider did not change the picture ({r['changedFraction']:.4f})")
 panels = ", ".join(f"{p['name']} {p['shown']} voxels / {p['drawn']} cubes" for p in r["panels"])
-print(f"test_viewer: {name}: loaded in {r['loadMs']} ms, {r['drawnFraction']:.1%} of "
+print(f"test_viewer: {name}: loaded in {r['loadMs']} ms, {r.get('frameMs')} ms per orbit frame, "
+      f"{r['drawnFraction']:.1%} of "
       f"{r['pixels']} pixels drawn, {r['changedFraction']:.1%} changed by the slider; {panels}")
 for p in problems:
     print(f"test_viewer: {name}: {p}")

@@ -292,8 +292,20 @@
     let changed = 0;
     for (let i = 0; i < first.length; i += 4) if (!near(first, i, [last[i], last[i + 1], last[i + 2]])) changed++;
     const total = first.length / 4;
+    // interaction cost: frames drawn while the camera orbits (readPixels waits for each)
+    const t0 = performance.now();
+    const frames = 3;
+    const up = new T.Vector3(0, 0, 1);
+    for (let k = 0; k < frames; k++) {
+      const v = camera.position.clone().sub(controls.target).applyAxisAngle(up, 0.05);
+      camera.position.copy(controls.target).add(v);
+      camera.lookAt(controls.target);
+      pixels();
+    }
+    const frameMs = (performance.now() - t0) / frames;
     const result = {
       loadMs: Math.round(loadMs),
+      frameMs: Math.round(frameMs * 10) / 10,
       pixels: total,
       drawnFraction: drawnPx / total,
       changedFraction: changed / total,

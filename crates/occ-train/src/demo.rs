@@ -34,9 +34,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::class_weights::ClassWeighting;
-use crate::trainer::{
-    DataConfig, ForecasterChoice, Stage, TrainConfig, TrainProgress, TrainSummary, train,
-};
+use crate::trainer::config::{DataConfig, ForecasterChoice, Stage, TrainConfig};
+use crate::trainer::progress::{TrainProgress, TrainSummary};
+use crate::trainer::train;
 use crate::{OccTrainError, Result};
 
 /// Optimizer steps of stage 1, ForecastOcc and Naive at scale 1 (the default demo).

@@ -10,7 +10,12 @@
 //!   them, and resume from the latest one;
 //! - [`data`]: batches, the [`data::BatchSource`] trait, a prefetching loader with worker threads
 //!   and the source over occ-data windows;
-//! - [`trainer`]: the custom loop for the two official stages and the public [`train`] entry;
+//! - [`trainer`]: the custom loop for the two official stages and the public [`train`] entry,
+//!   with its parts in their own files: `trainer/config.rs` (the training configuration,
+//!   [`TrainConfig`]), `batch.rs` (collation of a host batch into the model's input and
+//!   targets), `progress.rs` (the progress hooks, [`TrainProgress`], and the step and run
+//!   reports), `resume.rs` (a resumed run's settings against the stored run) and `trained.rs`
+//!   (loading a trained model from a checkpoint or a run folder);
 //! - [`predict`]: inference of a checkpoint over a split into the `eval` prediction layout
 //!   (forecasts, or the copy-current baseline), with timings;
 //! - [`demo`]: the demo's three training runs (stage 1, ForecastOcc, Naive) in a time budget.

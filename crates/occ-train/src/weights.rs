@@ -21,7 +21,8 @@ use occ_model::import::ImportError;
 use occ_model::import::pth::{CheckpointError, load_bpk, read_pth};
 use occ_model::{ForecastOcc, ForecastOccConfig};
 
-use crate::trainer::{DataConfig, TrainConfig, load_trained};
+use crate::trainer::config::{DataConfig, TrainConfig};
+use crate::trainer::trained::load_trained;
 use crate::{OccTrainError, Result};
 
 /// Entries of each mismatch list named in an error before the rest is counted.
