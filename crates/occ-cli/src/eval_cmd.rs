@@ -1,5 +1,5 @@
 //! `forecastocc eval` and `forecastocc baseline`: thin drivers over `occ_eval::evaluate` and
-//! `occ_eval::baselines` (issue 4, "Evaluation"; metric: official-spec.md §9, data-formats.md
+//! `occ_eval::baselines` (metric: official-spec.md §9, data-formats.md
 //! §2.5, §2.6, §3.4; prediction layout: `occ_eval::predictions`).
 
 use std::path::{Path, PathBuf};

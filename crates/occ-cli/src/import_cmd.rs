@@ -1,5 +1,5 @@
-//! `forecastocc import`: a thin driver over `occ_model::import::pth::import_to_bpk` (issue 5,
-//! "Rust side"; key layout: official-spec.md §12; remap tables: `occ_model::import::*`).
+//! `forecastocc import`: a thin driver over `occ_model::import::pth::import_to_bpk` (key
+//! layout: official-spec.md §12; remap tables: `occ_model::import::*`).
 
 use std::path::PathBuf;
 

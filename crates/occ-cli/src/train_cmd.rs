@@ -1,5 +1,5 @@
 //! `forecastocc train` and `forecastocc predict`: thin drivers over `occ_train::train` and
-//! `occ_train::predict` (issue 4, "Training" and "Evaluation"; recipe: official-spec.md §10;
+//! `occ_train::predict` (recipe: official-spec.md §10;
 //! prediction layout: `occ_eval::predictions`).
 
 use std::path::PathBuf;

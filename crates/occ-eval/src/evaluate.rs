@@ -1,4 +1,4 @@
-//! Dataset-level evaluation of forecast predictions (issue 4, "Evaluation"): one confusion per
+//! Dataset-level evaluation of forecast predictions: one confusion per
 //! horizon and convention, accumulated over every official window of a split, then scored with
 //! [`crate::metrics`] and written as `metrics.json` and Markdown tables.
 //!

@@ -1,5 +1,4 @@
-//! The forecast prediction layout that `predict` writes and `eval` reads (issue 4, "Evaluation";
-//! grids and class ranges from data-formats.md §0, §2.2, §3.3; horizons from official-spec.md §9):
+//! The forecast prediction layout that `predict` writes and `eval` reads (grids and class ranges from data-formats.md §0, §2.2, §3.3; horizons from official-spec.md §9):
 //!
 //! - nuScenes / Occ3D: `DIR/<sample_token>.npz` holding one array `semantics`, uint8, shape
 //!   `(3, 200, 200, 16)` = +1 s, +2 s, +3 s, each in Occ3D `[x][y][z]` C order, classes

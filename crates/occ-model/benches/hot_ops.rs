@@ -8,7 +8,7 @@
 //! - the EfficientNet-B3 image backbone on two 256x704 images, stock burn-flex vs the kernels.
 //!
 //! Spec: official-spec.md §1.9 (real shapes: encoder volumes [3, 128|64, 16, 200, 200]),
-//! §3.4 (decoder layer), §5.5 (pooling); issue 6.
+//! §3.4 (decoder layer), §5.5 (pooling).
 
 use burn::prelude::*;
 use burn::tensor::Distribution;

@@ -5,7 +5,7 @@
 //! are buffered ([`crate::streaming`]).
 //!
 //! The JSON form ([`BenchReport`], serde) is what `tools/bench_pytorch.py --rust FILE` reads.
-//! Spec: official-spec.md §1.9 (shapes); issue 6 (the measurements asked for).
+//! Spec: official-spec.md §1.9 (shapes).
 
 use std::time::Instant;
 

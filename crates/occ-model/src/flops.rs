@@ -645,7 +645,7 @@ mod tests {
 
     #[test]
     fn official_full_size_matches_the_issue_figures() {
-        // issue 6: 8.5 TFLOP in all, 3D encoder 5.1, pre_process 2.1 (5 volumes), 3D FPN 0.15;
+        // the figures measured with the reference: 8.5 TFLOP in all, 3D encoder 5.1, pre_process 2.1 (5 volumes), 3D FPN 0.15;
         // the official code runs 4 encoder slots (current time + 3 horizons)
         let cfg = ForecastOccConfig::official_nuscenes();
         let est = estimate(

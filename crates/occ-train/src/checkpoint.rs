@@ -1,4 +1,4 @@
-//! Atomic checkpoints (issue 4; burn-notes.md §4 for why not burn records): one binary file
+//! Atomic checkpoints (official-spec.md §10; burn-notes.md §4 for why not burn records): one binary file
 //! `step-<step>.ckpt` per checkpoint holding the model, the AdamW moments and the EMA by
 //! parameter path, plus the loop state (step, epoch, position in the epoch, RNG seed, EMA update
 //! count, per-parameter optimizer steps), and `step-<step>.json` beside it with the same loop

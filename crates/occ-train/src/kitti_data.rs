@@ -1,4 +1,4 @@
-//! SemanticKITTI samples for training and `predict` (issue 4): monocular `image_2` input and
+//! SemanticKITTI samples for training and `predict` (data-formats.md §3): monocular `image_2` input and
 //! SSC voxel labels, in the forecasting window of [`occ_data::kitti::window`] (context
 //! `[f, f-5, f-10, f-15]`, targets `f+10, f+20, f+30`).
 //!

@@ -1,5 +1,5 @@
 //! Inference: a trained checkpoint's forecasts for every official window of a split, written in
-//! the prediction layout that `eval` reads (issue 4; occ-eval [`occ_eval::predictions`]):
+//! the prediction layout that `eval` reads (occ-eval [`occ_eval::predictions`]):
 //! `DIR/<sample_token>.npz`, key `semantics`, uint8 `(3, 200, 200, 16)` = +1 s, +2 s, +3 s in
 //! Occ3D `[x][y][z]` order, written atomically. On a SemanticKITTI root
 //! ([`crate::kitti_data`]): `DIR/<SS>/<FFFFFF>.npz`, `(3, 256, 256, 32)` on the SSC grid.

@@ -1,4 +1,4 @@
-//! The custom training loop for the two official stages (official-spec.md §10, issue 4) and the
+//! The custom training loop for the two official stages (official-spec.md §10) and the
 //! public entry point [`train`].
 //!
 //! - [`Stage::Current`]: the current-occupancy model: image encoder (trained by default, on
