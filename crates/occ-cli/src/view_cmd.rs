@@ -16,7 +16,8 @@ pub struct ViewArgs {
     #[arg(required = true, value_name = "PRED.npz")]
     pred: Vec<PathBuf>,
     /// Dataset root to take the ground truth from (nuScenes + Occ3D, or SemanticKITTI): it
-    /// becomes the first panel, with its camera mask.
+    /// becomes the first panel (nuScenes: with a toggle for the voxels outside the camera mask;
+    /// KITTI: invalid voxels are not drawn).
     #[arg(long, value_name = "D")]
     gt: Option<PathBuf>,
     /// The sample: current keyframe token (nuScenes) or `SS/FFFFFF` (SemanticKITTI). Default:

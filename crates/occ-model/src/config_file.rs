@@ -5,6 +5,11 @@
 //! structs below: every table has `#[serde(deny_unknown_fields)]` and every key an explicit
 //! default, written out in the field's doc line. An empty file is `official_nuscenes`.
 //!
+//! The defaults are not written here a second time: every table's `Default` reads its values
+//! from [`ForecastOccConfig::official_nuscenes`] (the forecaster's kind-specific keys from
+//! `ForecastConfig`'s and `NaiveForecasterConfig`'s defaults, which the preset uses as they
+//! are), except `pre_process_net.channels`, derived like the values below.
+//!
 //! Values that the composed model forces to agree are *derived*, not written (so a file cannot
 //! contradict itself): `img_neck.in_channels` (backbone outputs), the forecaster's `embed_dims`,
 //! `scale_dims` and `num_cams` (neck outputs, top-level `num_cams`), `depth_net.in_channels`
@@ -30,7 +35,7 @@ use crate::head::OccHeadConfig;
 use crate::neck::second_fpn::{Resample, SecondFpnConfig};
 use crate::view::{DepthNetConfig, ViewTransformerConfig};
 use crate::voxel::fpn3d::LssFpn3dConfig;
-use crate::voxel::resnet3d::{BOTTLENECK_EXPANSION, Block3dKind, CustomResNet3dConfig};
+use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
 
 /// Name used in errors for text that did not come from a file.
 const INLINE_SOURCE: &str = "<string>";
@@ -119,13 +124,19 @@ pub struct ModelFile {
     pub head: HeadFile,
 }
 
+/// The preset every default is read from.
+fn official() -> ForecastOccConfig {
+    ForecastOccConfig::official_nuscenes()
+}
+
 impl Default for ModelFile {
     fn default() -> Self {
+        let o = official();
         Self {
             name: None,
-            num_cams: 6,
-            lift_all_horizons: true,
-            freeze_image_encoder: true,
+            num_cams: o.num_cams,
+            lift_all_horizons: o.lift_all_horizons,
+            freeze_image_encoder: o.freeze_image_encoder,
             img_backbone: BackboneFile::default(),
             img_neck: NeckFile::default(),
             forecast_head: ForecastFile::default(),
@@ -156,12 +167,13 @@ pub struct BackboneFile {
 
 impl Default for BackboneFile {
     fn default() -> Self {
+        let b = official().img_backbone;
         Self {
-            width_mult: 1.2,
-            depth_mult: 1.4,
-            out_indices: vec![2, 3, 4, 6],
-            bn_eps: 1e-3,
-            in_channels: 3,
+            width_mult: b.width_mult,
+            depth_mult: b.depth_mult,
+            out_indices: b.out_indices,
+            bn_eps: b.bn_eps,
+            in_channels: b.in_channels,
         }
     }
 }
@@ -190,18 +202,32 @@ pub struct NeckFile {
     pub bn_momentum: f64,
 }
 
+impl From<ResampleFile> for Resample {
+    fn from(r: ResampleFile) -> Self {
+        match r {
+            ResampleFile::Down(f) => Resample::Down(f),
+            ResampleFile::Up(f) => Resample::Up(f),
+        }
+    }
+}
+
+impl From<Resample> for ResampleFile {
+    fn from(r: Resample) -> Self {
+        match r {
+            Resample::Down(f) => ResampleFile::Down(f),
+            Resample::Up(f) => ResampleFile::Up(f),
+        }
+    }
+}
+
 impl Default for NeckFile {
     fn default() -> Self {
+        let n = official().img_neck;
         Self {
-            out_channels: vec![16, 24, 64, 152],
-            resample: vec![
-                ResampleFile::Down(4),
-                ResampleFile::Down(2),
-                ResampleFile::Up(1),
-                ResampleFile::Up(2),
-            ],
-            bn_eps: 1e-3,
-            bn_momentum: 0.01,
+            out_channels: n.out_channels,
+            resample: n.resample.into_iter().map(ResampleFile::from).collect(),
+            bn_eps: n.bn_eps,
+            bn_momentum: n.bn_momentum,
         }
     }
 }
@@ -238,15 +264,19 @@ pub struct ForecastFile {
     pub proj_dims: Option<usize>,
 }
 
-/// Default official decoder layers per horizon.
-const OFFICIAL_NUM_LAYERS: usize = 8;
-
 impl Default for ForecastFile {
     fn default() -> Self {
+        let o = official();
+        let kind = match o.forecast_head {
+            ForecasterConfig::Transformer(_) => ForecasterKind::Transformer,
+            ForecasterConfig::Naive(_) => ForecasterKind::Naive,
+        };
+        // The kind-specific keys stay unset (setting one for the other kind is an error): their
+        // defaults are `ForecastConfig`'s / `NaiveForecasterConfig`'s, applied in `resolve`.
         Self {
-            kind: ForecasterKind::Transformer,
-            num_context: 4,
-            num_future_frames: 3,
+            kind,
+            num_context: o.num_context(),
+            num_future_frames: o.num_horizons(),
             num_heads: None,
             mlp_ratio: None,
             context_schedule: None,
@@ -284,16 +314,17 @@ pub struct ViewFile {
 
 impl Default for ViewFile {
     fn default() -> Self {
+        let v = official().img_view_transformer;
         Self {
-            image_size: [256, 704],
-            downsample: 16,
-            stereo_downsample: 4,
-            depth_bins_m: [1.0, 45.0, 0.5],
-            grid_lower_m: [-40.0, -40.0, -1.0],
-            voxel_size_m: 0.4,
-            grid_dims: [200, 200, 16],
-            stereo_group_size: 4,
-            stereo_invalid_bias: 5.0,
+            image_size: v.image_size,
+            downsample: v.downsample,
+            stereo_downsample: v.stereo_downsample,
+            depth_bins_m: v.depth_bins_m,
+            grid_lower_m: v.grid_lower_m,
+            voxel_size_m: v.voxel_size_m,
+            grid_dims: v.grid_dims,
+            stereo_group_size: v.stereo_group_size,
+            stereo_invalid_bias: v.stereo_invalid_bias,
             depth_net: DepthNetFile::default(),
         }
     }
@@ -320,13 +351,14 @@ pub struct DepthNetFile {
 
 impl Default for DepthNetFile {
     fn default() -> Self {
+        let d = official().img_view_transformer.depth_net;
         Self {
-            mid_channels: 256,
-            context_channels: 64,
-            aspp_mid_channels: 96,
-            aspp_dilations: vec![6, 12, 18],
-            aspp_dropout: 0.5,
-            stereo: true,
+            mid_channels: d.mid_channels,
+            context_channels: d.context_channels,
+            aspp_mid_channels: d.aspp_mid_channels,
+            aspp_dilations: d.aspp_dilations,
+            aspp_dropout: d.aspp_dropout,
+            stereo: d.stereo,
         }
     }
 }
@@ -350,6 +382,15 @@ impl From<BlockFile> for Block3dKind {
     }
 }
 
+impl From<Block3dKind> for BlockFile {
+    fn from(b: Block3dKind) -> Self {
+        match b {
+            Block3dKind::Basic => BlockFile::Basic,
+            Block3dKind::Bottleneck => BlockFile::Bottleneck,
+        }
+    }
+}
+
 /// `[pre_process_net]` (official-spec.md §6.1). `in_channels` = context channels.
 #[derive(Deserialize, Debug, Clone, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -368,12 +409,15 @@ pub struct PreProcessFile {
 
 impl Default for PreProcessFile {
     fn default() -> Self {
+        let p = official().pre_process_net;
         Self {
+            // Derived, not read from the preset: `[depth_net.context_channels]` (the preset's
+            // `[64]` follows its context channels), so that it tracks an edited context width.
             channels: None,
-            num_blocks: vec![1],
-            strides: vec![1],
-            block: BlockFile::Basic,
-            bottleneck_expansion: BOTTLENECK_EXPANSION,
+            num_blocks: p.num_blocks,
+            strides: p.strides,
+            block: p.block.into(),
+            bottleneck_expansion: p.bottleneck_expansion,
         }
     }
 }
@@ -397,12 +441,13 @@ pub struct EncoderFile {
 
 impl Default for EncoderFile {
     fn default() -> Self {
+        let e = official().img_bev_encoder_backbone;
         Self {
-            channels: vec![64, 128, 256],
-            num_blocks: vec![1, 2, 4],
-            strides: vec![1, 2, 2],
-            block: BlockFile::Basic,
-            bottleneck_expansion: BOTTLENECK_EXPANSION,
+            channels: e.channels,
+            num_blocks: e.num_blocks,
+            strides: e.strides,
+            block: e.block.into(),
+            bottleneck_expansion: e.bottleneck_expansion,
         }
     }
 }
@@ -417,7 +462,9 @@ pub struct Fpn3dFile {
 
 impl Default for Fpn3dFile {
     fn default() -> Self {
-        Self { out_channels: 64 }
+        Self {
+            out_channels: official().img_bev_encoder_neck.out_channels,
+        }
     }
 }
 
@@ -437,11 +484,12 @@ pub struct HeadFile {
 
 impl Default for HeadFile {
     fn default() -> Self {
+        let h = official().head;
         Self {
-            conv_channels: 32,
-            conv_norm: false,
-            hidden_channels: 64,
-            num_classes: 18,
+            conv_channels: h.conv_channels,
+            conv_norm: h.conv_norm,
+            hidden_channels: h.hidden_channels,
+            num_classes: h.num_classes,
         }
     }
 }
@@ -547,14 +595,7 @@ impl ModelFile {
                 )
             },
         )?;
-        let resample = n
-            .resample
-            .iter()
-            .map(|r| match *r {
-                ResampleFile::Down(f) => Resample::Down(f),
-                ResampleFile::Up(f) => Resample::Up(f),
-            })
-            .collect();
+        let resample = n.resample.iter().copied().map(Resample::from).collect();
         let img_neck = SecondFpnConfig::new(bb_out.clone(), n.out_channels.clone(), resample)
             .with_bn_eps(n.bn_eps)
             .with_bn_momentum(n.bn_momentum);
@@ -577,14 +618,17 @@ impl ModelFile {
                 check(f.proj_dims.is_none(), "forecast_head.proj_dims", || {
                     "only applies to kind = \"naive\"".into()
                 })?;
-                let num_heads = f.num_heads.unwrap_or(16);
+                // official_nuscenes uses `ForecastConfig`'s defaults as they are
+                let defaults = ForecastConfig::new();
+                let num_heads = f.num_heads.unwrap_or(defaults.num_heads);
                 check(
                     num_heads > 0 && c.is_multiple_of(num_heads),
                     "forecast_head.num_heads",
                     || format!("must divide the neck width {c} (got {num_heads})"),
                 )?;
                 let schedule = f.context_schedule.clone().unwrap_or_else(|| {
-                    ForecastConfig::cyclic_schedule(OFFICIAL_NUM_LAYERS, f.num_context)
+                    // the default's number of layers, cycling the frames
+                    ForecastConfig::cyclic_schedule(defaults.context_schedule.len(), f.num_context)
                 });
                 check(
                     !schedule.is_empty() && schedule.iter().all(|&i| i < f.num_context),
@@ -600,7 +644,7 @@ impl ModelFile {
                     ForecastConfig::new()
                         .with_embed_dims(c)
                         .with_num_heads(num_heads)
-                        .with_mlp_ratio(f.mlp_ratio.unwrap_or(4))
+                        .with_mlp_ratio(f.mlp_ratio.unwrap_or(defaults.mlp_ratio))
                         .with_num_cams(self.num_cams)
                         .with_scale_dims(n.out_channels.clone())
                         .with_num_context(f.num_context)
@@ -621,10 +665,12 @@ impl ModelFile {
                         "only applies to kind = \"transformer\"".into()
                     })?;
                 }
+                let defaults = NaiveForecasterConfig::new();
+                let proj_dims = f.proj_dims.unwrap_or(defaults.proj_dims);
                 ForecasterConfig::Naive(
-                    NaiveForecasterConfig::new()
+                    defaults
                         .with_embed_dims(c)
-                        .with_proj_dims(f.proj_dims.unwrap_or(64))
+                        .with_proj_dims(proj_dims)
                         .with_num_context(f.num_context)
                         .with_num_future_frames(f.num_future_frames),
                 )
