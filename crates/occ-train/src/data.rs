@@ -9,6 +9,9 @@
 //! augmentation seed of a sample is a hash of `(seed, e, index)`: a resumed run that restarts
 //! epoch `e` at batch `k` sees exactly the batches an uninterrupted run saw.
 
+pub use crate::grid_map::{
+    for_each_contained, grid_axes, occ3d_to_grid_axes, resample_labels, upsample_by_containment,
+};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -370,114 +373,6 @@ pub fn window_geometry(
     }
 }
 
-/// For each axis of `from`, the index of the `to` voxel that contains each `from` voxel's
-/// **centre** (`None` outside `to`). Voxels are half-open `[lo, lo + size)`; 1e-9 voxel of
-/// slack sends a centre exactly on a face to the upper voxel even when rounding lands just
-/// below it. This one containment relation is used in both directions: pooling labels onto a
-/// model grid ([`resample_labels`], [`crate::kitti_data::resample_kitti_labels`]) and mapping
-/// predictions back ([`upsample_by_containment`]).
-pub fn grid_axes(from: &VoxelGridSpec, to: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
-    std::array::from_fn(|a| {
-        (0..from.dims[a])
-            .map(|i| {
-                let centre = from.lower_m[a] + (i as f64 + 0.5) * from.voxel_size_m;
-                let k = ((centre - to.lower_m[a]) / to.voxel_size_m + 1e-9).floor();
-                (k >= 0.0 && (k as usize) < to.dims[a]).then_some(k as usize)
-            })
-            .collect()
-    })
-}
-
-/// [`grid_axes`] from the Occ3D grid ([`VoxelGridSpec::OCC3D`]) to `grid`.
-pub fn occ3d_to_grid_axes(grid: &VoxelGridSpec) -> [Vec<Option<usize>>; 3] {
-    grid_axes(&VoxelGridSpec::OCC3D, grid)
-}
-
-/// Calls `f(from_index, to_index)` (C-order linear indices) for every `from` voxel whose centre
-/// lies in a `to` voxel ([`grid_axes`]), `from` voxels in C order.
-pub fn for_each_contained(
-    from: &VoxelGridSpec,
-    to: &VoxelGridSpec,
-    mut f: impl FnMut(usize, usize),
-) {
-    let [_, sy, sz] = from.dims;
-    let [_, gy, gz] = to.dims;
-    let [mx, my, mz] = grid_axes(from, to);
-    for (i, kx) in mx.iter().enumerate() {
-        let Some(kx) = kx else { continue };
-        for (j, ky) in my.iter().enumerate() {
-            let Some(ky) = ky else { continue };
-            for (k, kz) in mz.iter().enumerate() {
-                let Some(kz) = kz else { continue };
-                f((i * sy + j) * sz + k, (kx * gy + ky) * gz + kz);
-            }
-        }
-    }
-}
-
-/// Maps classes on a coarse `grid` onto a `fine` grid: each `fine` voxel takes the class of the
-/// `grid` voxel containing its centre ([`for_each_contained`]), `outside` where no `grid` voxel
-/// does (nearest-neighbour upsampling; the identity when the grids are equal).
-///
-/// # Panics
-/// If `coarse` does not hold `grid.num_voxels()` values.
-pub fn upsample_by_containment(
-    coarse: &[u8],
-    grid: &VoxelGridSpec,
-    fine: &VoxelGridSpec,
-    outside: u8,
-) -> Vec<u8> {
-    assert_eq!(
-        coarse.len(),
-        grid.num_voxels(),
-        "upsample_by_containment: {} values for a {:?} grid",
-        coarse.len(),
-        grid.dims
-    );
-    if grid == fine {
-        return coarse.to_vec();
-    }
-    let mut out = vec![outside; fine.num_voxels()];
-    for_each_contained(fine, grid, |f, c| out[f] = coarse[c]);
-    out
-}
-
-/// Resamples Occ3D labels (`[200][200][16]`, [`VoxelGridSpec::OCC3D`]) onto `grid` by
-/// **majority of the occupied**: each target voxel pools the Occ3D voxels whose centres it
-/// contains ([`for_each_contained`]) and takes their most frequent non-free class (ties: the
-/// lower class id), free (17) if all of them are free or it contains none. This is the
-/// SemanticKITTI rule for its coarser label scales (majority vote ignoring empty) and keeps thin
-/// layers such as the road surface, which sampling one point per coarse voxel would miss (the
-/// tiny preset's 1 m voxels hold 2.5 x 2.5 x 2.5 Occ3D voxels). The identity when `grid` is the
-/// Occ3D grid.
-pub fn resample_labels(occ3d: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
-    if *grid == VoxelGridSpec::OCC3D {
-        return occ3d.to_vec();
-    }
-    const CLASSES: usize = occ_core::classes::OCC3D_NUM_CLASSES;
-    let free = occ_core::classes::OCC3D_FREE;
-    let mut counts = vec![[0u16; CLASSES]; grid.num_voxels()];
-    for_each_contained(&VoxelGridSpec::OCC3D, grid, |src, dst| {
-        let c = occ3d[src];
-        if c != free && usize::from(c) < CLASSES {
-            let n = &mut counts[dst][usize::from(c)];
-            *n = n.saturating_add(1);
-        }
-    });
-    counts
-        .iter()
-        .map(|n| {
-            let (best, &count) = n
-                .iter()
-                .enumerate()
-                .rev()
-                .max_by_key(|&(_, c)| *c)
-                .unwrap_or((usize::from(free), &0));
-            if count == 0 { free } else { best as u8 }
-        })
-        .collect()
-}
-
 /// Samples from occ-data windows: camera inputs ([`load_window_inputs`]), Occ3D semantics of
 /// the current and future frames and LiDAR depth targets ([`window_depth_targets`]).
 pub struct WindowSource {
@@ -738,7 +633,6 @@ pub fn open_windows(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use occ_data::occ3d::OCC3D_SHAPE;
 
     #[test]
     fn epoch_order_is_a_seeded_permutation() {
@@ -816,108 +710,5 @@ mod tests {
         let mut l = Loader::new(Arc::new(Slow), cfg, 0, 0, 0);
         assert!(l.next_batch().is_some());
         drop(l);
-    }
-
-    #[test]
-    fn labels_pool_the_majority_of_the_occupied() {
-        let grid = VoxelGridSpec {
-            lower_m: [-8.0, -8.0, -1.0],
-            voxel_size_m: 1.0,
-            dims: [16, 16, 4],
-        };
-        let mut occ = vec![17u8; OCC3D_SHAPE.iter().product()];
-        // model voxel (8, 8, 0) = x, y in [0, 1), z in [-1, 0): Occ3D centres i, j = 100, 101
-        // (0.2, 0.6; 102's centre 1.0 is on the face and goes up), k = 0, 1 (-0.8, -0.4)
-        let at = |i: usize, j: usize, k: usize| (i * 200 + j) * 16 + k;
-        occ[at(100, 100, 0)] = 11;
-        occ[at(101, 100, 0)] = 11;
-        occ[at(100, 101, 1)] = 4;
-        // a thin ground layer (k = 0 only) fills the whole bottom level of its model voxel
-        let out = resample_labels(&occ, &grid);
-        let m = |x: usize, y: usize, z: usize| (x * 16 + y) * 4 + z;
-        assert_eq!(out[m(8, 8, 0)], 11);
-        // ties go to the lower class id
-        occ[at(101, 101, 1)] = 4;
-        assert_eq!(resample_labels(&occ, &grid)[m(8, 8, 0)], 4);
-        // (102, *, *) has centre x = 1.0 -> model x = 9
-        let mut one = vec![17u8; OCC3D_SHAPE.iter().product()];
-        one[at(102, 100, 0)] = 13;
-        let out = resample_labels(&one, &grid);
-        assert_eq!(out[m(9, 8, 0)], 13);
-        assert_eq!(out.iter().filter(|&&c| c != 17).count(), 1);
-    }
-
-    #[test]
-    fn labels_resample_by_voxel_centre() {
-        let mut occ = vec![17u8; OCC3D_SHAPE.iter().product()];
-        // Occ3D voxel containing (0.5, 0.5, 0.5): ((0.5 + 40) / 0.4, ..., (0.5 + 1) / 0.4)
-        let (ix, iy, iz) = (101, 101, 3);
-        occ[(ix * 200 + iy) * 16 + iz] = 4;
-        let grid = VoxelGridSpec {
-            lower_m: [-8.0, -8.0, -1.0],
-            voxel_size_m: 1.0,
-            dims: [16, 16, 4],
-        };
-        let out = resample_labels(&occ, &grid);
-        assert_eq!(out.len(), 16 * 16 * 4);
-        assert_eq!(out[(8 * 16 + 8) * 4 + 1], 4);
-        assert_eq!(out.iter().filter(|&&c| c != 17).count(), 1);
-        assert_eq!(resample_labels(&occ, &VoxelGridSpec::OCC3D), occ);
-    }
-
-    #[test]
-    fn demo_grid_pools_every_occ3d_voxel_once() {
-        // the demo preset's 2 m voxels from (-40, -40, -1): 5 Occ3D voxels per model voxel along
-        // x and y, and along z 5, 5, 5 and the top Occ3D layer (z centre 5.2 m) in [5, 7)
-        let grid = occ_model::ForecastOccConfig::demo()
-            .img_view_transformer
-            .grid();
-        let axes = occ3d_to_grid_axes(&grid);
-        for (a, axis) in axes.iter().enumerate() {
-            assert!(
-                axis.iter().all(Option::is_some),
-                "axis {a}: an Occ3D voxel is outside"
-            );
-            let mut per = vec![0usize; grid.dims[a]];
-            for k in axis.iter().flatten() {
-                per[*k] += 1;
-            }
-            let expected: Vec<usize> = if a < 2 { vec![5; 40] } else { vec![5, 5, 5, 1] };
-            assert_eq!(per, expected, "axis {a}");
-            // monotone: neighbouring Occ3D voxels go to the same or the next model voxel
-            assert!(axis.windows(2).all(|w| w[1].unwrap() - w[0].unwrap() <= 1));
-        }
-        // a one-layer road at the bottom (k = 0) labels the bottom model layer everywhere, and a
-        // car standing on it (k = 1..=3, majority of its model voxel's occupied) wins there
-        let at = |i: usize, j: usize, k: usize| (i * 200 + j) * 16 + k;
-        let mut occ = vec![17u8; OCC3D_SHAPE.iter().product()];
-        for i in 0..200 {
-            for j in 0..200 {
-                occ[at(i, j, 0)] = 11;
-            }
-        }
-        for k in 1..=3 {
-            occ[at(0, 199, k)] = 4;
-            occ[at(1, 199, k)] = 4;
-        }
-        let out = resample_labels(&occ, &grid);
-        let m = |x: usize, y: usize, z: usize| (x * 40 + y) * 4 + z;
-        assert_eq!(out[m(0, 39, 0)], 11, "25 road voxels beat 6 car voxels");
-        for k in 1..=4 {
-            occ[at(2, 199, k)] = 4;
-            occ[at(3, 199, k)] = 4;
-            occ[at(4, 199, k)] = 4;
-            occ[at(0, 198, k)] = 4;
-            occ[at(1, 198, k)] = 4;
-        }
-        // 6 + 3 x 4 + 2 x 4 = 26 car voxels beat the 25 road voxels
-        assert_eq!(resample_labels(&occ, &grid)[m(0, 39, 0)], 4);
-        let road = out.iter().enumerate().filter(|&(_, &c)| c == 11).count();
-        assert_eq!(road, 40 * 40);
-        assert!(
-            out.iter()
-                .enumerate()
-                .all(|(v, &c)| (v % 4 == 0) == (c == 11) && (v % 4 == 0 || c == 17))
-        );
     }
 }

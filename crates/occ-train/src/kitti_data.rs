@@ -23,12 +23,12 @@
 //! - **no LiDAR depth supervision** yet (`velodyne/*.bin` is not read): samples carry no depth
 //!   maps, so the depth loss is off for KITTI.
 
+pub use crate::grid_map::{EMPTY_FRACTION, model_to_kitti, resample_kitti_labels};
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use glam::DMat4;
 use occ_core::VoxelGridSpec;
-use occ_core::classes::KITTI_IGNORE;
 use occ_data::OccDataError;
 use occ_data::camera_input::{AugMode, CameraInputConfig, decode_image, image_dimensions};
 use occ_data::kitti::{
@@ -37,9 +37,7 @@ use occ_data::kitti::{
 use occ_model::{CameraGeometry, ForecastOccConfig, SampleGeometry};
 use rayon::prelude::*;
 
-use crate::data::{
-    Sample, SampleSource, SourceMode, camera_config, for_each_contained, upsample_by_containment,
-};
+use crate::data::{Sample, SampleSource, SourceMode, camera_config};
 use crate::{OccTrainError, Result};
 
 /// Calibration and velodyne poses of one sequence.
@@ -290,135 +288,5 @@ impl SampleSource for KittiSource {
     }
     fn get(&self, index: usize, aug_seed: u64) -> Result<Sample> {
         self.sample(index, aug_seed)
-    }
-}
-
-/// Resamples an SSC target on the SemanticKITTI grid ([`VoxelGridSpec::KITTI`], classes 0..19,
-/// 255 ignore) onto `grid` by the rule MonoScene uses for its coarser label scales
-/// (`_downsample_label`): each target voxel pools the KITTI voxels whose centres it contains;
-/// if more than [`EMPTY_FRACTION`] of them are empty (0) or ignored (255) it is empty when
-/// empty outnumbers ignore, else ignore; otherwise it takes the most frequent class among
-/// 1..19 (ties: the lower id). A voxel that pools nothing is ignore. The identity on the KITTI
-/// grid.
-pub fn resample_kitti_labels(target: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
-    let kitti = VoxelGridSpec::KITTI;
-    if *grid == kitti {
-        return target.to_vec();
-    }
-    const CLASSES: usize = occ_core::classes::KITTI_NUM_CLASSES;
-    // per target voxel: counts of classes 0..19, then ignore (index 20)
-    let mut counts = vec![[0u32; CLASSES + 1]; grid.num_voxels()];
-    for_each_contained(&kitti, grid, |src, dst| {
-        counts[dst][usize::from(target[src]).min(CLASSES)] += 1;
-    });
-    counts
-        .iter()
-        .map(|n| {
-            let total: u32 = n.iter().sum();
-            let (empty, ignore) = (n[0], n[CLASSES]);
-            if total == 0 {
-                return KITTI_IGNORE;
-            }
-            if f64::from(empty + ignore) > EMPTY_FRACTION * f64::from(total) {
-                return if empty > ignore { 0 } else { KITTI_IGNORE };
-            }
-            let (best, _) = n[1..CLASSES]
-                .iter()
-                .enumerate()
-                .rev()
-                .max_by_key(|&(_, c)| *c)
-                .unwrap_or((0, &0));
-            best as u8 + 1
-        })
-        .collect()
-}
-
-/// Share of empty + ignored voxels above which a pooled voxel is not occupied
-/// ([`resample_kitti_labels`]; MonoScene's 0.95).
-pub const EMPTY_FRACTION: f64 = 0.95;
-
-/// Maps one horizon of model-grid classes onto the SemanticKITTI grid: each KITTI voxel takes
-/// the class of the model voxel containing its centre, empty (0) outside the model grid
-/// (nearest-neighbour upsampling; the identity on the KITTI grid).
-///
-/// # Panics
-/// If `model` does not hold `grid.num_voxels()` values.
-pub fn model_to_kitti(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
-    upsample_by_containment(model, grid, &VoxelGridSpec::KITTI, 0)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn kitti_labels_pool_by_occupied_majority_with_ignore() {
-        // a 2x2x2 grid of 0.4 m voxels from the KITTI origin: each pools 2x2x2 KITTI voxels
-        let grid = VoxelGridSpec {
-            lower_m: [0.0, -25.6, -2.0],
-            voxel_size_m: 0.4,
-            dims: [2, 2, 2],
-        };
-        let kitti = VoxelGridSpec::KITTI;
-        let [_, sy, sz] = kitti.dims;
-        let mut target = vec![KITTI_IGNORE; kitti.num_voxels()];
-        let at = |x: usize, y: usize, z: usize| (x * sy + y) * sz + z;
-        // model voxel (0,0,0): two cars (1), one road (9), five empty -> car
-        target[at(0, 0, 0)] = 1;
-        target[at(1, 0, 0)] = 1;
-        target[at(0, 1, 0)] = 9;
-        for (x, y, z) in [(1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)] {
-            target[at(x, y, z)] = 0;
-        }
-        // model voxel (1,0,0): five empty, three ignore -> empty
-        for (x, y, z) in [(2, 0, 0), (3, 0, 0), (2, 1, 0), (3, 1, 0), (2, 0, 1)] {
-            target[at(x, y, z)] = 0;
-        }
-        // model voxel (1,1,0): one empty, seven ignore -> ignore
-        target[at(2, 2, 0)] = 0;
-        // model voxel (0,1,0): a tie road/sidewalk (9, 11), six ignore (75 %) -> the lower id
-        target[at(0, 2, 0)] = 11;
-        target[at(0, 3, 0)] = 9;
-        let pooled = resample_kitti_labels(&target, &grid);
-        assert_eq!(pooled.len(), 8);
-        let idx = |x: usize, y: usize, z: usize| (x * 2 + y) * 2 + z;
-        assert_eq!(pooled[idx(0, 0, 0)], 1);
-        assert_eq!(pooled[idx(1, 0, 0)], 0);
-        assert_eq!(pooled[idx(1, 1, 0)], KITTI_IGNORE);
-        assert_eq!(pooled[idx(0, 1, 0)], 9);
-        // only ignore pooled -> ignore
-        assert_eq!(pooled[idx(0, 0, 1)], KITTI_IGNORE);
-        assert_eq!(pooled[idx(1, 1, 1)], KITTI_IGNORE);
-        // identity on the KITTI grid
-        assert_eq!(resample_kitti_labels(&target, &kitti), target);
-    }
-
-    #[test]
-    fn model_predictions_map_back_by_containment() {
-        let grid = VoxelGridSpec {
-            lower_m: [0.0, -25.6, -2.0],
-            voxel_size_m: 25.6,
-            dims: [2, 2, 1],
-        };
-        let model = [1u8, 2, 3, 4];
-        let out = model_to_kitti(&model, &grid);
-        let [_, sy, sz] = VoxelGridSpec::KITTI.dims;
-        let at = |x: usize, y: usize, z: usize| (x * sy + y) * sz + z;
-        assert_eq!(out[at(0, 0, 0)], 1);
-        assert_eq!(out[at(0, 255, 0)], 2);
-        assert_eq!(out[at(255, 0, 0)], 3);
-        assert_eq!(out[at(255, 255, 0)], 4);
-        // the grid's one z layer (-2 m to 23.6 m) holds every KITTI layer
-        assert_eq!(out[at(128, 128, 31)], 4);
-        let above = VoxelGridSpec {
-            dims: [2, 2, 1],
-            voxel_size_m: 25.6,
-            lower_m: [0.0, -25.6, 3.0],
-        };
-        assert_eq!(
-            model_to_kitti(&model, &above)[at(0, 0, 0)],
-            0,
-            "outside = empty"
-        );
     }
 }

@@ -8,6 +8,7 @@
 //! - [`ema`]: MEGVII EMA of every float state entry (weights and BatchNorm statistics);
 //! - [`checkpoint`]: atomic checkpoints keyed by parameter path, with the resolved config beside
 //!   them, and resume from the latest one;
+//! - [`grid_map`]: labels onto a model grid and predictions back onto the dataset's grid;
 //! - [`data`]: batches, the [`data::BatchSource`] trait, a prefetching loader with worker threads
 //!   and the source over occ-data windows;
 //! - [`trainer`]: the custom loop for the two official stages and the public [`train`] entry,
@@ -30,6 +31,7 @@ pub mod data;
 pub mod demo;
 pub mod ema;
 pub mod error;
+pub mod grid_map;
 pub mod kitti_data;
 pub mod losses;
 pub mod optim;

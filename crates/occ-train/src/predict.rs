@@ -24,6 +24,7 @@
 //! end time also counts loading (JPEG decode, resize, normalisation; one prefetching worker),
 //! the grid mapping and the compressed writes.
 
+pub use crate::grid_map::model_to_occ3d;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -41,9 +42,7 @@ use occ_model::{
     ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, StageTimes, StreamingForecaster,
 };
 
-use crate::data::{
-    Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource, upsample_by_containment,
-};
+use crate::data::{Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource};
 use crate::kitti_data::{KittiSource, is_kitti_root, model_to_kitti};
 use crate::weights::{Architecture, WeightsFormat, load_weights};
 use crate::{OccTrainError, Result};
@@ -752,21 +751,6 @@ fn horizons_from_classes(
     })
 }
 
-/// Maps one horizon of model-grid classes (`grid.dims`, `[x][y][z]` C order) onto the Occ3D
-/// grid ([`VoxelGridSpec::OCC3D`], 200x200x16): each Occ3D voxel takes the class of the model
-/// voxel that contains its **centre** ([`crate::data::upsample_by_containment`]: voxels are
-/// half-open `[lo, lo + size)` per axis, so a centre exactly on a model voxel face goes to the
-/// upper voxel); Occ3D voxels whose centre lies outside the model grid are free (17). For a
-/// coarser model grid every model voxel thus fills the block of Occ3D voxels whose centres it
-/// contains (nearest-neighbour upsampling); the identity when `grid` is the Occ3D grid. The
-/// training labels use the same containment the other way ([`crate::data::resample_labels`]).
-///
-/// # Panics
-/// If `model.len()` is not `grid.num_voxels()` (programmer error).
-pub fn model_to_occ3d(model: &[u8], grid: &VoxelGridSpec) -> Vec<u8> {
-    upsample_by_containment(model, grid, &VoxelGridSpec::OCC3D, OCC3D_FREE)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -823,99 +807,5 @@ mod tests {
         assert_eq!(pictured_windows(10, 4), vec![0, 2, 5, 7]);
         assert_eq!(pictured_windows(3, 4), vec![0, 1, 2]);
         assert_eq!(pictured_windows(1, 1), vec![0]);
-    }
-
-    #[test]
-    fn each_occ3d_voxel_takes_the_model_voxel_holding_its_centre() {
-        // a 4x4x2 model grid of 2 m voxels from (-4, -4, -1): x, y in [-4, 4), z in [-1, 3)
-        let grid = VoxelGridSpec {
-            lower_m: [-4.0, -4.0, -1.0],
-            voxel_size_m: 2.0,
-            dims: [4, 4, 2],
-        };
-        let mut model = vec![OCC3D_FREE; 4 * 4 * 2];
-        // model voxel (2, 1, 0): x in [0, 2), y in [-2, 0), z in [-1, 1)
-        model[(2 * 4 + 1) * 2] = 4;
-        let out = model_to_occ3d(&model, &grid);
-        assert_eq!(out.len(), 200 * 200 * 16);
-        // Occ3D centres -40 + 0.4 i + 0.2: x in [0, 2) -> i = 100..=104; y in [-2, 0) ->
-        // j = 95..=99; z centres -1 + 0.4 k + 0.2 in [-1, 1) -> k = 0..=4
-        let expected: Vec<usize> = (100..105)
-            .flat_map(|i| (95..100).flat_map(move |j| (0..5).map(move |k| (i * 200 + j) * 16 + k)))
-            .collect();
-        let got: Vec<usize> = (0..out.len()).filter(|&v| out[v] == 4).collect();
-        assert_eq!(got, expected);
-        // everything else is free, also outside the model grid
-        assert!(out.iter().all(|&c| c == 4 || c == OCC3D_FREE));
-        // the grid's extent: model x in [-4, 4) covers the Occ3D centres i = 90..=109 only
-        let full = vec![7u8; 4 * 4 * 2];
-        let out = model_to_occ3d(&full, &grid);
-        let covered: Vec<usize> = (0..200)
-            .filter(|&i| out[(i * 200 + 100) * 16] == 7)
-            .collect();
-        assert_eq!(covered, (90..110).collect::<Vec<_>>());
-        // z: [-1, 3) covers k = 0..=9
-        let zs: Vec<usize> = (0..16)
-            .filter(|&k| out[(100 * 200 + 100) * 16 + k] == 7)
-            .collect();
-        assert_eq!(zs, (0..10).collect::<Vec<_>>());
-        // identity on the Occ3D grid
-        let ident: Vec<u8> = (0..200 * 200 * 16).map(|v| (v % 18) as u8).collect();
-        assert_eq!(model_to_occ3d(&ident, &VoxelGridSpec::OCC3D), ident);
-    }
-
-    #[test]
-    fn tiny_grid_maps_to_the_central_block() {
-        // the tiny preset: 16x16x4 at 1 m from (-8, -8, -1)
-        let grid = ForecastOccConfig::tiny().img_view_transformer.grid();
-        let model: Vec<u8> = (0..grid.num_voxels()).map(|v| (v % 17) as u8).collect();
-        let out = model_to_occ3d(&model, &grid);
-        // Occ3D voxel (i, j, k) centre -> model voxel floor((c + 8) / 1)
-        for (i, j, k) in [(80, 80, 0), (99, 100, 3), (119, 81, 8), (85, 113, 9)] {
-            let c = |n: usize, lo: f64| -40.0 + 0.4 * n as f64 + 0.2 - lo;
-            let (kx, ky) = (c(i, -8.0).floor() as usize, c(j, -8.0).floor() as usize);
-            let kz = (-1.0 + 0.4 * k as f64 + 0.2 + 1.0 + 1e-9).floor() as usize;
-            assert_eq!(
-                out[(i * 200 + j) * 16 + k],
-                model[(kx * 16 + ky) * 4 + kz],
-                "({i}, {j}, {k})"
-            );
-        }
-        // outside the 16 m square and above 3 m: free
-        assert_eq!(out[(79 * 200 + 100) * 16], OCC3D_FREE);
-        assert_eq!(out[(120 * 200 + 100) * 16], OCC3D_FREE);
-        assert_eq!(out[(100 * 200 + 100) * 16 + 10], OCC3D_FREE);
-        let inside = out.iter().filter(|&&c| c != OCC3D_FREE).count();
-        let model_free = model.iter().filter(|&&c| c == OCC3D_FREE).count();
-        assert!(
-            inside <= 40 * 40 * 10 && inside > 0,
-            "{inside} {model_free}"
-        );
-    }
-
-    #[test]
-    fn demo_grid_covers_every_occ3d_voxel_and_round_trips_pooled_labels() {
-        // the demo preset: 40x40x4 at 2 m from (-40, -40, -1), i.e. 5 Occ3D voxels (0.4 m) per
-        // model voxel along x and y and a non-multiple along z (7 m top vs 5.4 m)
-        let grid = ForecastOccConfig::demo().img_view_transformer.grid();
-        // every Occ3D voxel takes a model voxel: nothing outside the grid stays free
-        let full: Vec<u8> = (0..grid.num_voxels()).map(|v| (v % 17) as u8).collect();
-        let out = model_to_occ3d(&full, &grid);
-        assert!(out.iter().all(|&c| c != OCC3D_FREE));
-        // the mapping is the pooling's inverse on labels that are constant per model voxel:
-        // pooling the mapped volume gives the model labels back
-        assert_eq!(crate::data::resample_labels(&out, &grid), full);
-        // spot checks of the nearest rule: Occ3D (i, j, k) -> floor((centre - lower) / 2)
-        for (i, j, k) in [(0, 0, 0), (4, 5, 4), (199, 100, 15), (102, 97, 12)] {
-            let c = |n: usize, lo: f64| -40.0 + 0.4 * n as f64 + 0.2 - lo;
-            let kx = (c(i, -40.0) / 2.0).floor() as usize;
-            let ky = (c(j, -40.0) / 2.0).floor() as usize;
-            let kz = ((-1.0 + 0.4 * k as f64 + 0.2 + 1.0) / 2.0).floor() as usize;
-            assert_eq!(
-                out[(i * 200 + j) * 16 + k],
-                full[(kx * 40 + ky) * 4 + kz],
-                "({i}, {j}, {k})"
-            );
-        }
     }
 }
