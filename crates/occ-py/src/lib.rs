@@ -216,9 +216,7 @@ impl Model {
     fn cams_used(&self) -> Vec<usize> {
         self.loaded
             .data
-            .cams
-            .clone()
-            .unwrap_or_else(|| (0..self.loaded.model_config.num_cams).collect())
+            .cams_or_first(self.loaded.model_config.num_cams)
     }
 }
 

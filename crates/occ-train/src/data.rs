@@ -468,10 +468,7 @@ impl WindowSource {
     ) -> Result<Self> {
         let version = resolve_version(data_root, &data.version)?;
         let (nusc, windows) = open_windows(data_root, &version, split)?;
-        let cams = data
-            .cams
-            .clone()
-            .unwrap_or_else(|| (0..model_cfg.num_cams).collect());
+        let cams = data.cams_or_first(model_cfg.num_cams);
         let repeated = cams.iter().enumerate().any(|(i, c)| cams[..i].contains(c));
         if cams.len() != model_cfg.num_cams || cams.iter().any(|&c| c >= NUM_CAMS) || repeated {
             return Err(OccTrainError::Config(format!(

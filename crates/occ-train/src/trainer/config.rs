@@ -86,6 +86,14 @@ impl Default for DataConfig {
     }
 }
 
+impl DataConfig {
+    /// The official camera indices fed to a model of `num_cams` cameras: [`Self::cams`], or
+    /// the first `num_cams` when it is `None`.
+    pub fn cams_or_first(&self, num_cams: usize) -> Vec<usize> {
+        self.cams.clone().unwrap_or_else(|| (0..num_cams).collect())
+    }
+}
+
 /// Everything [`train`](crate::trainer::train) needs; serde with explicit defaults and
 /// `deny_unknown_fields`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
