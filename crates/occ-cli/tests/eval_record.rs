@@ -3,17 +3,8 @@
 //! the metric card (under the table and as `card` in metrics.json).
 
 use std::path::Path;
-use std::process::Command;
 
-fn forecastocc(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_forecastocc"))
-        .args(args)
-        .output()
-        .expect("runs");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{args:?}: {stderr}");
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+use crate::forecastocc_ok as forecastocc;
 
 fn row<'a>(table: &'a str, name: &str) -> &'a str {
     table

@@ -5,3 +5,18 @@ mod corruptions;
 mod eval_record;
 mod kill_resume;
 mod view;
+
+/// Runs the `forecastocc` binary with `args`, asserts that it succeeded (showing its stderr
+/// otherwise) and returns its stdout.
+fn forecastocc_ok(args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_forecastocc"))
+        .args(args)
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}

@@ -5,21 +5,13 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
+use crate::forecastocc_ok as ok;
+
 fn run(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_forecastocc"))
         .args(args)
         .output()
         .expect("runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = run(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 fn fails(args: &[&str]) -> String {

@@ -193,6 +193,15 @@ pub fn read_forecast_file(
     let array = npz.read(PREDICTION_KEY)?;
     array.check_dtype(&[Dtype::U8], PREDICTION_KEY, path)?;
     array.check_shape(&grid.file_shape(), PREDICTION_KEY, path)?;
+    horizons_of(array, grid, path)
+}
+
+/// The range-checked horizons of a `semantics` array already known to have `grid`'s shape.
+fn horizons_of(
+    array: NpyArray,
+    grid: ForecastGrid,
+    path: &Path,
+) -> Result<[Vec<u8>; NUM_HORIZONS], OccDataError> {
     let data = array.into_bytes();
     check_range(&data, grid, path)?;
     let voxels = grid.num_voxels();
@@ -227,13 +236,7 @@ pub fn read_forecast_any(
             ),
         ));
     };
-    let data = array.into_bytes();
-    check_range(&data, grid, path)?;
-    let voxels = grid.num_voxels();
-    Ok((
-        grid,
-        std::array::from_fn(|h| data[h * voxels..(h + 1) * voxels].to_vec()),
-    ))
+    Ok((grid, horizons_of(array, grid, path)?))
 }
 
 #[cfg(test)]

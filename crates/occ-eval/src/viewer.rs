@@ -27,6 +27,7 @@ use serde_json::json;
 
 use crate::evaluate::{EvalError, load_nuscenes};
 use crate::predictions::{ForecastGrid, HORIZON_LABELS, NUM_HORIZONS, read_forecast_any};
+use crate::report::escape;
 use crate::viz::{ClassTable, KITTI_CLASSES, OCC3D_CLASSES};
 
 /// three.js, bundled (see `assets/README.md`).
@@ -226,13 +227,6 @@ aside h2{font-size:14px;margin:12px 0 4px}.row{display:block;margin:6px 0}\
 .hint{color:#999;font-size:12px}#horizon{width:120px;vertical-align:middle}\
 .cls{display:flex;align-items:center;gap:6px;margin:2px 0}\
 .sw{display:inline-block;width:14px;height:14px;border:1px solid #555}";
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-}
 
 fn zlib(bytes: &[u8]) -> Vec<u8> {
     let mut enc = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::new(6));
