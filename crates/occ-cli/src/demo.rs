@@ -349,7 +349,7 @@ fn train_and_evaluate(
                 path: occ_eval::predictions::prediction_path(dir, &window.current),
             })
             .collect();
-        occ_eval::viewer::forecast_page(&sources, Some(nuscenes_root), Some(&window.current))?
+        occ_eval::viewer::window_page(&sources, nuscenes_root, window)?
             .write(&report_dir.join(&view))?;
         report.push(Block::Embed {
             path: view,

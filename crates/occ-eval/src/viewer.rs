@@ -307,6 +307,101 @@ pub fn forecast_page(
     gt_root: Option<&Path>,
     sample: Option<&str>,
 ) -> std::result::Result<ViewerPage, EvalError> {
+    let (grid, panels) = forecast_panels(forecasts)?;
+    let key = match sample {
+        Some(s) => s.to_owned(),
+        None => key_of_path(&forecasts[0].path, grid).ok_or_else(|| {
+            OccDataError::invalid(
+                &forecasts[0].path,
+                "cannot tell the sample from this file name",
+            )
+        })?,
+    };
+    let Some(root) = gt_root else {
+        return Ok(page(forecasts, grid, panels, format!("sample {key}")));
+    };
+    match grid {
+        ForecastGrid::Occ3d => {
+            let nusc = load_nuscenes(root)?;
+            let window = find_window(&nusc, &key).ok_or_else(|| EvalError::NoSamples {
+                reason: format!(
+                    "sample {key} is not the current keyframe of a forecasting window \
+                     (one with three future keyframes in its scene)"
+                ),
+                path: root.to_path_buf(),
+            })?;
+            with_gt(forecasts, root, &window, panels)
+        }
+        ForecastGrid::Kitti => {
+            let bad = || EvalError::NoSamples {
+                reason: format!(
+                    "sample {key:?} is not SS/FFFFFF with a labelled frame and labelled \
+                     targets +10, +20, +30 frames on"
+                ),
+                path: root.to_path_buf(),
+            };
+            let (seq, frame) = key.split_once('/').ok_or_else(bad)?;
+            let (Ok(seq), Ok(frame)) = (seq.parse::<u32>(), frame.parse::<u32>()) else {
+                return Err(bad());
+            };
+            let layout = KittiLayout::discover(root)?;
+            let found = kitti_sequence_samples(&layout, seq)?
+                .into_iter()
+                .find(|s| s.frame == frame)
+                .ok_or_else(bad)?;
+            let mut panels = panels;
+            panels.insert(0, kitti_gt_panel(&layout, &found)?);
+            let subtitle = format!(
+                "sequence {seq:02} · sample {key} · ground truth from {}",
+                root.display()
+            );
+            Ok(page(forecasts, grid, panels, subtitle))
+        }
+    }
+}
+
+/// [`forecast_page`] for a nuScenes window the caller already has (the demo report): its
+/// ground truth under `occ_root`, then one panel per forecast file (on the Occ3D grid).
+///
+/// # Errors
+/// As [`forecast_page`]; forecasts on the KITTI grid are an error naming the first file.
+pub fn window_page(
+    forecasts: &[ForecastSource],
+    occ_root: &Path,
+    window: &Window,
+) -> std::result::Result<ViewerPage, EvalError> {
+    let (grid, panels) = forecast_panels(forecasts)?;
+    if grid != ForecastGrid::Occ3d {
+        return Err(OccDataError::invalid(
+            &forecasts[0].path,
+            "a nuScenes window needs forecasts on the Occ3D grid",
+        )
+        .into());
+    }
+    with_gt(forecasts, occ_root, window, panels)
+}
+
+/// The Occ3D page of `window`: its ground-truth panel first, then `panels`.
+fn with_gt(
+    forecasts: &[ForecastSource],
+    occ_root: &Path,
+    window: &Window,
+    mut panels: Vec<ViewerPanel>,
+) -> std::result::Result<ViewerPage, EvalError> {
+    panels.insert(0, occ3d_gt_panel(occ_root, window)?);
+    let subtitle = format!(
+        "{} · sample {} · ground truth from {}",
+        window.scene_name,
+        window.current,
+        occ_root.display()
+    );
+    Ok(page(forecasts, ForecastGrid::Occ3d, panels, subtitle))
+}
+
+/// One panel per forecast file, all on one grid.
+fn forecast_panels(
+    forecasts: &[ForecastSource],
+) -> std::result::Result<(ForecastGrid, Vec<ViewerPanel>), EvalError> {
     let Some(first) = forecasts.first() else {
         return Err(EvalError::NoSamples {
             reason: "no forecast file to show".into(),
@@ -335,63 +430,22 @@ pub fn forecast_page(
             observed: None,
         });
     }
-    let grid = grid.unwrap_or(ForecastGrid::Occ3d);
-    let key = match sample {
-        Some(s) => s.to_owned(),
-        None => key_of_path(&first.path, grid).ok_or_else(|| {
-            OccDataError::invalid(&first.path, "cannot tell the sample from this file name")
-        })?,
-    };
-    let mut subtitle = format!("sample {key}");
-    if let Some(root) = gt_root {
-        let (gt, where_) = match grid {
-            ForecastGrid::Occ3d => {
-                let nusc = load_nuscenes(root)?;
-                let window = find_window(&nusc, &key).ok_or_else(|| EvalError::NoSamples {
-                    reason: format!(
-                        "sample {key} is not the current keyframe of a forecasting window \
-                         (one with three future keyframes in its scene)"
-                    ),
-                    path: root.to_path_buf(),
-                })?;
-                (occ3d_gt_panel(root, &window)?, window.scene_name.clone())
-            }
-            ForecastGrid::Kitti => {
-                let bad = || EvalError::NoSamples {
-                    reason: format!(
-                        "sample {key:?} is not SS/FFFFFF with a labelled frame and labelled \
-                         targets +10, +20, +30 frames on"
-                    ),
-                    path: root.to_path_buf(),
-                };
-                let (seq, frame) = key.split_once('/').ok_or_else(bad)?;
-                let (Ok(seq), Ok(frame)) = (seq.parse::<u32>(), frame.parse::<u32>()) else {
-                    return Err(bad());
-                };
-                let layout = KittiLayout::discover(root)?;
-                let found = kitti_sequence_samples(&layout, seq)?
-                    .into_iter()
-                    .find(|s| s.frame == frame)
-                    .ok_or_else(bad)?;
-                (
-                    kitti_gt_panel(&layout, &found)?,
-                    format!("sequence {seq:02}"),
-                )
-            }
-        };
-        panels.insert(0, gt);
-        subtitle = format!(
-            "{where_} · {subtitle} · ground truth from {}",
-            root.display()
-        );
-    }
+    Ok((grid.unwrap_or(ForecastGrid::Occ3d), panels))
+}
+
+fn page(
+    forecasts: &[ForecastSource],
+    grid: ForecastGrid,
+    panels: Vec<ViewerPanel>,
+    subtitle: String,
+) -> ViewerPage {
     let names: Vec<&str> = forecasts.iter().map(|f| f.name.as_str()).collect();
-    Ok(ViewerPage {
+    ViewerPage {
         title: format!("forecastocc view: {}", names.join(", ")),
         subtitle,
         grid,
         panels,
-    })
+    }
 }
 
 /// The forecasting window (any split) whose current keyframe is `token`.
@@ -474,6 +528,39 @@ mod tests {
         assert_eq!(p, gt);
         // a mostly free grid compresses to almost nothing
         assert!(data["panels"][1]["frames"][0].as_str().expect("f").len() < 4_000);
+    }
+
+    #[test]
+    fn a_known_window_gives_the_page_of_its_sample() {
+        use indicatif::ProgressBar;
+        let data = tempfile::tempdir().expect("tempdir");
+        let config = occ_synth::NuScenesSynthConfig {
+            seed: 5,
+            num_scenes: 2,
+            keyframes_per_scene: 8,
+            image_size: (96, 54),
+            ..Default::default()
+        };
+        occ_synth::write_nuscenes(&config, data.path(), &ProgressBar::hidden()).expect("synth");
+        let pred = tempfile::tempdir().expect("tempdir");
+        crate::baselines::future_gt_oracle(
+            data.path(),
+            pred.path(),
+            Split::Val,
+            &ProgressBar::hidden(),
+        )
+        .expect("oracle");
+        let nusc = load_nuscenes(data.path()).expect("tables");
+        let window = build_windows(&nusc, Split::Val).expect("windows")[0].clone();
+        let sources = [ForecastSource {
+            name: "future GT".into(),
+            path: crate::predictions::prediction_path(pred.path(), &window.current),
+        }];
+        let known = window_page(&sources, data.path(), &window).expect("window page");
+        let found = forecast_page(&sources, Some(data.path()), None).expect("page");
+        assert_eq!(known.to_html(), found.to_html());
+        assert_eq!(known.panels.len(), 2);
+        assert!(known.subtitle.contains(&window.scene_name));
     }
 
     #[test]
