@@ -4,14 +4,14 @@ use std::path::PathBuf;
 
 use anyhow::{Context as _, bail};
 use clap::{Args, ValueEnum};
-use occ_model::ForecastOccConfig;
 use occ_model::bench::{BenchOptions, run_bench};
-use occ_model::kernels::KernelMode;
+use occ_model::{ForecastOccConfig, KernelMode};
 
-/// Which convolution and attention implementation the CPU uses at inference.
+/// Which convolution and attention implementation the CPU uses at inference (the engine that
+/// `bench`, `predict` and `stream` build once, `occ_model::engine`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum KernelsArg {
-    /// occ_model::kernels: 3D convolutions on channels-last volumes (stride-1 3x3x3 as
+    /// The compiled CPU engine (occ_model::kernels): 3D convolutions on channels-last volumes (stride-1 3x3x3 as
     /// Winograd F(2x2x2, 3x3x3), the others as implicit GEMM), 2D convolutions (image backbone,
     /// DepthNet) and attention as direct GEMMs, BatchNorm folded.
     Fast,
@@ -19,6 +19,17 @@ pub enum KernelsArg {
     Direct,
     /// burn-flex's stock ops (im2col conv2d / conv3d, separate BatchNorm, stock attention).
     Stock,
+}
+
+impl KernelsArg {
+    /// The engine's mode.
+    pub fn mode(self) -> KernelMode {
+        match self {
+            Self::Fast => KernelMode::Fast,
+            Self::Direct => KernelMode::Direct,
+            Self::Stock => KernelMode::Stock,
+        }
+    }
 }
 
 /// Where to run.
@@ -86,11 +97,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     }
     let opts = BenchOptions {
         name,
-        kernels: match args.kernels {
-            KernelsArg::Fast => KernelMode::Fast,
-            KernelsArg::Direct => KernelMode::Direct,
-            KernelsArg::Stock => KernelMode::Stock,
-        },
+        kernels: args.kernels.mode(),
         repeat: args.repeat,
         streaming: args.streaming,
     };

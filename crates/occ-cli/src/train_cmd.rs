@@ -14,6 +14,7 @@ use occ_train::{
     Architecture, ForecasterChoice, PredictMethod, PredictOptions, Stage, TrainConfig,
 };
 
+use crate::bench_cmd::KernelsArg;
 use crate::commands::progress_bar;
 
 /// Training stage.
@@ -276,6 +277,10 @@ pub struct PredictArgs {
     /// the split; 0 = none. With --sample, that window.
     #[arg(long, default_value_t = 4, value_name = "N")]
     pub pngs: usize,
+    /// What runs the model on the CPU: the compiled engine (fast: folded kernels, Winograd 3D
+    /// convolutions; direct: without Winograd) or burn's stock ops. Recorded in predict.json.
+    #[arg(long, value_enum, default_value_t = KernelsArg::Fast)]
+    pub kernels: KernelsArg,
 }
 
 /// The training config of `args`: `--train-config` (or the defaults), then every flag given.
@@ -422,6 +427,7 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         },
         compat: args.compat,
         pngs: args.pngs,
+        kernels: args.kernels.mode(),
     };
     let bar = progress_bar(if args.streaming { "stream" } else { "predict" });
     let summary = occ_train::predict_with(&args.weights, &args.data, split, &args.out, &opts, &bar)

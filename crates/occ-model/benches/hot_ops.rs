@@ -18,8 +18,9 @@ use occ_model::backbone::efficientnet::EfficientNetConfig;
 use occ_model::common::{Act, ConvModule3d};
 use occ_model::forecast::decoder_layer::DetrDecoderLayerConfig;
 use occ_model::kernels::conv3d::{Epilogue, FoldedConv3d};
+use occ_model::kernels::efficientnet::FoldedEfficientNet;
 use occ_model::kernels::volume::{volumes_from_tensor, volumes_to_tensor};
-use occ_model::kernels::{KernelMode, with_kernels, with_mode};
+use occ_model::ops::{Ops, Stock};
 use occ_model::view::voxel_pool::{PoolIndexHost, voxel_pool};
 
 fn conv3d(c: &mut Criterion) {
@@ -35,29 +36,25 @@ fn conv3d(c: &mut Criterion) {
     ] {
         let m = ConvModule3d::new([cin, cout], k, s, false, Some(1e-5), Act::Relu, &d);
         g.bench_function(format!("{name}/stock"), |b| {
-            b.iter(|| with_kernels(false, || m.forward(x.clone()).into_data()))
+            b.iter(|| m.forward(x.clone()).into_data())
         });
         // inside the network the volume stays channels-last between convolutions; `kernels`
-        // is the default mode (Winograd for 3x3x3 stride 1), `direct` the implicit GEMM
+        // is the default mode (Winograd for 3x3x3 stride 1), `direct` the implicit GEMM; the
+        // engine folds once, so the fold is outside the timed loop
         let vol = volumes_from_tensor(x.clone()).remove(0);
-        for (variant, mode) in [
-            ("kernels", KernelMode::Fast),
-            ("direct", KernelMode::Direct),
-        ] {
+        for (variant, winograd) in [("kernels", true), ("direct", false)] {
             if variant == "direct" && (k != 3 || s != 1) {
                 continue; // the same path as `kernels`
             }
+            let f = FoldedConv3d::fold(&m, winograd).expect("foldable");
             g.bench_function(format!("{name}/{variant}"), |b| {
-                b.iter(|| {
-                    let f = with_mode(mode, || FoldedConv3d::fold(&m)).expect("foldable");
-                    f.forward(&vol, Epilogue::act(f.relu)).data.len()
-                })
+                b.iter(|| f.forward(&vol, Epilogue::act(f.relu)).data.len())
             });
         }
         // a lone convolution pays the layout conversions as well
+        let f = FoldedConv3d::fold(&m, true).expect("foldable");
         g.bench_function(format!("{name}/kernels_with_layout"), |b| {
             b.iter(|| {
-                let f = FoldedConv3d::fold(&m).expect("foldable");
                 let v = volumes_from_tensor(x.clone());
                 let out = f.forward(&v[0], Epilogue::act(f.relu));
                 volumes_to_tensor(&[out], &d).into_data()
@@ -95,6 +92,32 @@ fn pooling(c: &mut Criterion) {
     g.finish();
 }
 
+/// The CPU engine's attention ([`occ_model::kernels::attention`]) behind the model's seam.
+struct FusedAttention;
+
+impl Ops for FusedAttention {
+    fn conv2d(
+        &self,
+        conv: &burn::nn::conv::Conv2d,
+        bn: Option<&burn::nn::BatchNorm>,
+        act: Act,
+        x: Tensor<4>,
+        residual: Option<Tensor<4>>,
+    ) -> Tensor<4> {
+        Stock.conv2d(conv, bn, act, x, residual)
+    }
+
+    fn attend(
+        &self,
+        attn: &burn::nn::attention::MultiHeadAttention,
+        q: Tensor<3>,
+        k: Tensor<3>,
+        v: Tensor<3>,
+    ) -> Tensor<3> {
+        occ_model::kernels::attention::mha_forward(attn, q, k, v).expect("plain softmax")
+    }
+}
+
 fn attention(c: &mut Criterion) {
     let d = Device::flex();
     // official width 256 (sum of the neck scales), 16 heads; 6 cameras x 16 x 44 query tokens
@@ -106,13 +129,19 @@ fn attention(c: &mut Criterion) {
     let pos = Tensor::<3>::random([1, l, ch], Distribution::Default, &d);
     let mut g = c.benchmark_group("attention");
     g.sample_size(10);
-    g.bench_function("decoder_layer_official_width", |b| {
-        b.iter(|| {
-            layer
-                .forward(q.clone(), kv.clone(), pos.clone(), pos.clone())
-                .into_data()
-        })
-    });
+    for (name, fused) in [("stock", false), ("kernels", true)] {
+        g.bench_function(format!("decoder_layer_official_width/{name}"), |b| {
+            b.iter(|| {
+                let (q, kv, p) = (q.clone(), kv.clone(), pos.clone());
+                let out = if fused {
+                    layer.forward_with(&FusedAttention, q, kv, p.clone(), p)
+                } else {
+                    layer.forward(q, kv, p.clone(), p)
+                };
+                out.into_data()
+            })
+        });
+    }
     g.finish();
 }
 
@@ -123,16 +152,19 @@ fn image_backbone(c: &mut Criterion) {
     let x = Tensor::<4>::random([2, 3, 256, 704], Distribution::Default, &d);
     let mut g = c.benchmark_group("efficientnet_b3");
     g.sample_size(10);
+    let folded = FoldedEfficientNet::fold(&net).expect("foldable");
     for (name, on) in [("stock", false), ("kernels", true)] {
         g.bench_function(format!("two_images_256x704/{name}"), |b| {
             b.iter(|| {
-                with_kernels(on, || {
-                    net.forward(x.clone())
-                        .features
-                        .into_iter()
-                        .map(|f| f.into_data().num_elements())
-                        .sum::<usize>()
-                })
+                let feats = if on {
+                    folded.forward(x.clone())
+                } else {
+                    net.forward(x.clone()).features
+                };
+                feats
+                    .into_iter()
+                    .map(|f| f.into_data().num_elements())
+                    .sum::<usize>()
             })
         });
     }

@@ -13,18 +13,19 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
 use serde::Serialize;
 
+use crate::ForecastOccConfig;
+use crate::engine::{Engine, KernelMode};
 use crate::flops::{FlopOptions, estimate};
 use crate::forecastocc::{ForecastOcc, ForwardMode, StageTimes, synthetic_input};
 use crate::streaming::StreamingForecaster;
-use crate::{ForecastOccConfig, kernels};
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BenchOptions {
     /// Name printed in the report (preset name or config file).
     pub name: String,
-    /// Which CPU implementation runs ([`crate::kernels::KernelMode`]).
-    pub kernels: kernels::KernelMode,
+    /// Which CPU implementation runs ([`KernelMode`]).
+    pub kernels: KernelMode,
     /// Timed forwards; the fastest is reported (all totals are kept).
     pub repeat: usize,
     /// Also time a streaming forecast.
@@ -74,6 +75,8 @@ pub struct BenchReport {
     pub avx512: bool,
     /// Model construction + parameter initialisation, seconds.
     pub init_s: f64,
+    /// Compiling the CPU engine (folding the weights once), seconds; 0 on the stock ops.
+    pub compile_s: f64,
     /// Fastest full forward (sum of the stages), seconds.
     pub total_s: f64,
     /// Every timed full forward's total.
@@ -160,7 +163,7 @@ pub fn run_bench(
     opts: &BenchOptions,
     progress: impl FnMut(&str),
 ) -> BenchReport {
-    kernels::with_mode(opts.kernels, || bench_inner(cfg, None, opts, progress))
+    bench_inner(cfg, None, opts, progress)
 }
 
 /// [`run_bench`] with given weights (`model` built from `cfg` on the flex device, e.g. the
@@ -171,9 +174,7 @@ pub fn run_bench_model(
     opts: &BenchOptions,
     progress: impl FnMut(&str),
 ) -> BenchReport {
-    kernels::with_mode(opts.kernels, || {
-        bench_inner(cfg, Some(model), opts, progress)
-    })
+    bench_inner(cfg, Some(model), opts, progress)
 }
 
 fn bench_inner(
@@ -188,12 +189,19 @@ fn bench_inner(
     materialize(&model);
     let init_s = t.elapsed().as_secs_f64();
     progress(&format!("model ready in {init_s:.1} s"));
+    let t = Instant::now();
+    let engine = Engine::new(model, opts.kernels);
+    let compile_s = t.elapsed().as_secs_f64();
+    progress(&format!(
+        "engine `{}` compiled in {compile_s:.2} s",
+        engine.kernels()
+    ));
     let input = synthetic_input(cfg, 1, false, &device);
     let flops = estimate(cfg, FlopOptions::default());
     let mut best: Option<StageTimes> = None;
     let mut all = Vec::new();
     for k in 0..opts.repeat.max(1) {
-        let (out, times) = model.forward_timed(&input, ForwardMode::Inference);
+        let (out, times) = engine.forward_timed(&input, ForwardMode::Inference);
         drop(out.future_occupancy().into_data());
         progress(&format!("forward {}: {:.2} s", k + 1, times.total_s()));
         all.push(times.total_s());
@@ -206,7 +214,7 @@ fn bench_inner(
         let [_, f, n, _, h, w] = input.images.dims();
         let frame = |k: usize| input.images.clone().narrow(1, k, 1).reshape([n, 3, h, w]);
         let keys: Vec<String> = (0..f).map(|k| format!("t-{k}")).collect();
-        let mut stream = StreamingForecaster::new(&model);
+        let mut stream = StreamingForecaster::new(&engine);
         // the older frames were encoded when they arrived
         for k in (1..f).rev() {
             stream.push(&keys[k], frame(k));
@@ -239,16 +247,12 @@ fn bench_inner(
     BenchReport {
         preset: opts.name.clone(),
         device: format!("cpu (burn flex), {}", cpu_model()),
-        kernels: match opts.kernels {
-            kernels::KernelMode::Fast => "fast",
-            kernels::KernelMode::Direct => "direct",
-            kernels::KernelMode::Stock => "stock",
-        }
-        .into(),
+        kernels: engine.kernels().name().into(),
         threads: rayon::current_num_threads(),
         cpu: cpu_model(),
         avx512: has_avx512(),
         init_s,
+        compile_s,
         total_s: best.total_s(),
         all_totals_s: all,
         total_flop: flops.total(),
@@ -307,9 +311,10 @@ impl BenchReport {
         s.push('\n');
         if let Some(b) = self.peak_rss_bytes {
             s.push_str(&format!(
-                "\npeak resident memory {:.2} GiB; model init {:.1} s\n",
+                "\npeak resident memory {:.2} GiB; model init {:.1} s; engine compiled in {:.2} s\n",
                 b as f64 / (1u64 << 30) as f64,
-                self.init_s
+                self.init_s,
+                self.compile_s
             ));
         }
         s
@@ -325,7 +330,7 @@ mod tests {
         let cfg = ForecastOccConfig::tiny();
         let opts = BenchOptions {
             name: "tiny".into(),
-            kernels: kernels::KernelMode::Fast,
+            kernels: KernelMode::Fast,
             repeat: 2,
             streaming: true,
         };
@@ -344,7 +349,7 @@ mod tests {
             "one frame encoded of four"
         );
         assert!(s.ratio_to_full > 0.0);
-        assert_eq!(lines, 4);
+        assert_eq!(lines, 5, "model, engine, two forwards, streaming");
         let table = r.table_markdown();
         assert!(table.contains("| encoder_3d_backbone |") && table.contains("streaming s"));
     }

@@ -155,10 +155,13 @@ impl ConvModule2dSpec {
 impl ConvModule2d {
     /// # Shapes
     /// - `x`: `[n, in, h, w]` -> `[n, out, h', w']`
-    ///
-    /// At inference on the CPU it runs through [`crate::kernels::conv2d`] (BN folded).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        crate::kernels::conv2d::conv2d_bn_act(&self.conv, self.bn.as_ref(), self.act, x, None)
+        self.forward_with(&crate::ops::Stock, x)
+    }
+
+    /// [`Self::forward`] on `ops` ([`crate::ops`]).
+    pub fn forward_with(&self, ops: &impl crate::ops::Ops, x: Tensor<4>) -> Tensor<4> {
+        ops.conv2d(&self.conv, self.bn.as_ref(), self.act, x, None)
     }
 }
 
@@ -207,20 +210,7 @@ impl ConvModule3d {
 
     /// # Shapes
     /// - `x`: `[n, in, z, y, x]` -> `[n, out, z', y', x']`
-    ///
-    /// At inference on the CPU a foldable module runs through [`crate::kernels::conv3d`] (with
-    /// the layout conversions around it; whole networks use [`crate::kernels::resnet3d`]).
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        let device = x.device();
-        if crate::kernels::enabled(&device)
-            && let Some(f) = crate::kernels::conv3d::FoldedConv3d::fold(self)
-        {
-            let out: Vec<_> = crate::kernels::volume::volumes_from_tensor(x)
-                .iter()
-                .map(|v| f.forward(v, crate::kernels::conv3d::Epilogue::act(f.relu)))
-                .collect();
-            return crate::kernels::volume::volumes_to_tensor(&out, &device);
-        }
         let x = self.conv.forward(x);
         let x = match &self.bn {
             Some(bn) => bn.forward(x),

@@ -6,7 +6,8 @@
 
 use burn::prelude::*;
 
-use crate::forecastocc::{ForecastOcc, ForecastOccInput};
+use crate::forecastocc::{ForecastOcc, ForecastOccInput, Lifted, StageTimes};
+use crate::ops::{Stages, Stock};
 use crate::view::CameraGeometry;
 
 /// What [`ForecastOcc::forward_current`] returns.
@@ -27,6 +28,15 @@ impl ForecastOcc {
     /// # Shapes
     /// - `input.images`: `[b, f, n, 3, h, w]`, `f >= 3`, frames `[t, t-1, t-2, ...]`
     pub fn forward_current(&self, input: &ForecastOccInput) -> CurrentOutput {
+        self.forward_current_on(&Stock, input)
+    }
+
+    /// [`Self::forward_current`] on `stages` ([`crate::ops`]).
+    pub(crate) fn forward_current_on(
+        &self,
+        stages: &impl Stages,
+        input: &ForecastOccInput,
+    ) -> CurrentOutput {
         let [b, f, n, _, hi, wi] = input.images.dims();
         let used = 3.min(f);
         let device = input.images.device();
@@ -38,8 +48,8 @@ impl ForecastOcc {
                 .narrow(1, first, len)
                 .reshape([b * len * n, 3, hi, wi])
         };
-        let cur = self.encode_images(frames(0, 1));
-        let past = self.encode_images(frames(1, used - 1));
+        let cur = stages.encode_images(self, frames(0, 1));
+        let past = stages.encode_images(self, frames(1, used - 1));
         let [_, c, h, w] = cur.neck.dims();
         let [_, cs, hs, ws] = cur.stereo.dims();
         let past_neck = past.neck.detach().reshape([b, used - 1, n, c, h, w]);
@@ -60,12 +70,14 @@ impl ForecastOcc {
         };
         let depth_of = |frame: usize| {
             let cv = self.observed_cost_volume(
+                stages,
                 frame,
                 frame_stereo(frame),
                 frame_stereo(frame + 1),
                 &input.geometry,
             );
-            vt.depth(
+            vt.depth_with(
+                stages,
                 frame_neck(frame),
                 self.mlp_inputs(&input.geometry, frame, &device),
                 cv,
@@ -79,15 +91,19 @@ impl ForecastOcc {
                 .collect()
         };
         let bdas: Vec<[[f64; 3]; 3]> = input.geometry.iter().map(|g| g.bda).collect();
-        let index_prev = vt.pool_index(&rig(1), &bdas).to_device(&device);
-        let index_cur = vt.pool_index(&rig(0), &bdas).to_device(&device);
+        let index_prev = vt.pool_index(&rig(1), &bdas);
+        let index_cur = vt.pool_index(&rig(0), &bdas);
         let prev_out = depth_of(1);
         let cur_out = depth_of(0);
-        let bev_prev = self
-            .pre_process(vt.pool(&prev_out, &index_prev, b).detach())
-            .detach();
-        let bev_cur = self.pre_process(vt.pool(&cur_out, &index_cur, b));
-        let logits = self.encode_volume(Tensor::cat(vec![bev_prev, bev_cur], 1));
+        let lifted = Lifted {
+            prev: Some((&prev_out, &index_prev)),
+            cur: (&cur_out, &index_cur),
+            fut: None,
+            batch: b,
+            frustum_dims: vt.frustum().dims(),
+            dedupe: false,
+        };
+        let logits = stages.fuse_and_encode(self, &lifted, &mut StageTimes::default());
         CurrentOutput {
             logits,
             depth: cur_out.depth,

@@ -10,8 +10,10 @@
 //! [`ForwardMode::Inference`] skips the current-time encoder slot (the official code computes and
 //! discards it) together with the lifting of frame t-1, which feeds only that slot (its stereo
 //! cost volume, DepthNet, pooling and `pre_process_net`), and, in official-compat mode, encodes
-//! the identical +2 s / +3 s inputs once. On the CPU at inference the 3D half (pooling to
-//! logits) runs on channels-last volumes ([`crate::kernels::occ3d`]).
+//! the identical +2 s / +3 s inputs once.
+//!
+//! The forwards are written once against [`crate::ops::Stages`]: [`ForecastOcc::forward`] runs
+//! them on burn's ops, the compiled CPU engine ([`crate::engine`]) on its kernels.
 
 use burn::nn::Linear;
 use burn::prelude::*;
@@ -21,10 +23,8 @@ use crate::common::{ConvModule3d, StageClock};
 use crate::config::ForecastOccConfig;
 use crate::forecast::Forecaster;
 use crate::head::occ_head_forward;
-use crate::kernels::fold::values_f32;
-use crate::kernels::occ3d::{EncodeTimes, Occ3dKernels, pool_volumes};
-use crate::kernels::volume::{ClVolume, channels_last};
 use crate::neck::second_fpn::SecondFpn;
+use crate::ops::{Stages, Stock};
 use crate::view::voxel_pool::PoolIndexHost;
 use crate::view::{CameraGeometry, DepthNetOutput, MLP_INPUT_DIM, ViewTransformer, mlp_input};
 use crate::voxel::fpn3d::LssFpn3d;
@@ -394,6 +394,7 @@ impl ForecastOcc {
     /// (no-grad inputs); `None` when the config has no stereo branch.
     pub(crate) fn observed_cost_volume(
         &self,
+        stages: &impl Stages,
         frame: usize,
         stereo_curr: Tensor<4>,
         stereo_prev: Tensor<4>,
@@ -409,18 +410,24 @@ impl ForecastOcc {
                 .iter()
                 .flat_map(|g| g.curr2adj[frame].iter().copied())
                 .collect();
-            vt.cost_volume(stereo_curr.detach(), stereo_prev.detach(), &cams, &k2s)
+            stages.cost_volume(
+                self,
+                stereo_curr.detach(),
+                stereo_prev.detach(),
+                &cams,
+                &k2s,
+            )
         })
     }
 
     /// Pools, runs `pre_process_net` and returns the fused pairs' logits on the stock ops:
     /// `[slots * b, x, y, z, classes]`, slots (of `b` samples each) the current-time pair
     /// `[t-1, t]` when `l.prev` is given, then `[t, horizon]` per distinct horizon.
-    fn fuse_and_encode(&self, l: &Lifted<'_>, times: &mut StageTimes) -> Tensor<5> {
+    pub(crate) fn fuse_and_encode(&self, l: &Lifted<'_>, times: &mut StageTimes) -> Tensor<5> {
         let mut clock = StageClock::start();
         let vt = &self.img_view_transformer;
         let (b, nh) = (l.batch, self.num_horizons);
-        let device = l.fut.depth.device();
+        let device = l.cur.0.depth.device();
         let prev = l.prev.map(|(out, idx)| {
             let vol = vt.pool(out, &idx.to_device(&device), b).detach();
             clock.lap(&mut times.pooling_s);
@@ -434,19 +441,24 @@ impl ForecastOcc {
         clock.lap(&mut times.pooling_s);
         let bev_cur = self.pre_process(vol_cur);
         clock.lap(&mut times.pre_process_s);
-        let (index, out_batch) = l.fut_index(self);
-        let index = index.map_or(index_cur_dev, |i| i.to_device(&device));
-        let vol = vt.pool(l.fut, &index, out_batch);
-        clock.lap(&mut times.pooling_s);
-        let pre = self.pre_process(vol);
-        clock.lap(&mut times.pre_process_s);
+        let pre = l.fut.map(|fut| {
+            let (index, out_batch) = l.fut_index(self);
+            let index = index.map_or(index_cur_dev, |i| i.to_device(&device));
+            let vol = vt.pool(fut, &index, out_batch);
+            clock.lap(&mut times.pooling_s);
+            let pre = self.pre_process(vol);
+            clock.lap(&mut times.pre_process_s);
+            pre
+        });
         let mut slots = Vec::new();
         if let Some(bev_prev) = prev {
             slots.push(Tensor::cat(vec![bev_prev, bev_cur.clone()], 1));
         }
-        for k in 0..l.distinct_horizons(nh) {
-            let fb = pre.clone().narrow(0, k * b, b);
-            slots.push(Tensor::cat(vec![bev_cur.clone(), fb], 1));
+        if let Some(pre) = pre {
+            for k in 0..l.distinct_horizons(nh) {
+                let fb = pre.clone().narrow(0, k * b, b);
+                slots.push(Tensor::cat(vec![bev_cur.clone(), fb], 1));
+            }
         }
         let stages = self
             .img_bev_encoder_backbone
@@ -460,68 +472,12 @@ impl ForecastOcc {
         logits
     }
 
-    /// [`Self::fuse_and_encode`] on the CPU kernels: channels-last from the pooling to the
-    /// logits ([`crate::kernels::occ3d`]).
-    fn fuse_and_encode_kernels(
-        &self,
-        k: &Occ3dKernels,
-        l: &Lifted<'_>,
-        times: &mut StageTimes,
-    ) -> Tensor<5> {
-        let mut clock = StageClock::start();
-        let (b, nh) = (l.batch, self.num_horizons);
-        // pooled volumes, then pre_process_net on each; items the index does not cover are
-        // zero volumes with identical outputs, computed once
-        let mut lift = |out: &DepthNetOutput, index: &PoolIndexHost, out_batch: usize| {
-            let vols = pool_volumes(
-                &values_f32(out.depth.clone()),
-                &channels_last(out.context.clone()),
-                out.context.dims()[1],
-                index,
-                out_batch,
-            );
-            clock.lap(&mut times.pooling_s);
-            let mut zero: Option<ClVolume> = None;
-            let pre: Vec<ClVolume> = vols
-                .into_iter()
-                .enumerate()
-                .map(|(i, v)| {
-                    if i < index.batch {
-                        k.pre_process.forward_last(v)
-                    } else {
-                        zero.get_or_insert_with(|| k.pre_process.forward_last(v))
-                            .clone()
-                    }
-                })
-                .collect();
-            clock.lap(&mut times.pre_process_s);
-            pre
-        };
-        let prev = l.prev.map(|(out, idx)| lift(out, idx, b));
-        let cur = lift(l.cur.0, l.cur.1, b);
-        let (index, out_batch) = l.fut_index(self);
-        let fut = lift(l.fut, index.as_ref().unwrap_or(l.cur.1), out_batch);
-        let mut pairs: Vec<(&ClVolume, &ClVolume)> = Vec::new();
-        if let Some(prev) = &prev {
-            pairs.extend(prev.iter().zip(&cur));
-        }
-        for h in 0..l.distinct_horizons(nh) {
-            pairs.extend(cur.iter().zip(&fut[h * b..(h + 1) * b]));
-        }
-        let mut t = EncodeTimes::default();
-        let logits = k.encode(&pairs, &l.fut.depth.device(), &mut t);
-        times.encoder_3d_backbone_s += t.encoder_s;
-        times.encoder_3d_neck_s += t.fpn_s;
-        times.head_s += t.head_s;
-        logits
-    }
-
     /// The forward pass.
     ///
     /// # Shapes
     /// - see [`ForecastOccInput`] and [`ForecastOccOutput`]
     pub fn forward(&self, input: &ForecastOccInput, mode: ForwardMode) -> ForecastOccOutput {
-        self.forward_inner(input, mode, &mut StageTimes::default())
+        self.forward_on(&Stock, input, mode, &mut StageTimes::default())
     }
 
     /// [`Self::forward`] with wall-clock time per stage (meaningful on eager CPU backends).
@@ -531,12 +487,14 @@ impl ForecastOcc {
         mode: ForwardMode,
     ) -> (ForecastOccOutput, StageTimes) {
         let mut times = StageTimes::default();
-        let out = self.forward_inner(input, mode, &mut times);
+        let out = self.forward_on(&Stock, input, mode, &mut times);
         (out, times)
     }
 
-    fn forward_inner(
+    /// The forward pass on `stages`.
+    pub(crate) fn forward_on(
         &self,
+        stages: &impl Stages,
         input: &ForecastOccInput,
         mode: ForwardMode,
         times: &mut StageTimes,
@@ -554,13 +512,14 @@ impl ForecastOcc {
             self.num_cams
         );
         // 1. image encoder on every context frame
-        let enc = self.encode_images(input.images.clone().reshape([b * f * n, 3, hi, wi]));
+        let enc = stages.encode_images(self, input.images.clone().reshape([b * f * n, 3, hi, wi]));
         let [_, c, h, w] = enc.neck.dims();
         let [_, cs, hs, ws] = enc.stereo.dims();
         let neck = enc.neck.reshape([b, f, n, c, h, w]);
         let stereo = enc.stereo.reshape([b, f, n, cs, hs, ws]);
         clock.lap(&mut times.image_encoder_s);
-        self.forward_features(
+        self.forward_features_on(
+            stages,
             EncodedFrames { neck, stereo },
             input.future_images.as_ref(),
             &input.geometry,
@@ -578,6 +537,19 @@ impl ForecastOcc {
     /// - `future_images`: as [`ForecastOccInput::future_images`]
     pub fn forward_features(
         &self,
+        frames: EncodedFrames,
+        future_images: Option<&Tensor<6>>,
+        geometry: &[SampleGeometry],
+        mode: ForwardMode,
+        times: &mut StageTimes,
+    ) -> ForecastOccOutput {
+        self.forward_features_on(&Stock, frames, future_images, geometry, mode, times)
+    }
+
+    /// [`Self::forward_features`] on `stages`.
+    pub(crate) fn forward_features_on(
+        &self,
+        stages: &impl Stages,
         frames: EncodedFrames,
         future_images: Option<&Tensor<6>>,
         geometry: &[SampleGeometry],
@@ -617,14 +589,17 @@ impl ForecastOcc {
         // 2. forecast from [t-3, ..., t-1] + t
         let past = Tensor::cat((1..f).rev().map(frame_neck).collect(), 1); // [b, (f-1) n, c, h, w]
         let current = frame_neck(0);
-        let forecast = self.forecast_head.forward(past, current.clone());
+        let forecast = self
+            .forecast_head
+            .forward_with(stages, past, current.clone());
         clock.lap(&mut times.forecaster_s);
 
         // 3. alignment targets
         let future_targets = future_images.map(|fi| {
             let [_, nhf, _, _, hi, wi] = fi.dims();
             let x = fi.clone().swap_dims(0, 1).reshape([nhf * b * n, 3, hi, wi]);
-            self.encode_images(x)
+            stages
+                .encode_images(self, x)
                 .neck
                 .detach()
                 .reshape([nhf * b, n, c, h, w])
@@ -645,18 +620,22 @@ impl ForecastOcc {
         clock.lap(&mut times.pooling_s);
 
         // 5. depth and context of t-1 (train only) and t with their cost volumes
-        let cv_prev = with_current
-            .then(|| self.observed_cost_volume(1, frame_stereo(1), frame_stereo(2), geometry));
-        let cv_cur = self.observed_cost_volume(0, frame_stereo(0), frame_stereo(1), geometry);
+        let cv_prev = with_current.then(|| {
+            self.observed_cost_volume(stages, 1, frame_stereo(1), frame_stereo(2), geometry)
+        });
+        let cv_cur =
+            self.observed_cost_volume(stages, 0, frame_stereo(0), frame_stereo(1), geometry);
         clock.lap(&mut times.stereo_s);
         let prev_out = cv_prev.map(|cv| {
-            vt.depth(
+            vt.depth_with(
+                stages,
                 frame_neck(1).reshape([b * n, c, h, w]),
                 self.mlp_inputs(geometry, 1, &device),
                 cv,
             )
         });
-        let cur_out = vt.depth(
+        let cur_out = vt.depth_with(
+            stages,
             current.reshape([b * n, c, h, w]),
             self.mlp_inputs(geometry, 0, &device),
             cv_cur,
@@ -671,7 +650,7 @@ impl ForecastOcc {
             .depth_net
             .stereo
             .then(|| Tensor::zeros([nh * b * n, depth_bins, hs, ws], &device));
-        let fut_out = vt.depth(futures, mlp_cur, zero_cv);
+        let fut_out = vt.depth_with(stages, futures, mlp_cur, zero_cv);
         clock.lap(&mut times.depth_net_s);
 
         // 7. pooling, pre_process_net, 3D fusion, encoder, head
@@ -679,28 +658,12 @@ impl ForecastOcc {
         let lifted = Lifted {
             prev: prev_out.as_ref().zip(index_prev.as_ref()),
             cur: (&cur_out, &index_cur),
-            fut: &fut_out,
+            fut: Some(&fut_out),
             batch: b,
             frustum_dims,
             dedupe,
         };
-        let kernels = crate::kernels::enabled(&device)
-            .then(|| {
-                let [gx, gy, gz] = vt.config.grid().dims;
-                Occ3dKernels::fold(
-                    &self.pre_process_net,
-                    &self.img_bev_encoder_backbone,
-                    &self.img_bev_encoder_neck,
-                    &self.final_conv,
-                    &self.predicter,
-                    [gz, gy, gx],
-                )
-            })
-            .flatten();
-        let logits = match &kernels {
-            Some(k) => self.fuse_and_encode_kernels(k, &lifted, times),
-            None => self.fuse_and_encode(&lifted, times),
-        };
+        let logits = stages.fuse_and_encode(self, &lifted, times);
         let off = if with_current { b } else { 0 };
         let current_logits = with_current.then(|| logits.clone().narrow(0, 0, b));
         let future_logits = if dedupe {
@@ -728,26 +691,29 @@ impl ForecastOcc {
 }
 
 /// What the 3D half of the forward pass starts from: the DepthNet outputs and pooling indices.
-struct Lifted<'a> {
+/// Its slots (of `batch` samples each) are the current-time pair `[t-1, t]` when `prev` is
+/// given, then `[t, horizon]` per distinct horizon when `fut` is.
+pub(crate) struct Lifted<'a> {
     /// t-1 (only with the current-time slot).
-    prev: Option<(&'a DepthNetOutput, &'a PoolIndexHost)>,
+    pub(crate) prev: Option<(&'a DepthNetOutput, &'a PoolIndexHost)>,
     /// t.
-    cur: (&'a DepthNetOutput, &'a PoolIndexHost),
-    /// The forecasts, `[horizon * b * n, ..]`, pooled with the current geometry.
-    fut: &'a DepthNetOutput,
+    pub(crate) cur: (&'a DepthNetOutput, &'a PoolIndexHost),
+    /// The forecasts, `[horizon * b * n, ..]`, pooled with the current geometry (`None`: the
+    /// current-occupancy forward).
+    pub(crate) fut: Option<&'a DepthNetOutput>,
     /// Samples.
-    batch: usize,
+    pub(crate) batch: usize,
     /// Frustum `[d, h, w]`.
-    frustum_dims: [usize; 3],
+    pub(crate) frustum_dims: [usize; 3],
     /// Official-compat inference: +2 s / +3 s share one input, encoded once.
-    dedupe: bool,
+    pub(crate) dedupe: bool,
 }
 
 impl Lifted<'_> {
     /// The pooling index of the forecasts (`None`: the current frame's index) and the number of
     /// volumes pooled: every horizon lifted, or (official-compat, §1.7) the geometry covering
     /// batch block 0 only and the rest zero (two blocks when deduplicated).
-    fn fut_index(&self, model: &ForecastOcc) -> (Option<PoolIndexHost>, usize) {
+    pub(crate) fn fut_index(&self, model: &ForecastOcc) -> (Option<PoolIndexHost>, usize) {
         let (b, nh) = (self.batch, model.num_horizons);
         if model.lift_all_horizons {
             let idx = self
@@ -762,10 +728,14 @@ impl Lifted<'_> {
         }
     }
 
-    /// Distinct forecast slots encoded: 2 when deduplicated (+1 s and the shared later input),
-    /// else one per horizon.
-    fn distinct_horizons(&self, nh: usize) -> usize {
-        if self.dedupe { 2 } else { nh }
+    /// Distinct forecast slots encoded: none without forecasts, 2 when deduplicated (+1 s and
+    /// the shared later input), else one per horizon.
+    pub(crate) fn distinct_horizons(&self, nh: usize) -> usize {
+        match (self.fut, self.dedupe) {
+            (None, _) => 0,
+            (Some(_), true) => 2,
+            (Some(_), false) => nh,
+        }
     }
 }
 

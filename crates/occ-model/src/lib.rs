@@ -15,6 +15,7 @@ pub mod common;
 pub mod config;
 pub mod config_file;
 pub mod current;
+pub mod engine;
 pub mod flops;
 pub mod forecast;
 pub mod forecastocc;
@@ -25,6 +26,7 @@ pub mod neck {
     //! Image necks (official-spec.md §2.2).
     pub mod second_fpn;
 }
+pub mod ops;
 pub mod streaming;
 pub mod summary;
 pub mod tolerance;
@@ -39,6 +41,7 @@ pub use common::{ParamCount, count_params};
 pub use config::{ForecastOccConfig, PRESET_NAMES};
 pub use config_file::ConfigError;
 pub use current::CurrentOutput;
+pub use engine::{CpuForecastOcc, Engine, KernelMode};
 pub use forecastocc::{
     EncodedFrames, EncodedImages, ForecastOcc, ForecastOccInput, ForecastOccOutput, ForwardMode,
     SampleGeometry, StageTimes, synthetic_input,

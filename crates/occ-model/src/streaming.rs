@@ -14,9 +14,9 @@ use std::time::Instant;
 
 use burn::prelude::*;
 
+use crate::engine::Engine;
 use crate::forecastocc::{
-    EncodedFrames, EncodedImages, ForecastOcc, ForecastOccOutput, ForwardMode, SampleGeometry,
-    StageTimes,
+    EncodedFrames, EncodedImages, ForecastOccOutput, ForwardMode, SampleGeometry, StageTimes,
 };
 
 /// Why a streaming forecast could not run.
@@ -39,22 +39,22 @@ pub enum StreamError {
 
 /// The encoded-frame ring buffer of one stream (batch 1).
 pub struct StreamingForecaster<'m> {
-    model: &'m ForecastOcc,
+    engine: &'m Engine,
     frames: VecDeque<(String, EncodedImages)>,
 }
 
 impl<'m> StreamingForecaster<'m> {
     /// An empty buffer holding up to `model.num_context` frames.
-    pub fn new(model: &'m ForecastOcc) -> Self {
+    pub fn new(engine: &'m Engine) -> Self {
         Self {
-            model,
-            frames: VecDeque::with_capacity(model.num_context + 1),
+            engine,
+            frames: VecDeque::with_capacity(engine.model().num_context + 1),
         }
     }
 
     /// Frames the buffer holds at most.
     pub fn capacity(&self) -> usize {
-        self.model.num_context
+        self.engine.model().num_context
     }
 
     /// Keys in the buffer, oldest first.
@@ -75,7 +75,7 @@ impl<'m> StreamingForecaster<'m> {
             return 0.0;
         }
         let t = Instant::now();
-        let enc = self.model.encode_images(images);
+        let enc = self.engine.encode_images(images);
         let secs = t.elapsed().as_secs_f64();
         self.frames.push_back((key.to_string(), enc));
         while self.frames.len() > self.capacity() {
@@ -96,7 +96,7 @@ impl<'m> StreamingForecaster<'m> {
         geometry: &SampleGeometry,
         times: &mut StageTimes,
     ) -> Result<ForecastOccOutput, StreamError> {
-        let f = self.model.num_context;
+        let f = self.engine.model().num_context;
         if keys.len() != f {
             return Err(StreamError::WrongFrameCount {
                 expected: f,
@@ -123,7 +123,7 @@ impl<'m> StreamingForecaster<'m> {
             neck: Tensor::cat(necks, 1),
             stereo: Tensor::cat(stereos, 1),
         };
-        Ok(self.model.forward_features(
+        Ok(self.engine.forward_features(
             frames,
             None,
             std::slice::from_ref(geometry),
@@ -144,9 +144,11 @@ mod tests {
         let cfg = ForecastOccConfig::tiny();
         let model = cfg.init(&d);
         let input = synthetic_input(&cfg, 1, false, &d);
-        let reference = model.forward(&input, ForwardMode::Inference).future_logits;
+        let engine = Engine::new(model.clone(), crate::KernelMode::Fast);
+        assert!(engine.cpu().is_some(), "the CPU engine runs the stream");
+        let reference = engine.forward(&input, ForwardMode::Inference).future_logits;
         let [_, f, n, _, h, w] = input.images.dims();
-        let mut stream = StreamingForecaster::new(&model);
+        let mut stream = StreamingForecaster::new(&engine);
         // push oldest first: frame index f-1 is t-3
         let keys: Vec<String> = (0..f).map(|k| format!("frame-{k}")).collect();
         for k in (0..f).rev() {

@@ -18,7 +18,10 @@ use occ_model::neck::second_fpn::SecondFpnConfig;
 use occ_model::view::{DepthNetConfig, ViewTransformerConfig};
 use occ_model::voxel::fpn3d::LssFpn3dConfig;
 use occ_model::voxel::resnet3d::CustomResNet3dConfig;
-use occ_model::{ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, SampleGeometry};
+use occ_model::{
+    Engine, ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, KernelMode,
+    SampleGeometry,
+};
 
 const CASE: &str = "forecastocc_tiny";
 
@@ -80,34 +83,51 @@ fn input(io: &Io, d: &Device) -> ForecastOccInput {
     }
 }
 
+/// The model on every engine ([`KernelMode`]: the CPU kernels with and without Winograd, and
+/// burn's stock ops) against the reference.
 fn check_mode(model: &ForecastOcc, io: &Io, input: &ForecastOccInput, key: &str, d: &Device) {
+    for kernels in KernelMode::ALL {
+        let engine = Engine::new(model.clone(), kernels);
+        assert_eq!(engine.kernels(), kernels);
+        check_engine(&engine, io, input, &format!("{key} [{kernels}]"), key, d);
+    }
+}
+
+fn check_engine(
+    model: &Engine,
+    io: &Io,
+    input: &ForecastOccInput,
+    tag: &str,
+    key: &str,
+    d: &Device,
+) {
     let expected = io.tensor::<5>(key, d); // [current, +1 s, +2 s, +3 s]
-    let budget = occ_model::tolerance::model_budget(model, &config());
+    let budget = occ_model::tolerance::model_budget(model.model(), &config());
     let train = model.forward(input, ForwardMode::Train);
     let current = train
         .current_logits
         .expect("train mode has the current slot");
     assert_close(
-        &format!("{key} current"),
+        &format!("{tag} current"),
         current,
         expected.clone().narrow(0, 0, 1),
         &budget,
     );
     assert_close(
-        &format!("{key} future (train)"),
+        &format!("{tag} future (train)"),
         train.future_logits,
         expected.clone().narrow(0, 1, 3),
         &budget,
     );
     assert_close(
-        &format!("{key} depth"),
+        &format!("{tag} depth"),
         train.depth,
         io.tensor("depth", d),
         &budget,
     );
     let last = train.forecast_per_layer.last().cloned().expect("layers");
     assert_close(
-        &format!("{key} forecast"),
+        &format!("{tag} forecast"),
         last,
         io.tensor("forecast_last", d),
         &budget,
@@ -115,20 +135,20 @@ fn check_mode(model: &ForecastOcc, io: &Io, input: &ForecastOccInput, key: &str,
     // the stage-1 forward (no forecaster) is the current slot of the train forward
     let stage1 = model.forward_current(input);
     assert_close(
-        &format!("{key} current (forward_current)"),
+        &format!("{tag} current (forward_current)"),
         stage1.logits,
         expected.clone().narrow(0, 0, 1),
         &budget,
     );
     assert_close(
-        &format!("{key} depth (forward_current)"),
+        &format!("{tag} depth (forward_current)"),
         stage1.depth,
         io.tensor::<4>("depth", d).narrow(0, 0, 2), // frame t's two cameras
         &budget,
     );
     let inference = model.forward(input, ForwardMode::Inference);
     assert_close(
-        &format!("{key} future (inference)"),
+        &format!("{tag} future (inference)"),
         inference.future_logits,
         expected.narrow(0, 1, 3),
         &budget,

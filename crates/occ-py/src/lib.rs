@@ -18,6 +18,7 @@ use occ_data::nuscenes::{CAMS_FORECASTOCC, NuScenes as NuScenesDb, Split, Versio
 use occ_data::window::Window;
 use occ_eval::evaluate::{Metric, MetricResult};
 use occ_eval::metrics::{Confusion, add_forecastocc, add_occ3d};
+use occ_model::{Engine, KernelMode};
 use occ_train::weights::{Architecture, LoadedWeights, load_weights_cpu};
 use occ_train::{PredictMethod, forecast_inputs};
 use pyo3::exceptions::{PyIndexError, PyRuntimeError, PyValueError};
@@ -61,6 +62,8 @@ fn split_of(name: &str) -> PyResult<Split> {
 #[pyclass(module = "forecastocc._native", name = "Model", unsendable)]
 struct Model {
     loaded: LoadedWeights,
+    /// The loaded model with the CPU engine compiled once ([`occ_model::engine`]).
+    engine: Engine,
 }
 
 #[pymethods]
@@ -96,7 +99,8 @@ impl Model {
             .transpose()
             .map_err(value_err)?;
         let loaded = load_weights_cpu(&path, cfg.as_ref(), use_ema).map_err(err)?;
-        Ok(Self { loaded })
+        let engine = Engine::new(loaded.model.clone(), KernelMode::Fast);
+        Ok(Self { loaded, engine })
     }
 
     /// The network input size `(h, w)`.
@@ -192,9 +196,9 @@ impl Model {
         let mut cfg = self.loaded.model_config.clone();
         cfg.lift_all_horizons = !compat && self.loaded.model_config.lift_all_horizons;
         // set on every call (not restored afterwards), so no call inherits another's mode
-        self.loaded.model.lift_all_horizons = cfg.lift_all_horizons;
+        self.engine.set_lift_all_horizons(cfg.lift_all_horizons);
         let horizons = py
-            .detach(|| forecast_inputs(&self.loaded.model, &cfg, &inputs, &cams, method))
+            .detach(|| forecast_inputs(&self.engine, &cfg, &inputs, &cams, method))
             .map_err(err)?;
         let data: Vec<u8> = horizons.concat();
         let array = Array::from_shape_vec(IxDyn(&[3, 200, 200, 16]), data).map_err(err)?;

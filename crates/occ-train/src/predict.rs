@@ -39,7 +39,8 @@ use occ_data::nuscenes::Split;
 use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, prediction_path, write_forecast};
 use occ_model::forecast::ForecasterConfig;
 use occ_model::{
-    ForecastOcc, ForecastOccConfig, ForecastOccInput, ForwardMode, StageTimes, StreamingForecaster,
+    Engine, ForecastOccConfig, ForecastOccInput, ForwardMode, KernelMode, StageTimes,
+    StreamingForecaster,
 };
 
 use crate::data::{Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource};
@@ -93,6 +94,8 @@ pub struct PredictOptions {
     /// this many, evenly spaced over the split (all of them when there are fewer; the one
     /// window of [`Self::sample`]). 0 = none.
     pub pngs: usize,
+    /// What runs the model ([`occ_model::engine`]): the CPU kernels (default) or burn's ops.
+    pub kernels: KernelMode,
 }
 
 impl Default for PredictOptions {
@@ -106,6 +109,7 @@ impl Default for PredictOptions {
             architecture: None,
             compat: false,
             pngs: 0,
+            kernels: KernelMode::Fast,
         }
     }
 }
@@ -125,6 +129,10 @@ pub struct PredictSummary {
     /// Horizon lifting: `all` (every horizon lifted, the default) or `official_compat`
     /// (official-spec.md §1.7: only +1 s).
     pub lifting: String,
+    /// What ran the model: `fast` or `direct` (the compiled CPU engine) or `stock` (burn's
+    /// ops); empty in summaries written before it was recorded.
+    #[serde(default)]
+    pub kernels: String,
     /// The prediction folder.
     pub out_dir: PathBuf,
     /// Method.
@@ -382,7 +390,9 @@ pub fn predict_with(
     }
     let staging = Staging::create(out_dir)?;
     let tmp_dir = staging.dir.clone();
-    let mut stream = opts.streaming.then(|| StreamingForecaster::new(&model));
+    let engine = Engine::new(model, opts.kernels);
+    let kernels = engine.kernels();
+    let mut stream = opts.streaming.then(|| StreamingForecaster::new(&engine));
     let mut frames_encoded = 0;
     let grid = model_cfg.img_view_transformer.grid();
     let pictured = pictured_windows(keys.len(), opts.pngs);
@@ -421,7 +431,7 @@ pub fn predict_with(
                 }
                 None => {
                     frames_encoded += f;
-                    infer(&model, &model_cfg, sample, opts.method, &device)?
+                    infer(&engine, &model_cfg, sample, opts.method, &device)?
                 }
             };
             forward_s += t.elapsed().as_secs_f64();
@@ -451,6 +461,7 @@ pub fn predict_with(
         } else {
             "official_compat".into()
         },
+        kernels: kernels.name().into(),
         out_dir: out_dir.to_path_buf(),
         method: opts.method,
         used_ema,
@@ -603,7 +614,7 @@ fn image_dims(cfg: &ForecastOccConfig, s: &Sample) -> Result<[usize; 5]> {
 /// # Errors
 /// Inputs whose sizes do not fit the model.
 pub fn forecast_inputs(
-    model: &ForecastOcc,
+    model: &Engine,
     cfg: &ForecastOccConfig,
     inputs: &WindowInputs,
     cams: &[usize],
@@ -658,7 +669,7 @@ pub fn forecast_inputs(
 
 /// Arg-max classes per horizon on the model grid (`[x][y][z]`, model order) for one sample.
 fn infer(
-    model: &ForecastOcc,
+    model: &Engine,
     cfg: &ForecastOccConfig,
     sample: &Sample,
     method: PredictMethod,

@@ -340,18 +340,7 @@ impl EfficientNet {
     /// - `images`: `[n, 3, h, w]`
     /// - output `features[i]`: `[n, c_i, ceil(h / s_i), ceil(w / s_i)]` for the `out_indices`
     ///   (b3 at 256x704: 32x64x176, 48x32x88, 136x16x44, 1536x8x22)
-    ///
-    /// At inference on the CPU the whole backbone runs through
-    /// [`crate::kernels::efficientnet`] (BN folded, one image per task).
     pub fn forward(&self, images: Tensor<4>) -> BackboneFeatures {
-        if crate::kernels::enabled(&images.device())
-            && images.dims().iter().product::<usize>() > 0
-            && let Some(f) = crate::kernels::efficientnet::FoldedEfficientNet::fold(self)
-        {
-            return BackboneFeatures {
-                features: f.forward(images),
-            };
-        }
         let last = *self.out_indices.last().unwrap_or(&0);
         let mut x = images;
         let mut features = Vec::with_capacity(self.out_indices.len());

@@ -7,10 +7,12 @@
 //! Linears: at import, split PyTorch's packed `in_proj_weight` (768x256) rows 0..256 / 256..512 /
 //! 512..768 into query / key / value and transpose each; `out_proj` -> `output`.
 
-use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
+use burn::nn::attention::{MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
+
+use crate::ops::{Ops, Stock};
 
 /// Configuration of [`DetrDecoderLayer`].
 #[derive(Config, Debug)]
@@ -99,12 +101,24 @@ impl DetrDecoderLayer {
         query_pos: Tensor<3>,
         key_pos: Tensor<3>,
     ) -> Tensor<3> {
+        self.forward_with(&Stock, query, key_value, query_pos, key_pos)
+    }
+
+    /// [`Self::forward`] with the attention on `ops` ([`crate::ops`]).
+    pub fn forward_with(
+        &self,
+        ops: &impl Ops,
+        query: Tensor<3>,
+        key_value: Tensor<3>,
+        query_pos: Tensor<3>,
+        key_pos: Tensor<3>,
+    ) -> Tensor<3> {
         let [n, l, c] = query.dims();
         let [_, s, _] = key_value.dims();
         let qp = query_pos.expand([n, l, c]);
         let kp = key_pos.expand([n, s, c]);
         // cross-attention: Q = q + pos, K = kv + pos, V = kv
-        let ctx = attend(
+        let ctx = ops.attend(
             &self.attentions[0].attn,
             query.clone() + qp.clone(),
             key_value.clone() + kp,
@@ -113,24 +127,13 @@ impl DetrDecoderLayer {
         let q1 = self.norms[0].forward(query + ctx);
         // self-attention: Q = K = q1 + pos, V = q1
         let qk = q1.clone() + qp;
-        let ctx = attend(&self.attentions[1].attn, qk.clone(), qk, q1.clone());
+        let ctx = ops.attend(&self.attentions[1].attn, qk.clone(), qk, q1.clone());
         let q2 = self.norms[1].forward(q1 + ctx);
         // FFN with identity residual
         let ffn = &self.ffns[0].layers;
         let h = ffn[1].forward(relu(ffn[0].forward(q2.clone())));
         self.norms[2].forward(q2 + h)
     }
-}
-
-/// `attn(q, k, v).context`; through [`crate::kernels::attention`] at inference on the CPU.
-fn attend(attn: &MultiHeadAttention, q: Tensor<3>, k: Tensor<3>, v: Tensor<3>) -> Tensor<3> {
-    if crate::kernels::enabled(&q.device())
-        && let Some(out) =
-            crate::kernels::attention::mha_forward(attn, q.clone(), k.clone(), v.clone())
-    {
-        return out;
-    }
-    attn.forward(MhaInput::new(q, k, v)).context
 }
 
 #[cfg(test)]

@@ -75,8 +75,18 @@ impl Forecaster {
     /// - `current`: `[b, n_cam, c, h, w]`
     /// - output: see [`ForecastOutput`]
     pub fn forward(&self, past: Tensor<5>, current: Tensor<5>) -> ForecastOutput {
+        self.forward_with(&crate::ops::Stock, past, current)
+    }
+
+    /// [`Self::forward`] with the attention on `ops` ([`crate::ops`]).
+    pub fn forward_with(
+        &self,
+        ops: &impl crate::ops::Ops,
+        past: Tensor<5>,
+        current: Tensor<5>,
+    ) -> ForecastOutput {
         match self {
-            Forecaster::Transformer(m) => m.forward(past, current),
+            Forecaster::Transformer(m) => m.forward_with(ops, past, current),
             Forecaster::Naive(m) => m.forward(past, current),
         }
     }

@@ -16,6 +16,7 @@ use burn::tensor::activation::relu;
 use super::ForecastOutput;
 use super::decoder_layer::{DetrDecoderLayer, DetrDecoderLayerConfig};
 use super::positional::sine_positional_encoding;
+use crate::ops::{Ops, Stock};
 
 /// Configuration of [`ForecastingModule`].
 #[derive(Config, Debug)]
@@ -176,6 +177,16 @@ impl ForecastingModule {
     /// - `current`: `[b, n_cam, c, h, w]`
     /// - output: [`ForecastOutput`] with one entry per decoder layer
     pub fn forward(&self, past: Tensor<5>, current: Tensor<5>) -> ForecastOutput {
+        self.forward_with(&Stock, past, current)
+    }
+
+    /// [`Self::forward`] with the attention on `ops` ([`crate::ops`]).
+    pub fn forward_with(
+        &self,
+        ops: &impl Ops,
+        past: Tensor<5>,
+        current: Tensor<5>,
+    ) -> ForecastOutput {
         let [b, n, c, h, w] = current.dims();
         let [_, np, _, _, _] = past.dims();
         assert!(
@@ -219,7 +230,7 @@ impl ForecastingModule {
                     .narrow(1, frame * n, n) // [b, n, c, h, w]
                     .reshape([b * n, c, l])
                     .swap_dims(1, 2); // [b*n, l, c]
-                query = layer.forward(query, kv, pos.clone(), pos.clone());
+                query = layer.forward_with(ops, query, kv, pos.clone(), pos.clone());
                 let y = synth.post_norm.forward(query.clone());
                 let y = mlp[2].forward(relu(mlp[1].forward(relu(mlp[0].forward(y)))));
                 let y = y * scale_factor.clone(); // [b*n, l, c]

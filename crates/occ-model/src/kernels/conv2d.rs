@@ -378,31 +378,3 @@ pub(crate) fn maps_to_tensor(maps: &[Map], dims: [usize; 4], device: &Device) ->
     }
     Tensor::from_data(TensorData::new(flat, dims), device)
 }
-
-/// `act(bn(conv(x)) + residual)`: through [`FoldedConv2d`] at inference on the CPU when it
-/// covers the convolution, else burn's ops.
-pub fn conv2d_bn_act(
-    conv: &Conv2d,
-    bn: Option<&BatchNorm>,
-    act: Act,
-    x: Tensor<4>,
-    residual: Option<Tensor<4>>,
-) -> Tensor<4> {
-    let [n, c, h, w] = x.dims();
-    if super::enabled(&x.device())
-        && n * c * h * w > 0
-        && let Some(f) = FoldedConv2d::fold_parts(conv, bn, act)
-    {
-        return f.forward_batch(x, residual);
-    }
-    let y = conv.forward(x);
-    let y = match bn {
-        Some(bn) => bn.forward(y),
-        None => y,
-    };
-    let y = match residual {
-        Some(r) => y + r,
-        None => y,
-    };
-    act.apply(y)
-}

@@ -1,6 +1,6 @@
 //! `ConvModule3d` (conv + eval-mode BatchNorm + ReLU/none) folded into one weight matrix and run
-//! as an implicit GEMM over [`ClVolume`]s (see the module docs of [`crate::kernels`]). In
-//! [`KernelMode::Fast`] a stride-1 3x3x3 module also carries its Winograd transform
+//! as an implicit GEMM over [`ClVolume`]s (see the module docs of [`crate::kernels`]). Folded
+//! with `winograd` set, a stride-1 3x3x3 module also carries its Winograd transform
 //! ([`super::winograd`]) and takes that path for volumes with even dims.
 //!
 //! Folding (official-spec.md §6.1, BN eps 1e-5): `bn(conv(x) + b) = conv_{w * s}(x) + (b - mean)
@@ -13,7 +13,6 @@ use super::fold::{fold_batch_norm, values_f64};
 use super::gemm::gemm_rowmajor;
 use super::volume::ClVolume;
 use super::winograd::{SharedInput, WinogradWeights};
-use super::{KernelMode, mode};
 use crate::common::{Act, ConvModule3d};
 
 /// Rows per tile of the stride-1 path (a 64-channel tile is 128 KiB).
@@ -60,7 +59,7 @@ pub struct FoldedConv3d {
     weight: Vec<f32>,
     /// `[cout]`.
     bias: Vec<f32>,
-    /// The Winograd transform of the kernel (3x3x3 stride 1 in [`KernelMode::Fast`]); used for
+    /// The Winograd transform of the kernel (3x3x3 stride 1, folded with `winograd`); used for
     /// volumes with even dims.
     winograd: Option<WinogradWeights>,
 }
@@ -68,8 +67,9 @@ pub struct FoldedConv3d {
 impl FoldedConv3d {
     /// Folds a module; `None` when the kernels cannot express it exactly (kernel other than
     /// 1 or 3, non-cubic kernel or stride, padding other than `k / 2`, dilation, groups, or an
-    /// activation other than ReLU / identity).
-    pub fn fold(m: &ConvModule3d) -> Option<Self> {
+    /// activation other than ReLU / identity). `winograd`: a stride-1 3x3x3 module also gets
+    /// its Winograd transform (computed here, once).
+    pub fn fold(m: &ConvModule3d, winograd: bool) -> Option<Self> {
         let conv = &m.conv;
         let [k, k1, k2] = conv.kernel_size;
         let [s, s1, s2] = conv.stride;
@@ -99,8 +99,8 @@ impl FoldedConv3d {
                 }
             }
         }
-        let winograd = (k == 3 && s == 1 && mode() == KernelMode::Fast)
-            .then(|| WinogradWeights::from_taps(&folded, cin, cout));
+        let winograd =
+            (winograd && k == 3 && s == 1).then(|| WinogradWeights::from_taps(&folded, cin, cout));
         Some(Self {
             cin,
             cout,

@@ -18,13 +18,15 @@
 //! - [`resnet3d`]: `CustomResNet3D` (BasicBlock3D and Bottleneck3D) run end to end in that layout,
 //!   converting to burn's `[n, c, z, y, x]` only at the stage outputs.
 //!
-//! The path is taken only at inference (a non-autodiff flex device) and only for modules it can
-//! express exactly (3D: cubic kernels 1 or 3, padding `k / 2`, dilation 1, one group, ReLU or no
-//! activation; 2D: square kernels, one group or depthwise, no dilation with `Same` padding);
-//! anything else falls back to the stock burn ops. The arithmetic is the same
+//! The kernels are reached only through the compiled CPU engine ([`crate::engine`]), which
+//! folds the weights once and runs them at inference on a flex device; the burn modules keep
+//! their stock forward (training, other backends, the reference). Each kernel covers only the
+//! modules it can express exactly (3D: cubic kernels 1 or 3, padding `k / 2`, dilation 1, one
+//! group, ReLU or no activation; 2D: square kernels, one group or depthwise, no dilation with
+//! `Same` padding); the engine runs anything else on the stock ops. The arithmetic is the same
 //! convolution with a different summation order and BN folded into the weights, so outputs
-//! differ from the stock path by float rounding only; parity tests (tests/parity_*.rs) run
-//! through this path, and `kernels::tests` compare it with the stock ops for every shape class.
+//! differ from the stock path by float rounding only; `kernels::tests` compare each kernel
+//! with the stock ops for every shape class, and `engine::tests` the engine with the model.
 //!
 //! - [`stereo`]: the BEVStereo cost volume fused (bilinear warp, `|curr - warped|` sum, invalid
 //!   bias, softmax) instead of one `grid_sample` per channel group.
@@ -33,17 +35,11 @@
 //! - [`winograd`]: the stride-1 3x3x3 convolutions (94 % of the 3D FLOPs of the official model)
 //!   as Winograd F(2x2x2, 3x3x3): 64 GEMMs per tile block instead of 27 taps' worth.
 //!
-//! Switch ([`KernelMode`]): [`set_mode`] / [`set_enabled`] (process-wide, e.g.
-//! `forecastocc bench --kernels stock|direct`), the environment variable
-//! `FORECASTOCC_KERNELS=stock|direct`, and [`with_mode`] / [`with_kernels`] (this thread only, for
-//! tests). Spec: official-spec.md §6.1 (BasicBlock3D, BN eps 1e-5 in eval mode), §11 (paper
+//! Spec: official-spec.md §6.1 (BasicBlock3D, BN eps 1e-5 in eval mode), §11 (paper
 //! Bottleneck3D), burn-notes.md §1.1 (why: flex conv3d is 2.1-2.3x slower than PyTorch).
 
-use std::cell::Cell;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU8, Ordering};
-
-use burn::prelude::*;
 
 pub mod attention;
 pub mod conv2d;
@@ -56,111 +52,6 @@ pub mod resnet3d;
 pub mod stereo;
 pub mod volume;
 pub mod winograd;
-
-/// Which implementation the CPU takes at inference.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum KernelMode {
-    /// The kernels, with the stride-1 3x3x3 convolutions as Winograd F(2x2x2, 3x3x3)
-    /// ([`winograd`]) where the volume's dims are even (the default).
-    Fast,
-    /// The kernels with every 3D convolution as the direct implicit GEMM (no Winograd).
-    Direct,
-    /// burn's stock ops.
-    Stock,
-}
-
-impl KernelMode {
-    fn code(self) -> u8 {
-        match self {
-            Self::Fast => 1,
-            Self::Direct => 2,
-            Self::Stock => 3,
-        }
-    }
-
-    fn from_code(c: u8) -> Option<Self> {
-        match c {
-            1 => Some(Self::Fast),
-            2 => Some(Self::Direct),
-            3 => Some(Self::Stock),
-            _ => None,
-        }
-    }
-
-    /// From `FORECASTOCC_KERNELS`: `stock`, `direct`, anything else (or unset) is `Fast`.
-    fn from_env(v: Option<&str>) -> Self {
-        match v.map(str::trim) {
-            Some("stock") => Self::Stock,
-            Some("direct") => Self::Direct,
-            _ => Self::Fast,
-        }
-    }
-}
-
-/// 0 = not decided yet (read the environment), else a [`KernelMode`] code.
-static GLOBAL: AtomicU8 = AtomicU8::new(0);
-static ENV_DEFAULT: OnceLock<KernelMode> = OnceLock::new();
-
-thread_local! {
-    static OVERRIDE: Cell<Option<KernelMode>> = const { Cell::new(None) };
-}
-
-/// Sets the kernel mode for the whole process.
-pub fn set_mode(mode: KernelMode) {
-    GLOBAL.store(mode.code(), Ordering::Relaxed);
-}
-
-/// Turns the CPU kernels on ([`KernelMode::Fast`]) or off for the whole process.
-pub fn set_enabled(on: bool) {
-    set_mode(if on {
-        KernelMode::Fast
-    } else {
-        KernelMode::Stock
-    });
-}
-
-/// Runs `f` in `mode` on this thread only.
-pub fn with_mode<R>(mode: KernelMode, f: impl FnOnce() -> R) -> R {
-    let prev = OVERRIDE.with(|o| o.replace(Some(mode)));
-    let out = f();
-    OVERRIDE.with(|o| o.set(prev));
-    out
-}
-
-/// Runs `f` with the kernels ([`KernelMode::Fast`]) switched on or off on this thread only.
-pub fn with_kernels<R>(on: bool, f: impl FnOnce() -> R) -> R {
-    with_mode(
-        if on {
-            KernelMode::Fast
-        } else {
-            KernelMode::Stock
-        },
-        f,
-    )
-}
-
-/// The mode in force on this thread.
-pub fn mode() -> KernelMode {
-    if let Some(m) = OVERRIDE.with(|o| o.get()) {
-        return m;
-    }
-    KernelMode::from_code(GLOBAL.load(Ordering::Relaxed)).unwrap_or_else(|| {
-        *ENV_DEFAULT.get_or_init(|| {
-            KernelMode::from_env(std::env::var("FORECASTOCC_KERNELS").ok().as_deref())
-        })
-    })
-}
-
-/// Whether the kernels are switched on (ignoring the device).
-pub fn switched_on() -> bool {
-    mode() != KernelMode::Stock
-}
-
-/// True when tensors on `device` should take the CPU kernels: the switch is on and the device is
-/// a flex device without autodiff (inference).
-pub fn enabled(device: &Device) -> bool {
-    switched_on() && !device.is_autodiff() && *device == Device::flex()
-}
 
 /// The SIMD level of the kernels' element-wise loops (the Winograd transforms, the stereo cost
 /// volume, the attention softmax, the head's Softplus): the best one the CPU has (AVX-512, else
@@ -240,4 +131,4 @@ pub fn cap_simd_level(level: Option<SimdLevel>) {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -125,8 +125,9 @@ impl FoldedFpn3d {
         neck: &LssFpn3d,
         stage_channels: &[usize],
         stage_dims: &[[usize; 3]],
+        winograd: bool,
     ) -> Option<Self> {
-        let f = FoldedConv3d::fold(&neck.conv)?;
+        let f = FoldedConv3d::fold(&neck.conv, winograd)?;
         if f.kernel != 1 || f.stride != 1 || f.cin != stage_channels.iter().sum::<usize>() {
             return None;
         }
@@ -278,8 +279,8 @@ fn linear_parts(l: &Linear) -> (Vec<f32>, Vec<f32>, [usize; 2]) {
 impl FoldedHead {
     /// Folds `final_conv` and the two-layer `predicter`; `None` when the conv cannot be folded or
     /// the predicter is not two layers of matching widths.
-    pub fn fold(final_conv: &ConvModule3d, predicter: &[Linear]) -> Option<Self> {
-        let conv = FoldedConv3d::fold(final_conv)?;
+    pub fn fold(final_conv: &ConvModule3d, predicter: &[Linear], winograd: bool) -> Option<Self> {
+        let conv = FoldedConv3d::fold(final_conv, winograd)?;
         let [l0, l1] = predicter else {
             return None;
         };
@@ -413,7 +414,7 @@ impl pulp::WithSimd for SoftplusRows<'_> {
     }
 }
 
-/// The 3D networks of the model folded once per forward.
+/// The 3D networks of the model, folded once (by [`crate::engine`]).
 pub struct Occ3dKernels {
     /// `pre_process_net`.
     pub pre_process: FoldedResNet3d,
@@ -446,17 +447,23 @@ impl Occ3dKernels {
         final_conv: &ConvModule3d,
         predicter: &[Linear],
         grid_zyx: [usize; 3],
+        winograd: bool,
     ) -> Option<Self> {
-        let pre_process = FoldedResNet3d::fold(pre_process)?;
-        let encoder_folded = FoldedResNet3d::fold(encoder)?;
+        let pre_process = FoldedResNet3d::fold(pre_process, winograd)?;
+        let encoder_folded = FoldedResNet3d::fold(encoder, winograd)?;
         let channels = encoder_folded.stage_channels();
         let pre_dims = *pre_process.stage_dims(grid_zyx).last()?;
-        let fpn = FoldedFpn3d::fold(neck, &channels, &encoder_folded.stage_dims(pre_dims))?;
+        let fpn = FoldedFpn3d::fold(
+            neck,
+            &channels,
+            &encoder_folded.stage_dims(pre_dims),
+            winograd,
+        )?;
         Some(Self {
             pre_process,
             encoder: encoder_folded,
             fpn,
-            head: FoldedHead::fold(final_conv, predicter)?,
+            head: FoldedHead::fold(final_conv, predicter, winograd)?,
         })
     }
 

@@ -25,9 +25,12 @@ enum FoldedBlock {
     },
 }
 
-fn fold_opt(m: &Option<crate::common::ConvModule3d>) -> Option<Option<FoldedConv3d>> {
+fn fold_opt(
+    m: &Option<crate::common::ConvModule3d>,
+    winograd: bool,
+) -> Option<Option<FoldedConv3d>> {
     match m {
-        Some(m) => FoldedConv3d::fold(m).map(Some),
+        Some(m) => FoldedConv3d::fold(m, winograd).map(Some),
         None => Some(None),
     }
 }
@@ -55,18 +58,18 @@ impl FoldedBlock {
         convs.iter().fold(dims, |d, c| c.out_dims(d))
     }
 
-    fn fold(b: &Block3d) -> Option<Self> {
+    fn fold(b: &Block3d, winograd: bool) -> Option<Self> {
         Some(match b {
             Block3d::Basic(b) => Self::Basic {
-                conv1: FoldedConv3d::fold(&b.conv1)?,
-                conv2: FoldedConv3d::fold(&b.conv2)?,
-                downsample: fold_opt(&b.downsample)?,
+                conv1: FoldedConv3d::fold(&b.conv1, winograd)?,
+                conv2: FoldedConv3d::fold(&b.conv2, winograd)?,
+                downsample: fold_opt(&b.downsample, winograd)?,
             },
             Block3d::Bottleneck(b) => Self::Bottleneck {
-                conv1: FoldedConv3d::fold(&b.conv1)?,
-                conv2: FoldedConv3d::fold(&b.conv2)?,
-                conv3: FoldedConv3d::fold(&b.conv3)?,
-                downsample: fold_opt(&b.downsample)?,
+                conv1: FoldedConv3d::fold(&b.conv1, winograd)?,
+                conv2: FoldedConv3d::fold(&b.conv2, winograd)?,
+                conv3: FoldedConv3d::fold(&b.conv3, winograd)?,
+                downsample: fold_opt(&b.downsample, winograd)?,
             },
         })
     }
@@ -115,12 +118,16 @@ pub struct FoldedResNet3d {
 
 impl FoldedResNet3d {
     /// Folds every block; `None` when some module cannot be folded (the caller then takes the
-    /// stock path).
-    pub fn fold(net: &CustomResNet3d) -> Option<Self> {
+    /// stock path). `winograd`: see [`FoldedConv3d::fold`].
+    pub fn fold(net: &CustomResNet3d, winograd: bool) -> Option<Self> {
         let stages = net
             .layers
             .iter()
-            .map(|s| s.iter().map(FoldedBlock::fold).collect::<Option<Vec<_>>>())
+            .map(|s| {
+                s.iter()
+                    .map(|b| FoldedBlock::fold(b, winograd))
+                    .collect::<Option<Vec<_>>>()
+            })
             .collect::<Option<_>>()?;
         Some(Self { stages })
     }
@@ -181,10 +188,9 @@ impl FoldedResNet3d {
     }
 }
 
-/// Runs the network on `x` (`[n, c, z, y, x]`); `None` when some module cannot be folded (the
-/// caller then takes the stock path).
-pub fn forward(net: &CustomResNet3d, x: Tensor<5>) -> Option<StageFeatures> {
-    let folded = FoldedResNet3d::fold(net)?;
+/// Runs the network on `x` (`[n, c, z, y, x]`); `None` when some module cannot be folded.
+pub fn forward(net: &CustomResNet3d, x: Tensor<5>, winograd: bool) -> Option<StageFeatures> {
+    let folded = FoldedResNet3d::fold(net, winograd)?;
     let device = x.device();
     let items = volumes_from_tensor(x);
     let n = items.len();

@@ -12,11 +12,9 @@ use super::efficientnet::FoldedEfficientNet;
 use super::fold::{fold_batch_norm, values_f32, values_f64};
 use super::volume::{ClVolume, volumes_from_tensor, volumes_to_tensor};
 use super::winograd::TARGET_TILES;
-use super::{KernelMode, with_kernels, with_mode};
 use crate::backbone::efficientnet::EfficientNetConfig;
 use crate::common::{Act, ConvModule2dSpec, ConvModule3d};
 use crate::tolerance::ErrorBudget;
-use crate::view::depth_net::{DepthNetConfig, MLP_INPUT_DIM};
 use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
 
 /// Replaces every float parameter by random values; running variances and BN gammas positive.
@@ -28,7 +26,7 @@ struct Randomize {
 }
 
 /// `n` uniform values in `[lo, hi)` from a splitmix64 stream.
-fn seeded_uniform(state: &mut u64, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+pub(crate) fn seeded_uniform(state: &mut u64, n: usize, lo: f32, hi: f32) -> Vec<f32> {
     (0..n)
         .map(|_| {
             *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -71,14 +69,14 @@ impl ModuleMapper for Randomize {
     }
 }
 
-fn randomized<M: Module>(m: M) -> M {
+pub(crate) fn randomized<M: Module>(m: M) -> M {
     m.map(&mut Randomize {
         path: Vec::new(),
         seed: None,
     })
 }
 
-fn seeded_randomized<M: Module>(m: M, seed: u64) -> M {
+pub(crate) fn seeded_randomized<M: Module>(m: M, seed: u64) -> M {
     m.map(&mut Randomize {
         path: Vec::new(),
         seed: Some(seed),
@@ -86,7 +84,7 @@ fn seeded_randomized<M: Module>(m: M, seed: u64) -> M {
 }
 
 /// The kernel output `fast` against the stock output (`crate::tolerance`).
-fn assert_agree<const D: usize>(
+pub(crate) fn assert_agree<const D: usize>(
     label: &str,
     fast: Tensor<D>,
     stock: Tensor<D>,
@@ -121,8 +119,8 @@ fn check_module(
         Distribution::Uniform(-1.0, 1.0),
         &d,
     );
-    let stock = with_kernels(false, || m.forward(x.clone()));
-    let folded = FoldedConv3d::fold(&m).expect("foldable");
+    let stock = m.forward(x.clone());
+    let folded = FoldedConv3d::fold(&m, true).expect("foldable");
     let vols: Vec<ClVolume> = volumes_from_tensor(x)
         .iter()
         .map(|v| folded.forward(v, Epilogue::act(folded.relu)))
@@ -185,15 +183,15 @@ fn conv_with_bias_and_no_norm_matches_stock() {
 fn unsupported_modules_are_not_folded() {
     let d = Device::flex();
     let m = ConvModule3d::new([2, 2], 5, 1, false, Some(1e-5), Act::Relu, &d);
-    assert!(FoldedConv3d::fold(&m).is_none(), "5x5x5");
+    assert!(FoldedConv3d::fold(&m, true).is_none(), "5x5x5");
     let m = ConvModule3d::new([2, 2], 3, 1, false, Some(1e-5), Act::Swish, &d);
-    assert!(FoldedConv3d::fold(&m).is_none(), "swish");
+    assert!(FoldedConv3d::fold(&m, true).is_none(), "swish");
 }
 
 /// `relu(relu(bn(conv(x))) + res)` (a BasicBlock's second half) through the stock ops and
 /// through the folded module in `mode`; returns the max relative difference and whether the
 /// folded module took the Winograd path.
-fn check_residual_block(mode: KernelMode, cin: usize, cout: usize, dims: [usize; 3]) -> bool {
+fn check_residual_block(winograd: bool, cin: usize, cout: usize, dims: [usize; 3]) -> bool {
     let d = Device::flex();
     let m = randomized(ConvModule3d::new(
         [cin, cout],
@@ -208,10 +206,8 @@ fn check_residual_block(mode: KernelMode, cin: usize, cout: usize, dims: [usize;
     let x = Tensor::<5>::random(shape, Distribution::Uniform(-1.0, 1.0), &d);
     let res_shape = [2, cout, dims[0], dims[1], dims[2]];
     let res = Tensor::<5>::random(res_shape, Distribution::Uniform(-1.0, 1.0), &d);
-    let stock = with_kernels(false, || {
-        burn::tensor::activation::relu(m.forward(x.clone()) + res.clone())
-    });
-    let folded = with_mode(mode, || FoldedConv3d::fold(&m)).expect("foldable");
+    let stock = burn::tensor::activation::relu(m.forward(x.clone()) + res.clone());
+    let folded = FoldedConv3d::fold(&m, winograd).expect("foldable");
     let res_vols = volumes_from_tensor(res);
     let vols: Vec<ClVolume> = volumes_from_tensor(x)
         .iter()
@@ -230,7 +226,7 @@ fn check_residual_block(mode: KernelMode, cin: usize, cout: usize, dims: [usize;
     vols.iter().for_each(assert_zero_border);
     let fast = volumes_to_tensor(&vols, &d);
     let budget = ErrorBudget::of_module(&m).elementwise("residual and ReLU", 2);
-    let label = format!("{mode:?} {cin}->{cout} {dims:?}");
+    let label = format!("winograd {winograd} {cin}->{cout} {dims:?}");
     assert_agree(&label, fast, stock, &budget);
     folded.uses_winograd(dims)
 }
@@ -241,13 +237,13 @@ fn winograd_conv_with_residual_matches_stock() {
     // tile rows do not divide evenly (16 wide: 8 tiles a row, 12 rows a band, 13 rows)
     assert_eq!(TARGET_TILES.div_ceil(8), 12, "band size this test assumes");
     for (cin, cout, dims) in [(5, 7, [2, 26, 16]), (16, 8, [4, 6, 8]), (3, 4, [2, 2, 2])] {
-        let wino = check_residual_block(KernelMode::Fast, cin, cout, dims);
+        let wino = check_residual_block(true, cin, cout, dims);
         assert!(wino, "{dims:?}: Winograd path expected");
     }
     // odd dims and the direct mode take the implicit GEMM
-    let wino = check_residual_block(KernelMode::Fast, 6, 5, [3, 4, 6]);
+    let wino = check_residual_block(true, 6, 5, [3, 4, 6]);
     assert!(!wino, "odd dims: Winograd not expected");
-    let wino = check_residual_block(KernelMode::Direct, 6, 5, [4, 4, 6]);
+    let wino = check_residual_block(false, 6, 5, [4, 4, 6]);
     assert!(!wino, "direct mode: Winograd not expected");
 }
 
@@ -272,8 +268,8 @@ fn winograd_error_stays_near_the_direct_sum() {
         &d,
     );
     let vol = volumes_from_tensor(x.clone()).remove(0);
-    let fast = with_mode(KernelMode::Fast, || FoldedConv3d::fold(&m)).expect("foldable");
-    let direct = with_mode(KernelMode::Direct, || FoldedConv3d::fold(&m)).expect("foldable");
+    let fast = FoldedConv3d::fold(&m, true).expect("foldable");
+    let direct = FoldedConv3d::fold(&m, false).expect("foldable");
     assert!(fast.uses_winograd(dims) && !direct.uses_winograd(dims));
     // f64 reference: BN(conv(x)) summed in f64
     let reference: Vec<f64> = {
@@ -348,8 +344,10 @@ fn check_network(cfg: CustomResNet3dConfig, cin: usize, dims: [usize; 3]) {
         Distribution::Uniform(-1.0, 1.0),
         &d,
     );
-    let stock = with_kernels(false, || net.forward(x.clone())).stages;
-    let fast = with_kernels(true, || net.forward(x.clone())).stages;
+    let stock = net.forward(x.clone()).stages;
+    let fast = super::resnet3d::forward(&net, x, true)
+        .expect("foldable")
+        .stages;
     assert_eq!(stock.len(), fast.len());
     for (i, (s, f)) in stock.into_iter().zip(fast).enumerate() {
         assert_agree(&format!("stage {i}"), f, s, &ErrorBudget::of_module(&net));
@@ -393,7 +391,7 @@ fn check_conv2d(spec: ConvModule2dSpec, dims: [usize; 2]) {
         Distribution::Uniform(-1.0, 1.0),
         &d,
     );
-    let stock = with_kernels(false, || m.forward(x.clone()));
+    let stock = m.forward(x.clone());
     let fast = FoldedConv2d::fold(&m)
         .expect("foldable")
         .forward_batch(x, None);
@@ -521,7 +519,7 @@ fn one_image_splits_channels_over_threads_with_the_same_result() {
                 Distribution::Uniform(-1.0, 1.0),
                 &d,
             );
-            let stock = with_kernels(false, || m.forward(x.clone()));
+            let stock = m.forward(x.clone());
             let fast = FoldedConv2d::fold(&m)
                 .expect("foldable")
                 .forward_batch(x, None);
@@ -550,57 +548,12 @@ fn efficientnet_matches_stock() {
         "every module folds"
     );
     let x = Tensor::<4>::random([3, 3, 40, 56], Distribution::Uniform(-1.0, 1.0), &d);
-    let stock = with_kernels(false, || net.forward(x.clone())).features;
-    let fast = with_kernels(true, || net.forward(x.clone())).features;
+    let stock = net.forward(x.clone()).features;
+    let fast = FoldedEfficientNet::fold(&net).expect("foldable").forward(x);
     assert_eq!(stock.len(), 4);
     for (i, (s, f)) in stock.into_iter().zip(fast).enumerate() {
         assert_agree(&format!("output {i}"), f, s, &ErrorBudget::of_module(&net));
     }
-}
-
-#[test]
-fn depth_net_matches_stock() {
-    // stereo DepthNet at reduced widths: reduce conv, BasicBlocks (downsample and identity),
-    // dilated ASPP branches, cost-volume convs, context and output 1x1 convs
-    let d = Device::flex();
-    let mut net = randomized(
-        DepthNetConfig::new()
-            .with_in_channels(12)
-            .with_mid_channels(16)
-            .with_context_channels(8)
-            .with_depth_channels(6)
-            .with_aspp_mid_channels(8)
-            .with_aspp_dilations(vec![1, 2, 3])
-            .init(&d),
-    );
-    // random weights grow the activations ~3x per conv (1.4e3 before the last one): scale the
-    // last conv so that the depth logits are O(1) and the softmax does not amplify the rounding
-    let out = &mut net.depth_conv.out_conv;
-    out.weight = Param::from_tensor(out.weight.val().mul_scalar(1e-3));
-    out.bias = out
-        .bias
-        .take()
-        .map(|b| Param::from_tensor(b.val().mul_scalar(1e-3)));
-    let dc = &net.depth_conv;
-    let cvn = net.cost_volumn_net.as_ref().expect("stereo");
-    for (conv, bn) in [
-        (&net.reduce_conv.conv, net.reduce_conv.bn.as_ref()),
-        (&net.context_conv, None),
-        (&cvn.conv1, Some(&cvn.bn1)),
-        (&dc.blocks[0].conv1, Some(&dc.blocks[0].bn1)),
-        (&dc.aspp.aspp3.atrous_conv, Some(&dc.aspp.aspp3.bn)),
-        (&dc.out_conv, None),
-    ] {
-        assert!(FoldedConv2d::fold_parts(conv, bn, Act::Relu).is_some());
-    }
-    let x = Tensor::<4>::random([3, 12, 5, 9], Distribution::Uniform(-1.0, 1.0), &d);
-    let mlp = Tensor::<2>::random([3, MLP_INPUT_DIM], Distribution::Uniform(-1.0, 1.0), &d);
-    let cv = Tensor::<4>::random([3, 6, 20, 36], Distribution::Uniform(0.0, 1.0), &d);
-    let run = |on: bool| with_kernels(on, || net.forward(x.clone(), mlp.clone(), Some(cv.clone())));
-    let (stock, fast) = (run(false), run(true));
-    let budget = ErrorBudget::of_module(&net).reduction("depth softmax", 6);
-    assert_agree("depth", fast.depth, stock.depth, &budget);
-    assert_agree("context", fast.context, stock.context, &budget);
 }
 
 #[test]
@@ -697,7 +650,7 @@ fn fused_fpn3d_matches_stock() {
     let neck = randomized(LssFpn3dConfig::new(4 + 8 + 16, 8).init(&d));
     let dims = [[4, 8, 6], [2, 4, 3], [1, 2, 2]];
     // the last stage is 1x2x2 -> 4x8x8 misses 4x8x6: only the first two stages are a single resize
-    assert!(FoldedFpn3d::fold(&neck, &[4, 8, 16], &dims).is_none());
+    assert!(FoldedFpn3d::fold(&neck, &[4, 8, 16], &dims, true).is_none());
     let dims = [[4, 8, 12], [2, 4, 6], [1, 2, 3]];
     let stages: Vec<Tensor<5>> = [4usize, 8, 16]
         .iter()
@@ -706,8 +659,8 @@ fn fused_fpn3d_matches_stock() {
             Tensor::random([2, c, z, y, x], Distribution::Uniform(-1.0, 1.0), &d)
         })
         .collect();
-    let stock = with_kernels(false, || neck.forward(stages.clone()));
-    let fpn = FoldedFpn3d::fold(&neck, &[4, 8, 16], &dims).expect("foldable");
+    let stock = neck.forward(stages.clone());
+    let fpn = FoldedFpn3d::fold(&neck, &[4, 8, 16], &dims, true).expect("foldable");
     let per_stage: Vec<Vec<ClVolume>> = stages.into_iter().map(volumes_from_tensor).collect();
     let items: Vec<ClVolume> = (0..2)
         .map(|i| {
@@ -737,11 +690,11 @@ fn fused_head_matches_stock_on_even_and_odd_dims() {
         .into_iter()
         .map(|l| randomized(l).map(&mut Scale(12.0)))
         .collect();
-    let head = FoldedHead::fold(&conv, &predicter).expect("foldable");
+    let head = FoldedHead::fold(&conv, &predicter, true).expect("foldable");
     for dims in [[4, 6, 8], [3, 5, 7]] {
         let [z, y, x] = dims;
         let input = Tensor::<5>::random([2, 8, z, y, x], Distribution::Uniform(-1.0, 1.0), &d);
-        let stock = with_kernels(false, || occ_head_forward(&conv, &predicter, input.clone()));
+        let stock = occ_head_forward(&conv, &predicter, input.clone());
         let item = x * y * z * 18;
         let mut out = vec![0.0f32; 2 * item];
         for (v, o) in volumes_from_tensor(input).iter().zip(out.chunks_mut(item)) {
@@ -768,88 +721,11 @@ impl ModuleMapper for Scale {
 }
 
 #[test]
-fn fused_3d_half_of_the_model_matches_stock_in_every_mode() {
-    use crate::tolerance::{relative_deviation, to_f64};
-    use crate::{ForecastOccConfig, ForwardMode, synthetic_input};
-    let d = Device::flex();
-    let cfg = ForecastOccConfig::tiny();
-    // a fixed model and input, so that every run checks the same numbers
-    let mut input = synthetic_input(&cfg, 2, false, &d);
-    let dims = input.images.dims();
-    let pixels = seeded_uniform(&mut 7, dims.iter().product(), -2.0, 2.0);
-    input.images = Tensor::from_data(TensorData::new(pixels, dims), &d);
-    let mut model = seeded_randomized(cfg.init(&d), 11);
-    // the exact reference: the stock forward in f64 (a fresh copy: burn shares running stats
-    // between clones)
-    let mut model64 = to_f64(seeded_randomized(cfg.init(&d), 11));
-    let mut input64 = input.clone();
-    input64.images = input64.images.cast(burn::tensor::FloatDType::F64);
-    let budget = crate::tolerance::model_budget(&model, &cfg);
-    let own = budget.relative();
-    let between = budget.between_two_f32_paths();
-    let f32_of = |t: Tensor<5>| t.cast(burn::tensor::FloatDType::F32);
-    for lift_all in [true, false] {
-        model.lift_all_horizons = lift_all;
-        model64.lift_all_horizons = lift_all;
-        for mode in [ForwardMode::Inference, ForwardMode::Train] {
-            let stock = with_kernels(false, || model.forward(&input, mode));
-            let fused = model.forward(&input, mode);
-            let exact = with_kernels(false, || model64.forward(&input64, mode));
-            let nh = stock.num_horizons;
-            for h in 0..nh {
-                let reference = exact.horizon_logits(h);
-                let tag = format!("lift_all {lift_all} {mode:?} +{h}");
-                // each path's own error against the exact result, and their difference
-                let es = relative_deviation(stock.horizon_logits(h), reference.clone());
-                let ef = relative_deviation(fused.horizon_logits(h), reference.clone());
-                let sf = relative_deviation(fused.horizon_logits(h), stock.horizon_logits(h));
-                eprintln!(
-                    "{tag}: stock {es:.2e}, fused {ef:.2e}, fused-stock {sf:.2e} ({})",
-                    budget.describe()
-                );
-                assert!(es <= own, "{tag}: stock path error {es:.3e} > {own:.3e}");
-                assert!(ef <= own, "{tag}: fused path error {ef:.3e} > {own:.3e}");
-                assert!(
-                    sf <= between,
-                    "{tag}: fused vs stock {sf:.3e} > {between:.3e}"
-                );
-                // the mutation check: each horizon is its own slot, and feeding another
-                // horizon's volume (a real mistake) would break the own-error bound above. In
-                // compat mode +2 s is lifted like +1 s (official-spec §1.7), so those two agree.
-                for other in (0..nh).filter(|&o| o != h) {
-                    let cross = relative_deviation(
-                        fused.horizon_logits(h),
-                        f32_of(exact.horizon_logits(other)),
-                    );
-                    if lift_all || h == 0 || other == 0 {
-                        assert!(
-                            cross > 2.0 * own,
-                            "{tag} vs +{other}: {cross:.3e} in budget"
-                        );
-                    } else {
-                        assert!(cross <= own, "{tag} vs +{other}: compat horizons differ");
-                    }
-                }
-            }
-            assert_eq!(fused.current_logits.is_some(), mode == ForwardMode::Train);
-            if let (Some(a), Some(b), Some(x)) = (
-                fused.current_logits,
-                stock.current_logits,
-                exact.current_logits,
-            ) {
-                assert!(relative_deviation(a, x.clone()) <= own, "current, fused");
-                assert!(relative_deviation(b, x) <= own, "current, stock");
-            }
-        }
-    }
-}
-
-#[test]
 fn shared_input_transform_gives_the_outputs_of_two_separate_convolutions() {
     let d = Device::flex();
     let conv = |cout, act| {
         let m = ConvModule3d::new([6, cout], 3, 1, false, Some(1e-5), act, &d);
-        FoldedConv3d::fold(&randomized(m)).expect("foldable")
+        FoldedConv3d::fold(&randomized(m), true).expect("foldable")
     };
     let (a, b) = (conv(5, Act::Relu), conv(9, Act::Identity));
     // 16 wide, 26 high: several bands with a partial last one; and one without Winograd
@@ -867,37 +743,5 @@ fn shared_input_transform_gives_the_outputs_of_two_separate_convolutions() {
             "{dims:?}"
         );
         assert!(ya.data.iter().any(|&v| v > 0.0) && yb.data.iter().any(|&v| v < 0.0));
-    }
-}
-
-#[test]
-fn every_simd_level_gives_the_same_bits() {
-    // the kernels' element-wise loops (Winograd transforms, stereo cost volume, attention
-    // softmax, Softplus) at every pulp level this CPU runs: the compiler vectorises them but
-    // may not reorder them, so the whole forward is bit-identical. Capping is process-wide, and
-    // other tests running meanwhile get the same bits at any level, which is what this checks.
-    use super::{SimdLevel, cap_simd_level};
-    use crate::{ForecastOccConfig, ForwardMode, synthetic_input};
-    let d = Device::flex();
-    let cfg = ForecastOccConfig::tiny();
-    let input = synthetic_input(&cfg, 1, false, &d);
-    let model = seeded_randomized(cfg.init(&d), 5);
-    let levels = SimdLevel::available();
-    let outputs: Vec<Vec<f32>> = levels
-        .iter()
-        .map(|&level| {
-            cap_simd_level(Some(level));
-            let out = model.forward(&input, ForwardMode::Inference);
-            values_f32(out.future_logits)
-        })
-        .collect();
-    cap_simd_level(None);
-    eprintln!("SIMD levels run: {levels:?}");
-    assert!(
-        levels.len() >= 2 || !cfg!(target_arch = "x86_64"),
-        "{levels:?}"
-    );
-    for (level, out) in levels.iter().zip(&outputs).skip(1) {
-        assert!(out == &outputs[0], "{level:?} differs from scalar");
     }
 }

@@ -8,8 +8,8 @@
 //! `depth_conv.blocks.{0,1,2}`, `depth_conv.3` -> `depth_conv.aspp`, `depth_conv.4` ->
 //! `depth_conv.out_conv`, `aspp.global_avg_pool.{1,2}` -> `aspp.global_avg_pool.{conv,bn}`.
 //!
-//! At inference on the CPU every conv + BN (+ ReLU, + residual) runs through
-//! [`crate::kernels::conv2d`] with the BN folded ([`conv2d_bn_act`]).
+//! Every conv + BN (+ ReLU, + residual) goes through [`Ops::conv2d`], so the compiled CPU engine
+//! runs them folded ([`crate::ops`]).
 
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{
@@ -19,7 +19,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid, softmax};
 
 use crate::common::{Act, ConvModule2d, ConvModule2dSpec};
-use crate::kernels::conv2d::conv2d_bn_act;
+use crate::ops::{Ops, Stock};
 
 /// Length of the camera-parameter vector fed to the DepthNet MLPs.
 pub const MLP_INPUT_DIM: usize = 27;
@@ -130,12 +130,17 @@ impl BasicBlock2d {
     /// # Shapes
     /// - `x`: `[n, in, h, w]` -> `[n, out, h, w]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.forward_with(&Stock, x)
+    }
+
+    /// [`Self::forward`] on `ops`.
+    pub fn forward_with(&self, ops: &impl Ops, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.downsample {
-            Some(ds) => conv2d_bn_act(ds, None, Act::Identity, x.clone(), None),
+            Some(ds) => ops.conv2d(ds, None, Act::Identity, x.clone(), None),
             None => x.clone(),
         };
-        let y = conv2d_bn_act(&self.conv1, Some(&self.bn1), Act::Relu, x, None);
-        conv2d_bn_act(&self.conv2, Some(&self.bn2), Act::Relu, y, Some(identity))
+        let y = ops.conv2d(&self.conv1, Some(&self.bn1), Act::Relu, x, None);
+        ops.conv2d(&self.conv2, Some(&self.bn2), Act::Relu, y, Some(identity))
     }
 }
 
@@ -218,9 +223,14 @@ impl Aspp {
     /// # Shapes
     /// - `x`: `[n, c, h, w]` -> `[n, c, h, w]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.forward_with(&Stock, x)
+    }
+
+    /// [`Self::forward`] on `ops`.
+    pub fn forward_with(&self, ops: &impl Ops, x: Tensor<4>) -> Tensor<4> {
         let [n, _, h, w] = x.dims();
         let br = |b: &AsppBranch, x: Tensor<4>| {
-            conv2d_bn_act(&b.atrous_conv, Some(&b.bn), Act::Relu, x, None)
+            ops.conv2d(&b.atrous_conv, Some(&b.bn), Act::Relu, x, None)
         };
         let x1 = br(&self.aspp1, x.clone());
         let x2 = br(&self.aspp2, x.clone());
@@ -228,12 +238,12 @@ impl Aspp {
         let x4 = br(&self.aspp4, x.clone());
         let pooled = x.mean_dim(2).mean_dim(3); // [n, c, 1, 1]
         let gp = &self.global_avg_pool;
-        let x5 = conv2d_bn_act(&gp.conv, Some(&gp.bn), Act::Relu, pooled, None);
+        let x5 = ops.conv2d(&gp.conv, Some(&gp.bn), Act::Relu, pooled, None);
         let [_, mid, _, _] = x5.dims();
         // bilinear align_corners=True upsampling of a 1x1 map = broadcast
         let x5 = x5.expand([n, mid, h, w]);
         let y = Tensor::cat(vec![x1, x2, x3, x4, x5], 1);
-        let y = conv2d_bn_act(&self.conv1, Some(&self.bn1), Act::Relu, y, None);
+        let y = ops.conv2d(&self.conv1, Some(&self.bn1), Act::Relu, y, None);
         self.dropout.forward(y)
     }
 }
@@ -349,16 +359,27 @@ impl DepthNet {
         mlp_input: Tensor<2>,
         cost_volume: Option<Tensor<4>>,
     ) -> DepthNetOutput {
+        self.forward_with(&Stock, x, mlp_input, cost_volume)
+    }
+
+    /// [`Self::forward`] on `ops`.
+    pub fn forward_with(
+        &self,
+        ops: &impl Ops,
+        x: Tensor<4>,
+        mlp_input: Tensor<2>,
+        cost_volume: Option<Tensor<4>>,
+    ) -> DepthNetOutput {
         let [n, _] = mlp_input.dims();
         let m = self.bn.forward(mlp_input); // [n, 27]
-        let x = self.reduce_conv.forward(x);
+        let x = self.reduce_conv.forward_with(ops, x);
         let mlp = |p: &Mlp, m: Tensor<2>| -> Tensor<4> {
             let y = p.fc2.forward(relu(p.fc1.forward(m)));
             let [_, c] = y.dims();
             y.reshape([n, c, 1, 1])
         };
         let context_se = mlp(&self.context_mlp, m.clone());
-        let context = conv2d_bn_act(
+        let context = ops.conv2d(
             &self.context_conv,
             None,
             Act::Identity,
@@ -369,17 +390,17 @@ impl DepthNet {
         let mut depth = self.depth_se.forward(x, depth_se);
         if let Some(cvn) = &self.cost_volumn_net {
             let cv = cost_volume.expect("DepthNet: the stereo branch needs a cost volume");
-            let cv = conv2d_bn_act(&cvn.conv1, Some(&cvn.bn1), Act::Identity, cv, None);
-            let cv = conv2d_bn_act(&cvn.conv2, Some(&cvn.bn2), Act::Identity, cv, None);
+            let cv = ops.conv2d(&cvn.conv1, Some(&cvn.bn1), Act::Identity, cv, None);
+            let cv = ops.conv2d(&cvn.conv2, Some(&cvn.bn2), Act::Identity, cv, None);
             depth = Tensor::cat(vec![depth, cv], 1);
         }
         let dc = &self.depth_conv;
-        let depth = dc.blocks.iter().fold(depth, |y, b| b.forward(y));
-        let depth = conv2d_bn_act(
+        let depth = dc.blocks.iter().fold(depth, |y, b| b.forward_with(ops, y));
+        let depth = ops.conv2d(
             &dc.out_conv,
             None,
             Act::Identity,
-            dc.aspp.forward(depth),
+            dc.aspp.forward_with(ops, depth),
             None,
         );
         DepthNetOutput {

@@ -241,17 +241,6 @@ impl ViewTransformer {
         curr2adj: &[[[f64; 4]; 4]],
     ) -> Tensor<4> {
         let frustum = self.stereo_frustum();
-        if crate::kernels::enabled(&curr.device()) {
-            let grid = stereo::stereo_grid_values(&frustum, cams, curr2adj, self.config.image_size);
-            return crate::kernels::stereo::cost_volume(
-                curr,
-                prev,
-                &grid,
-                self.config.depth_net.depth_channels,
-                self.config.stereo_group_size,
-                self.config.stereo_invalid_bias,
-            );
-        }
         let grid = stereo::stereo_grid(
             &frustum,
             cams,
@@ -280,9 +269,20 @@ impl ViewTransformer {
         mlp_input: Tensor<2>,
         cost_volume: Option<Tensor<4>>,
     ) -> DepthNetOutput {
+        self.depth_with(&crate::ops::Stock, x, mlp_input, cost_volume)
+    }
+
+    /// [`Self::depth`] on `ops` ([`crate::ops`]).
+    pub fn depth_with(
+        &self,
+        ops: &impl crate::ops::Ops,
+        x: Tensor<4>,
+        mlp_input: Tensor<2>,
+        cost_volume: Option<Tensor<4>>,
+    ) -> DepthNetOutput {
         let mlp_input = crate::common::in_dtype_of(mlp_input, &x);
         let cost_volume = cost_volume.map(|cv| crate::common::in_dtype_of(cv, &x));
-        self.depth_net.forward(x, mlp_input, cost_volume)
+        self.depth_net.forward_with(ops, x, mlp_input, cost_volume)
     }
 
     /// Splats `depth x context` into `[out_batch, c, z, y, x]`.

@@ -4,7 +4,7 @@
 //! group's first warped channel is exactly 0, softmax(-cost) over depth.
 //!
 //! Spec: official-spec.md §5.4. The grid is geometry (no gradient) and is computed on the host.
-//! At inference on the CPU the cost volume runs fused in [`crate::kernels::stereo`].
+//! The compiled CPU engine runs the cost volume fused instead ([`crate::kernels::stereo`]).
 
 use burn::prelude::*;
 use burn::tensor::activation::softmax;

@@ -242,15 +242,7 @@ impl CustomResNet3d {
     /// # Shapes
     /// - `x`: `[n, in, z, y, x]`
     /// - output stage `i`: `[n, channels[i], z / S_i, y / S_i, x / S_i]` (`S_i` = product of strides)
-    ///
-    /// At inference on the CPU (flex, no autodiff) this runs through [`crate::kernels`]
-    /// (channels-last implicit GEMM, BN folded); the stock burn ops otherwise.
     pub fn forward(&self, x: Tensor<5>) -> StageFeatures {
-        if crate::kernels::enabled(&x.device())
-            && let Some(out) = crate::kernels::resnet3d::forward(self, x.clone())
-        {
-            return out;
-        }
         let mut x = x;
         let mut stages = Vec::with_capacity(self.layers.len());
         for stage in &self.layers {
