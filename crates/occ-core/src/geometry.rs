@@ -84,8 +84,7 @@ impl Pose {
 
     /// The 4x4 matrix as rows, the layout of nuScenes/PyTorch dumps.
     pub fn matrix_rows(&self) -> [[f64; 4]; 4] {
-        let m = self.matrix().transpose().to_cols_array_2d();
-        [m[0], m[1], m[2], m[3]]
+        mat4_rows(&self.matrix())
     }
 
     /// `source_from_target`.
@@ -112,6 +111,30 @@ impl Pose {
         let x = self.rotation * DVec3::X;
         x.y.atan2(x.x)
     }
+}
+
+/// A 4x4 matrix from its rows (the layout of nuScenes/PyTorch dumps and of the model's camera
+/// geometry).
+pub fn mat4_from_rows(rows: &[[f64; 4]; 4]) -> DMat4 {
+    DMat4::from_cols_array_2d(rows).transpose()
+}
+
+/// The rows of a 4x4 matrix ([`mat4_from_rows`]'s inverse).
+pub fn mat4_rows(m: &DMat4) -> [[f64; 4]; 4] {
+    m.transpose().to_cols_array_2d()
+}
+
+/// The inverse of a rigid transform `[R t; 0 1]`: `[R^T, -R^T t; 0 1]` (exact transposition,
+/// no general inversion; the upper-left block must be a rotation).
+pub fn rigid_inverse(m: &DMat4) -> DMat4 {
+    let rt = DMat3::from_mat4(*m).transpose();
+    let t = -(rt * m.w_axis.truncate());
+    DMat4::from_cols(
+        rt.x_axis.extend(0.0),
+        rt.y_axis.extend(0.0),
+        rt.z_axis.extend(0.0),
+        t.extend(1.0),
+    )
 }
 
 impl std::ops::Mul for Pose {
@@ -592,5 +615,17 @@ mod tests {
                 .map_err(|e| matches!(e, GeometryError::NonFinite { index: 2, .. })),
             Err(true)
         );
+    }
+
+    #[test]
+    fn rigid_inverse_undoes_a_pose_and_rows_round_trip() {
+        let p = Pose::from_nuscenes([0.9, 0.1, -0.3, 0.2], [4.0, -2.0, 1.5]);
+        let m = p.matrix();
+        let back = rigid_inverse(&m) * m;
+        assert!(back.abs_diff_eq(DMat4::IDENTITY, 1e-12), "{back}");
+        assert!(rigid_inverse(&m).abs_diff_eq(p.inverse().matrix(), 1e-12));
+        let rows = mat4_rows(&m);
+        assert_eq!(rows[0][3], 4.0, "row-major: translation in the last column");
+        assert_eq!(mat4_from_rows(&rows), m);
     }
 }

@@ -18,6 +18,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
+use glam::DMat4;
+use occ_core::geometry::{mat4_from_rows, mat4_rows, rigid_inverse};
 use occ_core::grid::VoxelGridSpec;
 use occ_data::camera_input::{
     AugMode, CameraInputConfig, FrameSelection, ImageAugConfig, NUM_CAMS, WindowInputs,
@@ -304,27 +306,9 @@ impl SampleSource for InMemorySource {
 // ------------------------------------------------------------------------------------------
 // Geometry (official-spec.md §1.5)
 
-type M4 = [[f64; 4]; 4];
-
-fn m4(rows: &[[f32; 4]; 4]) -> M4 {
-    rows.map(|r| r.map(f64::from))
-}
-
-fn mul(a: &M4, b: &M4) -> M4 {
-    std::array::from_fn(|i| std::array::from_fn(|j| (0..4).map(|k| a[i][k] * b[k][j]).sum()))
-}
-
-/// Inverse of a rigid transform `[R t; 0 1]`.
-fn rigid_inverse(m: &M4) -> M4 {
-    let mut out = [[0.0; 4]; 4];
-    for i in 0..3 {
-        for j in 0..3 {
-            out[i][j] = m[j][i];
-        }
-        out[i][3] = -(0..3).map(|k| m[k][i] * m[k][3]).sum::<f64>();
-    }
-    out[3][3] = 1.0;
-    out
+/// A row-major `f32` 4x4 matrix of the camera inputs, in f64.
+fn m4(rows: &[[f32; 4]; 4]) -> DMat4 {
+    mat4_from_rows(&rows.map(|r| r.map(f64::from)))
 }
 
 /// Model geometry of a window: `sensor2keyego[f][n] = inv(keyego2global) · ego2global[f][n] ·
@@ -339,7 +323,7 @@ pub fn window_geometry(
     let key = rigid_inverse(&m4(&inputs.ego2globals[inputs.geometry_index(0, 0)]));
     let s2g = |f: usize, c: usize| {
         let i = inputs.geometry_index(f, c);
-        mul(&m4(&inputs.ego2globals[i]), &m4(&inputs.sensor2egos[i]))
+        m4(&inputs.ego2globals[i]) * m4(&inputs.sensor2egos[i])
     };
     let cam_geom = |f: usize, c: usize| {
         let i = inputs.geometry_index(f, c);
@@ -347,11 +331,9 @@ pub fn window_geometry(
             intrins: inputs.intrins[i].map(|r| r.map(f64::from)),
             post_rot: inputs.post_rots[i].map(|r| r.map(f64::from)),
             post_tran: inputs.post_trans[i].map(f64::from),
-            sensor2keyego: mul(&key, &s2g(f, c)),
+            sensor2keyego: mat4_rows(&(key * s2g(f, c))),
         }
     };
-    let identity: M4 =
-        std::array::from_fn(|i| std::array::from_fn(|j| f64::from(u8::from(i == j))));
     SampleGeometry {
         cams: (0..num_context)
             .map(|f| cams.iter().map(|&c| cam_geom(f, c)).collect())
@@ -360,11 +342,12 @@ pub fn window_geometry(
             .map(|f| {
                 cams.iter()
                     .map(|&c| {
-                        if f + 1 < num_context {
-                            mul(&rigid_inverse(&s2g(f + 1, c)), &s2g(f, c))
+                        let adj = if f + 1 < num_context {
+                            rigid_inverse(&s2g(f + 1, c)) * s2g(f, c)
                         } else {
-                            identity
-                        }
+                            DMat4::IDENTITY
+                        };
+                        mat4_rows(&adj)
                     })
                     .collect()
             })
