@@ -205,6 +205,29 @@ def case_forecasting_blocked():
     forecasting_case('forecasting_blocked', [0, 0, 1, 1, 2, 2, 3, 3])
 
 
+def case_pdcast():
+    """PDCast (reconstructed) at small sizes: padding (5x7 -> 6x9), a W-MSA and an SW-MSA block,
+    width != embed_dims, LayerNorm affine parameters randomised."""
+    seed()
+    c, n = 12, 2
+    m = R.PdcastForecaster(embed_dims=c, width=16, heads=2, depth=2, window=3, ratio=2).eval()
+    with torch.no_grad():
+        for mod in m.modules():
+            if isinstance(mod, nn.LayerNorm):
+                mod.weight.uniform_(0.5, 1.5)
+                mod.bias.normal_(0, 0.2)
+            if isinstance(mod, R.PdcastWindowAttention):
+                mod.relative_position_bias_table.normal_(0, 0.5)
+    b, h, w = 1, 5, 7
+    past, curr = rand(b, 3 * n, c, h, w), rand(b, n, c, h, w)
+    with torch.no_grad():
+        out = m(past, curr)
+    assert out.shape == (3 * b, n, c, h, w)
+    save('pdcast', m.state_dict(), {'past': past, 'current': curr, 'out': out},
+         'PdcastForecaster embed 12, width 16, 2 heads, 2 blocks (W, SW), window 3, ratio 2; '
+         'maps 5x7 (padded to 6x9), 2 cams.')
+
+
 def case_head():
     seed()
     m = R.OccHead(8, 6, 12, 18).eval()
@@ -632,6 +655,7 @@ CASES = {
     'efficientnet_full_depth': case_efficientnet_full_depth,
     'second_fpn': case_second_fpn,
     'decoder_layer': case_decoder_layer,
+    'pdcast': case_pdcast,
     'head': case_head,
     'resnet3d_fpn3d': case_resnet3d_fpn3d,
     'voxel_pool': case_voxel_pool,

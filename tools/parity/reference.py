@@ -335,6 +335,132 @@ class ForecastingModule(nn.Module):
 # BEVDet / BEVDepth / BEVStereo DepthNet (spec §5.3, §5.4)
 
 
+# --- PDCast (reconstructed): shared/spec/pdcast-reconstructed.md §3.3, written from that spec ---
+
+
+def pdcast_relative_index(w):
+    """index[i, j] into the (2w-1)^2 bias table for tokens i, j of a w x w window (row-major)."""
+    coords = torch.stack(torch.meshgrid(torch.arange(w), torch.arange(w), indexing='ij')).flatten(1)
+    rel = coords[:, :, None] - coords[:, None, :] + (w - 1)  # [2, n, n], coord_i - coord_j
+    return rel[0] * (2 * w - 1) + rel[1]
+
+
+def pdcast_shift_mask(hp, wp, w, s):
+    """[windows, n, n]: 0 within a region, -100 across (regions [0, p-w), [p-w, p-s), [p-s, p))."""
+    label = torch.zeros(hp, wp, dtype=torch.long)
+    cnt = 0
+    for rs in (slice(0, hp - w), slice(hp - w, hp - s), slice(hp - s, hp)):
+        for cs in (slice(0, wp - w), slice(wp - w, wp - s), slice(wp - s, wp)):
+            label[rs, cs] = cnt
+            cnt += 1
+    win = label.view(hp // w, w, wp // w, w).permute(0, 2, 1, 3).reshape(-1, w * w)
+    diff = win[:, :, None] != win[:, None, :]
+    return torch.zeros(diff.shape).masked_fill(diff, -100.0)
+
+
+class PdcastWindowAttention(nn.Module):
+    def __init__(self, c, heads, w):
+        super().__init__()
+        self.heads, self.w = heads, w
+        self.qkv = nn.Linear(c, 3 * c)
+        self.proj = nn.Linear(c, c)
+        self.relative_position_bias_table = nn.Parameter(torch.zeros((2 * w - 1) ** 2, heads))
+        nn.init.trunc_normal_(self.relative_position_bias_table, std=0.02)
+
+    def forward(self, x, mask):  # x [B, Hp, Wp, C]
+        b, hp, wp, c = x.shape
+        w, h = self.w, self.heads
+        n, d = w * w, c // h
+        win = x.view(b, hp // w, w, wp // w, w, c).permute(0, 1, 3, 2, 4, 5).reshape(-1, n, c)
+        qkv = self.qkv(win).view(-1, n, 3, h, d).permute(2, 0, 3, 1, 4)
+        q, k, v = qkv[0], qkv[1], qkv[2]
+        attn = (q * d ** -0.5) @ k.transpose(-2, -1)
+        bias = self.relative_position_bias_table[pdcast_relative_index(w).view(-1)]
+        attn = attn + bias.view(n, n, h).permute(2, 0, 1)[None]
+        if mask is not None:
+            nw = mask.shape[0]
+            attn = (attn.view(b, nw, h, n, n) + mask[None, :, None]).view(-1, h, n, n)
+        out = (attn.softmax(-1) @ v).transpose(1, 2).reshape(-1, n, c)
+        out = self.proj(out).view(b, hp // w, wp // w, w, w, c)
+        return out.permute(0, 1, 3, 2, 4, 5).reshape(b, hp, wp, c)
+
+
+class PdcastMlp(nn.Module):
+    def __init__(self, c, hidden):
+        super().__init__()
+        self.fc1, self.fc2 = nn.Linear(c, hidden), nn.Linear(hidden, c)
+
+    def forward(self, x):
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class PdcastBlock(nn.Module):
+    def __init__(self, c, heads, w, ratio, shifted):
+        super().__init__()
+        self.norm1, self.norm2 = nn.LayerNorm(c), nn.LayerNorm(c)
+        self.attn = PdcastWindowAttention(c, heads, w)
+        self.mlp = PdcastMlp(c, ratio * c)
+        self.w, self.shifted = w, shifted
+
+    def forward(self, x, hw):  # x [B, L, C]
+        b, l, c = x.shape
+        h, wd = hw
+        w = self.w
+        hp, wp = -(-h // w) * w, -(-wd // w) * w
+        u = F.pad(self.norm1(x).view(b, h, wd, c), (0, 0, 0, wp - wd, 0, hp - h))
+        s = w // 2 if (self.shifted and min(h, wd) > w) else 0
+        mask = None
+        if s:
+            u = torch.roll(u, shifts=(-s, -s), dims=(1, 2))
+            mask = pdcast_shift_mask(hp, wp, w, s)
+        y = self.attn(u, mask)
+        if s:
+            y = torch.roll(y, shifts=(s, s), dims=(1, 2))
+        x = x + y[:, :h, :wd].reshape(b, l, c)
+        return x + self.mlp(self.norm2(x))
+
+
+class PdcastStack(nn.Module):
+    def __init__(self, c, heads, w, ratio, depth):
+        super().__init__()
+        self.blocks = nn.ModuleList(PdcastBlock(c, heads, w, ratio, i % 2 == 1) for i in range(depth))
+
+
+class PdcastHead(nn.Module):
+    def __init__(self, c, out):
+        super().__init__()
+        self.norm, self.proj = nn.LayerNorm(c), nn.Linear(c, out)
+
+
+class PdcastForecaster(nn.Module):
+    """`forecast_head` of the PDCast baseline: (past [B, 3M, C, H, W], curr [B, M, C, H, W]) ->
+    [3B, M, C, H, W], horizon-major."""
+
+    def __init__(self, embed_dims=256, width=256, heads=8, depth=6, window=7, ratio=4,
+                 num_context=4, num_future=3):
+        super().__init__()
+        self.t = num_context
+        self.merge_norm = nn.LayerNorm(num_context * embed_dims)
+        self.merge = nn.Linear(num_context * embed_dims, width, bias=False)
+        self.stacks = nn.ModuleList(PdcastStack(width, heads, window, ratio, depth)
+                                    for _ in range(num_future))
+        self.heads = nn.ModuleList(PdcastHead(width, embed_dims) for _ in range(num_future))
+
+    def forward(self, past, curr):
+        b, m, c, h, w = curr.shape
+        frames = torch.cat([past.view(b, self.t - 1, m, c, h, w), curr[:, None]], 1)
+        z = frames.permute(0, 2, 4, 5, 1, 3).reshape(b * m, h * w, self.t * c)
+        z = self.merge(self.merge_norm(z))
+        outs = []
+        for stack, head in zip(self.stacks, self.heads):
+            x = z
+            for blk in stack.blocks:
+                x = blk(x, (h, w))
+            y = head.proj(head.norm(x))
+            outs.append(y.view(b, m, h, w, c).permute(0, 1, 4, 2, 3))
+        return torch.cat(outs, 0)
+
+
 class Mlp(nn.Module):
     def __init__(self, cin, hidden, cout):
         super().__init__()

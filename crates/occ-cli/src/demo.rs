@@ -4,8 +4,9 @@
 //!    and checks them with the same inspector users run on real data.
 //! 2. Trains a fixed number of steps (`--scale` multiplies them) on the train split (`demo`
 //!    preset): the current-occupancy stage, then ForecastOcc initialised from it, and the Naive
-//!    baseline from the same stage 1 (official-spec.md §10; step counts in `occ_train::demo`).
-//! 3. Predicts the val windows with ForecastOcc, Naive, copy-current (the ForecastOcc model's
+//!    and PDCast (reconstructed) baselines from the same stage 1 (official-spec.md §10; step
+//!    counts in `occ_train::demo`).
+//! 3. Predicts the val windows with ForecastOcc, Naive, PDCast (reconstructed), copy-current (the ForecastOcc model's
 //!    current-frame prediction repeated) and the copy-current-GT reference, scores all of them
 //!    with the official ForecastOcc and the Occ3D conventions (occ-eval), and writes a report
 //!    folder: the metrics table, per-class IoU, loss curves, per-horizon side-by-side pictures
@@ -38,8 +39,8 @@ pub struct DemoArgs {
     /// Regenerate the datasets even if `data/` already holds them.
     #[arg(long)]
     pub fresh: bool,
-    /// Multiplies the training steps of the three runs (at 1: stage 1 600, ForecastOcc 300
-    /// and Naive 300 optimizer steps, `occ_train::demo::DEMO_STEPS`). Steps, not seconds, so a
+    /// Multiplies the training steps of the four runs (at 1: stage 1 600, ForecastOcc 300,
+    /// Naive 300 and PDCast (reconstructed) 300 optimizer steps, `occ_train::demo::DEMO_STEPS`). Steps, not seconds, so a
     /// seed gives the same results on any machine. Runs resume from their checkpoints when the
     /// demo is run again, so a larger scale continues them.
     #[arg(long, default_value_t = 1.0, value_parser = crate::train_cmd::finite_positive, allow_hyphen_values = true)]
@@ -216,8 +217,13 @@ fn train_and_evaluate(
     let preds_root = args.out.join("predictions");
     let steps = DemoRunKind::ALL.map(|k| demo_steps(k, args.scale));
     println!(
-        "training {} + {} + {} steps (stage 1, ForecastOcc, Naive; seed {})",
-        steps[0], steps[1], steps[2], args.seed
+        "training {} + {} + {} + {} steps (stage 1, ForecastOcc, Naive, {}; seed {})",
+        steps[0],
+        steps[1],
+        steps[2],
+        steps[3],
+        occ_model::forecast::PDCAST_NAME,
+        args.seed
     );
     let progress = occ_train::trainer::BarProgress::default();
     let training =
@@ -228,14 +234,19 @@ fn train_and_evaluate(
     let hidden = indicatif::ProgressBar::hidden();
     let bar = crate::commands::progress_bar("predict");
     let forecast_ckpt = &training.forecastocc.checkpoint;
-    let naive_ckpt = &training.naive.checkpoint;
     let mut methods: Vec<(String, PathBuf, Option<f64>)> = Vec::new();
-    for (name, ckpt, copy) in [
-        ("ForecastOcc", forecast_ckpt, false),
-        ("Naive", naive_ckpt, false),
-        ("copy-current", forecast_ckpt, true),
+    for (name, folder, ckpt, copy) in [
+        ("ForecastOcc", "forecastocc", forecast_ckpt, false),
+        ("Naive", "naive", &training.naive.checkpoint, false),
+        (
+            occ_model::forecast::PDCAST_NAME,
+            "pdcast",
+            &training.pdcast.checkpoint,
+            false,
+        ),
+        ("copy-current", "copy-current", forecast_ckpt, true),
     ] {
-        let dir = preds_root.join(name.to_lowercase());
+        let dir = preds_root.join(folder);
         let summary = if copy {
             occ_train::predict_copy_current(ckpt, nuscenes_root, Split::Val, &dir, &bar)
         } else {
@@ -314,14 +325,19 @@ fn train_and_evaluate(
         "Results (synthetic val split, official convention first)".into(),
     ));
     report.push(Block::Text(format!(
-        "Trained here from scratch with seed {} for {} + {} + {} optimizer steps (stage 1, \
-         ForecastOcc, Naive), the same on any machine. The current-frame table scores each \
+        "Trained here from scratch with seed {} for {} + {} + {} + {} optimizer steps (stage 1, \
+         ForecastOcc, Naive, {}), the same on any machine. The current-frame table scores each \
          model's prediction of the present against the labels at t (the stage-1 task); the \
          forecast tables score +1/+2/+3 s. FPS is the model forward alone on this CPU (demo \
          preset). The copy-current-GT row repeats the current frame's ground truth: an \
          oracle-input reference, not a method. Per-class tables open with each class's share \
          of the GT voxels.",
-        args.seed, steps[0], steps[1], steps[2]
+        args.seed,
+        steps[0],
+        steps[1],
+        steps[2],
+        steps[3],
+        occ_model::forecast::PDCAST_NAME
     )));
     report.push(Block::Pre(format!("{current_md}\n{official}")));
 

@@ -35,6 +35,10 @@ pub enum ForecasterArg {
     Transformer,
     /// The paper's Naive convolutional baseline.
     Naive,
+    /// PDCast (reconstructed): the paper's second baseline rebuilt from
+    /// shared/spec/pdcast-reconstructed.md (PDcast's method section was not readable): the four
+    /// frames merged per pixel, then per horizon six Swin blocks (windowed self-attention).
+    Pdcast,
 }
 
 /// Alignment-loss variant.
@@ -136,7 +140,8 @@ pub struct TrainArgs {
     /// Linear warmup iterations (official 200).
     #[arg(long)]
     pub warmup: Option<u64>,
-    /// Replace the preset's forecaster (naive = the paper's Naive baseline).
+    /// Replace the preset's forecaster (naive = the paper's Naive baseline, pdcast = PDCast
+    /// (reconstructed)).
     #[arg(long, value_enum)]
     pub forecaster: Option<ForecasterArg>,
     /// Alignment-loss variant.
@@ -349,6 +354,7 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
         cfg.forecaster = Some(match f {
             ForecasterArg::Transformer => ForecasterChoice::Transformer,
             ForecasterArg::Naive => ForecasterChoice::Naive,
+            ForecasterArg::Pdcast => ForecasterChoice::Pdcast,
         });
     }
     if let Some(f) = args.fsa {

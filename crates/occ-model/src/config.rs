@@ -44,7 +44,7 @@ pub struct ForecastOccConfig {
     pub img_backbone: EfficientNetConfig,
     /// SECONDFPN neck.
     pub img_neck: SecondFpnConfig,
-    /// Forecaster (ForecastingModule or Naive).
+    /// Forecaster (ForecastingModule, Naive or PDCast (reconstructed)).
     pub forecast_head: ForecasterConfig,
     /// View transformer (DepthNet, frusta, grid).
     pub img_view_transformer: ViewTransformerConfig,
@@ -114,9 +114,7 @@ impl ForecastOccConfig {
     /// Monocular SemanticKITTI: 1 front camera, 192x640 input, 256x256x32 grid at 0.2 m from
     /// `(0, -25.6, -2)`, 20 classes. Depth bins `[2, 58) m` at 0.5 m (112; not given by the paper).
     pub fn kitti_mono() -> Self {
-        let mut cfg = Self::official_nuscenes();
-        cfg.num_cams = 1;
-        cfg.forecast_head = ForecasterConfig::Transformer(ForecastConfig::new().with_num_cams(1));
+        let mut cfg = Self::official_nuscenes().with_cameras(1);
         let depth_net = DepthNetConfig::new().with_depth_channels(112);
         cfg.img_view_transformer = ViewTransformerConfig::new(depth_net, [192, 640])
             .with_depth_bins_m([2.0, 58.0, 0.5])
@@ -175,11 +173,7 @@ impl ForecastOccConfig {
     /// 16x32x8 voxels of 0.5 m from `(0, -8, -2)` in the velodyne frame (z from the KITTI
     /// grid's floor, so the road 1.73 m below the sensor is inside).
     pub fn kitti_mono_tiny() -> Self {
-        let mut cfg = Self::tiny();
-        cfg.num_cams = 1;
-        if let ForecasterConfig::Transformer(f) = &mut cfg.forecast_head {
-            f.num_cams = 1;
-        }
+        let mut cfg = Self::tiny().with_cameras(1);
         cfg.img_view_transformer = cfg
             .img_view_transformer
             .with_grid_lower_m([0.0, -8.0, -2.0])
@@ -195,11 +189,7 @@ impl ForecastOccConfig {
     /// depth bins from 1 m in 3 m steps (1..=55 m, as far as the grid's corner voxel centres at
     /// ~55 m; the official bins stop at 45 m for a grid whose corners are at 57 m).
     pub fn demo() -> Self {
-        let mut cfg = Self::tiny();
-        cfg.num_cams = 6;
-        if let ForecasterConfig::Transformer(f) = &mut cfg.forecast_head {
-            f.num_cams = 6;
-        }
+        let mut cfg = Self::tiny().with_cameras(6);
         let view = &mut cfg.img_view_transformer;
         view.depth_bins_m = [1.0, 58.0, 3.0];
         view.grid_lower_m = [-40.0, -40.0, -1.0];
@@ -207,6 +197,16 @@ impl ForecastOccConfig {
         view.grid_dims = [40, 40, 4];
         view.depth_net.depth_channels = view.depth_bins().len();
         cfg
+    }
+
+    /// The model for `n` cameras per frame: the model's camera count and the forecaster's (its
+    /// camera embedding), which must agree.
+    pub fn with_cameras(mut self, n: usize) -> Self {
+        self.num_cams = n;
+        if let ForecasterConfig::Transformer(f) = &mut self.forecast_head {
+            f.num_cams = n;
+        }
+        self
     }
 
     /// A preset by name (see [`PRESET_NAMES`]).
@@ -320,6 +320,17 @@ impl ForecastOccConfig {
                 nonzero("forecast_head.mlp_ratio", f.mlp_ratio)?;
             }
             ForecasterConfig::Naive(f) => nonzero("forecast_head.proj_dims", f.proj_dims)?,
+            ForecasterConfig::Pdcast(f) => {
+                nonzero("forecast_head.window", f.window)?;
+                nonzero("forecast_head.mlp_ratio", f.mlp_ratio)?;
+                nonzero("forecast_head.num_heads", f.num_heads)?;
+                if !f.width.is_multiple_of(f.num_heads) {
+                    fail(
+                        "forecast_head.width",
+                        format!("must be a multiple of num_heads {}", f.num_heads),
+                    )?;
+                }
+            }
         }
 
         let v = &self.img_view_transformer;

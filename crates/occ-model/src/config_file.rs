@@ -30,6 +30,7 @@ use serde::Deserialize;
 use crate::backbone::efficientnet::EfficientNetConfig;
 use crate::config::ForecastOccConfig;
 use crate::forecast::naive::NaiveForecasterConfig;
+use crate::forecast::pdcast::PdcastConfig;
 use crate::forecast::{ForecastConfig, ForecasterConfig};
 use crate::head::OccHeadConfig;
 use crate::neck::second_fpn::{Resample, SecondFpnConfig};
@@ -240,21 +241,23 @@ pub enum ForecasterKind {
     Transformer,
     /// The paper's Naive baseline.
     Naive,
+    /// PDCast (reconstructed), pdcast-reconstructed.md §3.3.
+    Pdcast,
 }
 
 /// `[forecast_head]`. `embed_dims` / `scale_dims` = neck outputs, `num_cams` = top level.
 #[derive(Deserialize, Debug, Clone, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct ForecastFile {
-    /// `"transformer"` (default) or `"naive"`.
+    /// `"transformer"` (default), `"naive"` or `"pdcast"` (PDCast, reconstructed).
     pub kind: ForecasterKind,
     /// Context frames (past + current). Default 4.
     pub num_context: usize,
     /// Forecast horizons. Default 3.
     pub num_future_frames: usize,
-    /// Transformer only: attention heads. Default 16.
+    /// Transformer and pdcast: attention heads. Default 16 (pdcast 8).
     pub num_heads: Option<usize>,
-    /// Transformer only: FFN width = `mlp_ratio * embed_dims`. Default 4.
+    /// Transformer and pdcast: FFN width = `mlp_ratio * width`. Default 4.
     pub mlp_ratio: Option<usize>,
     /// Transformer only: context frame (0 = oldest) attended by each decoder layer; its length is
     /// the number of layers. Default: official, 8 layers cycling the frames (`[0, 1, 2, 3, 0, 1,
@@ -262,6 +265,12 @@ pub struct ForecastFile {
     pub context_schedule: Option<Vec<usize>>,
     /// Naive only: projected width per frame. Default 64.
     pub proj_dims: Option<usize>,
+    /// Pdcast only: width of the Swin stacks. Default 256.
+    pub width: Option<usize>,
+    /// Pdcast only: Swin blocks per horizon. Default 6.
+    pub depth: Option<usize>,
+    /// Pdcast only: window side. Default 7.
+    pub window: Option<usize>,
 }
 
 impl Default for ForecastFile {
@@ -270,6 +279,7 @@ impl Default for ForecastFile {
         let kind = match o.forecast_head {
             ForecasterConfig::Transformer(_) => ForecasterKind::Transformer,
             ForecasterConfig::Naive(_) => ForecasterKind::Naive,
+            ForecasterConfig::Pdcast(_) => ForecasterKind::Pdcast,
         };
         // The kind-specific keys stay unset (setting one for the other kind is an error): their
         // defaults are `ForecastConfig`'s / `NaiveForecasterConfig`'s, applied in `resolve`.
@@ -281,6 +291,9 @@ impl Default for ForecastFile {
             mlp_ratio: None,
             context_schedule: None,
             proj_dims: None,
+            width: None,
+            depth: None,
+            window: None,
         }
     }
 }
@@ -613,6 +626,15 @@ impl ModelFile {
             "forecast_head.num_future_frames",
             || "must be positive".into(),
         )?;
+        if f.kind != ForecasterKind::Pdcast {
+            for (set, key) in [
+                (f.width.is_some(), "forecast_head.width"),
+                (f.depth.is_some(), "forecast_head.depth"),
+                (f.window.is_some(), "forecast_head.window"),
+            ] {
+                check(!set, key, || "only applies to kind = \"pdcast\"".into())?;
+            }
+        }
         let forecast_head = match f.kind {
             ForecasterKind::Transformer => {
                 check(f.proj_dims.is_none(), "forecast_head.proj_dims", || {
@@ -671,6 +693,41 @@ impl ModelFile {
                     defaults
                         .with_embed_dims(c)
                         .with_proj_dims(proj_dims)
+                        .with_num_context(f.num_context)
+                        .with_num_future_frames(f.num_future_frames),
+                )
+            }
+            ForecasterKind::Pdcast => {
+                check(
+                    f.proj_dims.is_none() && f.context_schedule.is_none(),
+                    "forecast_head.proj_dims / context_schedule",
+                    || "do not apply to kind = \"pdcast\"".into(),
+                )?;
+                let defaults = PdcastConfig::new();
+                let width = f.width.unwrap_or(defaults.width);
+                let num_heads = f.num_heads.unwrap_or(defaults.num_heads);
+                check(
+                    num_heads > 0 && width.is_multiple_of(num_heads),
+                    "forecast_head.num_heads",
+                    || format!("must divide the width {width} (got {num_heads})"),
+                )?;
+                let window = f.window.unwrap_or(defaults.window);
+                check(window > 0, "forecast_head.window", || {
+                    "must be positive".into()
+                })?;
+                let mlp_ratio = f.mlp_ratio.unwrap_or(defaults.mlp_ratio);
+                check(mlp_ratio > 0, "forecast_head.mlp_ratio", || {
+                    "must be positive".into()
+                })?;
+                let depth = f.depth.unwrap_or(defaults.depth);
+                ForecasterConfig::Pdcast(
+                    defaults
+                        .with_embed_dims(c)
+                        .with_width(width)
+                        .with_num_heads(num_heads)
+                        .with_depth(depth)
+                        .with_window(window)
+                        .with_mlp_ratio(mlp_ratio)
                         .with_num_context(f.num_context)
                         .with_num_future_frames(f.num_future_frames),
                 )

@@ -20,7 +20,7 @@
 
 use crate::backbone::efficientnet::EfficientNetConfig;
 use crate::config::ForecastOccConfig;
-use crate::forecast::{ForecastConfig, ForecasterConfig, NaiveForecasterConfig};
+use crate::forecast::{ForecastConfig, ForecasterConfig, NaiveForecasterConfig, PdcastConfig};
 use crate::neck::second_fpn::{Resample, SecondFpnConfig};
 use crate::view::{DepthNetConfig, MLP_INPUT_DIM};
 use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
@@ -197,7 +197,25 @@ fn forecaster(cfg: &ForecasterConfig, b: usize, n: usize, hw: [usize; 2], c: usi
     match cfg {
         ForecasterConfig::Transformer(f) => transformer_forecaster(f, b * n, l, c),
         ForecasterConfig::Naive(f) => naive_forecaster(f, b * n, l),
+        ForecasterConfig::Pdcast(f) => pdcast_forecaster(f, b * n, hw),
     }
+}
+
+/// PDCast (reconstructed): the temporal merge, then per horizon `depth` Swin blocks (QKV,
+/// window attention and the output projection on the padded map, the MLP on the real tokens)
+/// and the output head (pdcast-reconstructed.md §4.2).
+fn pdcast_forecaster(f: &PdcastConfig, seqs: usize, hw: [usize; 2]) -> f64 {
+    let (c, w) = (f.width, f.window);
+    let l = seqs * hw[0] * hw[1];
+    let padded = seqs * hw[0].div_ceil(w) * w * hw[1].div_ceil(w) * w;
+    let merge = linear_flop(l, f.num_context * f.embed_dims, c);
+    let block = linear_flop(padded, c, 3 * c)
+        + 2.0 * 2.0 * (padded * w * w * c) as f64 // Q K^T and A V over each window
+        + linear_flop(padded, c, c)
+        + linear_flop(l, c, f.mlp_ratio * c)
+        + linear_flop(l, f.mlp_ratio * c, c);
+    let head = linear_flop(l, c, f.embed_dims);
+    merge + f.num_future_frames as f64 * (f.depth as f64 * block + head)
 }
 
 fn transformer_forecaster(f: &ForecastConfig, seqs: usize, l: usize, c: usize) -> f64 {
@@ -363,11 +381,7 @@ pub fn estimate(cfg: &ForecastOccConfig, opts: FlopOptions) -> FlopEstimate {
 /// network widths official) with 2 cameras, 128x352 images, a 50x50x8 grid at 1.6 m from
 /// (-40, -40, -1) and the official 88 depth bins.
 pub fn small_bench_config() -> ForecastOccConfig {
-    let mut cfg = ForecastOccConfig::official_nuscenes();
-    cfg.num_cams = 2;
-    if let ForecasterConfig::Transformer(f) = &mut cfg.forecast_head {
-        f.num_cams = 2;
-    }
+    let mut cfg = ForecastOccConfig::official_nuscenes().with_cameras(2);
     let vt = &mut cfg.img_view_transformer;
     vt.image_size = [128, 352];
     vt.voxel_size_m = 1.6;

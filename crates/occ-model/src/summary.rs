@@ -171,7 +171,7 @@ impl ForecastOcc {
     pub fn forecast_head_num_layers(&self) -> usize {
         match &self.forecast_head {
             crate::forecast::Forecaster::Transformer(m) => m.context_schedule.len(),
-            crate::forecast::Forecaster::Naive(_) => 1,
+            crate::forecast::Forecaster::Naive(_) | crate::forecast::Forecaster::Pdcast(_) => 1,
         }
     }
 }

@@ -9,6 +9,7 @@ mod parity_efficientnet;
 mod parity_forecasting;
 mod parity_forecastocc;
 mod parity_head;
+mod parity_pdcast;
 mod parity_resnet3d_fpn3d;
 mod parity_second_fpn;
 mod parity_voxel_pool;

@@ -6,7 +6,9 @@
 //!    widths, all six cameras, a 40x40x4 grid of 2 m voxels over the whole Occ3D volume;
 //!    [`Stage::Current`]);
 //! 2. **ForecastOcc** — stage 2 initialised from stage 1 (forecaster from scratch);
-//! 3. **Naive** — stage 2 with the paper's Naive forecaster, from the same stage-1 checkpoint,
+//! 3. **Naive** — stage 2 with the paper's Naive forecaster, from the same stage-1 checkpoint;
+//! 4. **PDCast (reconstructed)** — stage 2 with the reconstructed PDCast forecaster
+//!    ([`ForecasterChoice::Pdcast`]), from the same stage-1 checkpoint,
 //!
 //! with [`DEMO_STEPS`] steps each, times a scale ([`demo_steps`]). Each run resumes from its
 //! folder's checkpoints, so a re-run with the same scale returns at once and a larger scale
@@ -39,13 +41,13 @@ use crate::trainer::progress::{TrainProgress, TrainSummary};
 use crate::trainer::train;
 use crate::{OccTrainError, Result};
 
-/// Optimizer steps of stage 1, ForecastOcc and Naive at scale 1 (the default demo).
-pub const DEMO_STEPS: [u64; 3] = [600, 300, 300];
+/// Optimizer steps of stage 1, ForecastOcc, Naive and PDCast at scale 1 (the default demo).
+pub const DEMO_STEPS: [u64; 4] = [600, 300, 300, 300];
 
 /// The model preset of the demo runs.
 pub const DEMO_PRESET: &str = "demo";
 
-/// The three demo runs.
+/// The four demo runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DemoRunKind {
@@ -55,11 +57,13 @@ pub enum DemoRunKind {
     ForecastOcc,
     /// Stage 2: the Naive baseline.
     Naive,
+    /// Stage 2: PDCast (reconstructed).
+    Pdcast,
 }
 
 impl DemoRunKind {
     /// All runs in training order.
-    pub const ALL: [Self; 3] = [Self::Stage1, Self::ForecastOcc, Self::Naive];
+    pub const ALL: [Self; 4] = [Self::Stage1, Self::ForecastOcc, Self::Naive, Self::Pdcast];
 
     /// Folder name under the run root (also the progress label).
     pub fn dir_name(self) -> &'static str {
@@ -67,6 +71,7 @@ impl DemoRunKind {
             Self::Stage1 => "stage1",
             Self::ForecastOcc => "forecastocc",
             Self::Naive => "naive",
+            Self::Pdcast => "pdcast",
         }
     }
 
@@ -76,6 +81,7 @@ impl DemoRunKind {
             Self::Stage1 => "stage 1 (current occupancy)",
             Self::ForecastOcc => "ForecastOcc",
             Self::Naive => "Naive",
+            Self::Pdcast => occ_model::forecast::PDCAST_NAME,
         }
     }
 
@@ -84,6 +90,7 @@ impl DemoRunKind {
             Self::Stage1 => 0,
             Self::ForecastOcc => 1,
             Self::Naive => 2,
+            Self::Pdcast => 3,
         }
     }
 }
@@ -98,11 +105,15 @@ pub fn demo_steps(kind: DemoRunKind, scale: f64) -> u64 {
 pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig {
     let stage = match kind {
         DemoRunKind::Stage1 => Stage::Current,
-        DemoRunKind::ForecastOcc | DemoRunKind::Naive => Stage::Forecast,
+        DemoRunKind::ForecastOcc | DemoRunKind::Naive | DemoRunKind::Pdcast => Stage::Forecast,
     };
     TrainConfig {
         preset: DEMO_PRESET.into(),
-        forecaster: (kind == DemoRunKind::Naive).then_some(ForecasterChoice::Naive),
+        forecaster: match kind {
+            DemoRunKind::Naive => Some(ForecasterChoice::Naive),
+            DemoRunKind::Pdcast => Some(ForecasterChoice::Pdcast),
+            DemoRunKind::Stage1 | DemoRunKind::ForecastOcc => None,
+        },
         stage,
         epochs: 10_000,
         max_steps: Some(max_steps),
@@ -158,24 +169,26 @@ pub struct DemoTraining {
     pub forecastocc: DemoRun,
     /// Naive (stage 2).
     pub naive: DemoRun,
+    /// PDCast (reconstructed) (stage 2).
+    pub pdcast: DemoRun,
     /// Wall-clock seconds of this call.
     pub total_s: f64,
 }
 
 impl DemoTraining {
     /// The runs in training order.
-    pub fn runs(&self) -> [&DemoRun; 3] {
-        [&self.stage1, &self.forecastocc, &self.naive]
+    pub fn runs(&self) -> [&DemoRun; 4] {
+        [&self.stage1, &self.forecastocc, &self.naive, &self.pdcast]
     }
 
-    /// Checkpoints of stage 1, ForecastOcc and Naive.
-    pub fn checkpoints(&self) -> [&Path; 3] {
+    /// Checkpoints of stage 1, ForecastOcc, Naive and PDCast.
+    pub fn checkpoints(&self) -> [&Path; 4] {
         self.runs().map(|r| r.checkpoint.as_path())
     }
 }
 
-/// Trains the three demo runs on the nuScenes + Occ3D set at `data_root` (train split) into
-/// `run_root/{stage1, forecastocc, naive}`, [`demo_steps`] steps each at `scale` (see the
+/// Trains the four demo runs on the nuScenes + Occ3D set at `data_root` (train split) into
+/// `run_root/{stage1, forecastocc, naive, pdcast}`, [`demo_steps`] steps each at `scale` (see the
 /// module docs); resumes runs whose folders hold checkpoints.
 ///
 /// # Errors
@@ -223,10 +236,12 @@ pub fn demo_training(
     let stage1 = run(DemoRunKind::Stage1, None)?;
     let forecastocc = run(DemoRunKind::ForecastOcc, Some(&stage1.checkpoint))?;
     let naive = run(DemoRunKind::Naive, Some(&stage1.checkpoint))?;
+    let pdcast = run(DemoRunKind::Pdcast, Some(&stage1.checkpoint))?;
     Ok(DemoTraining {
         stage1,
         forecastocc,
         naive,
+        pdcast,
         total_s: started.elapsed().as_secs_f64(),
     })
 }
@@ -304,5 +319,14 @@ mod tests {
             fo.forecast_head,
             occ_model::forecast::ForecasterConfig::Transformer(_)
         ));
+        let pd = demo_config(DemoRunKind::Pdcast, 3, 100)
+            .model_config()
+            .expect("demo");
+        let occ_model::forecast::ForecasterConfig::Pdcast(p) = &pd.forecast_head else {
+            panic!("pdcast run: {:?}", pd.forecast_head);
+        };
+        // the demo's neck width, and windows no larger than its 4x8 feature maps
+        assert_eq!((p.embed_dims, p.width, p.window), (32, 32, 4));
+        assert!(pd.validate().is_ok());
     }
 }

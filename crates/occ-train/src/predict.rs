@@ -400,6 +400,7 @@ pub fn predict_with(
         (PredictMethod::CopyCurrent, _) => "copy-current",
         (PredictMethod::Forecast, ForecasterConfig::Transformer(_)) => "ForecastOcc",
         (PredictMethod::Forecast, ForecasterConfig::Naive(_)) => "Naive",
+        (PredictMethod::Forecast, ForecasterConfig::Pdcast(_)) => occ_model::forecast::PDCAST_NAME,
     };
     let mut pngs = Vec::new();
     let source = set.source();

@@ -1,17 +1,21 @@
 //! Forecasting modules: the official `ForecastingModule` (per-horizon stacks of DETR decoder
-//! layers) and the paper's *Naive* convolutional baseline, behind one interface.
+//! layers), the paper's *Naive* convolutional baseline and *PDCast (reconstructed)* (per-horizon
+//! Swin stacks on temporally pre-aggregated features), behind one interface.
 //!
-//! Spec: official-spec.md §3 (ForecastingModule), paper "Baselines" (Naive).
+//! Spec: official-spec.md §3 (ForecastingModule), paper "Baselines" (Naive),
+//! pdcast-reconstructed.md §3.3 (PDCast).
 
 pub mod decoder_layer;
 pub mod module;
 pub mod naive;
+pub mod pdcast;
 pub mod positional;
 
 use burn::prelude::*;
 
 pub use module::{ForecastConfig, ForecastingModule};
 pub use naive::{NaiveForecaster, NaiveForecasterConfig};
+pub use pdcast::{PDCAST_NAME, PdcastConfig, PdcastForecaster};
 
 /// What every forecaster returns.
 #[derive(Debug, Clone)]
@@ -32,6 +36,8 @@ pub enum Forecaster {
     Transformer(ForecastingModule),
     /// The paper's Naive baseline.
     Naive(NaiveForecaster),
+    /// PDCast (reconstructed).
+    Pdcast(PdcastForecaster),
 }
 
 /// Selects and configures the forecaster.
@@ -41,6 +47,8 @@ pub enum ForecasterConfig {
     Transformer(ForecastConfig),
     /// The Naive baseline.
     Naive(NaiveForecasterConfig),
+    /// PDCast (reconstructed).
+    Pdcast(PdcastConfig),
 }
 
 impl ForecasterConfig {
@@ -49,6 +57,7 @@ impl ForecasterConfig {
         match self {
             ForecasterConfig::Transformer(c) => Forecaster::Transformer(c.init(device)),
             ForecasterConfig::Naive(c) => Forecaster::Naive(c.init(device)),
+            ForecasterConfig::Pdcast(c) => Forecaster::Pdcast(c.init(device)),
         }
     }
 
@@ -57,6 +66,7 @@ impl ForecasterConfig {
         match self {
             ForecasterConfig::Transformer(c) => c.num_future_frames,
             ForecasterConfig::Naive(c) => c.num_future_frames,
+            ForecasterConfig::Pdcast(c) => c.num_future_frames,
         }
     }
 
@@ -65,6 +75,7 @@ impl ForecasterConfig {
         match self {
             ForecasterConfig::Transformer(c) => c.num_context,
             ForecasterConfig::Naive(c) => c.num_context,
+            ForecasterConfig::Pdcast(c) => c.num_context,
         }
     }
 }
@@ -88,6 +99,7 @@ impl Forecaster {
         match self {
             Forecaster::Transformer(m) => m.forward_with(ops, past, current),
             Forecaster::Naive(m) => m.forward(past, current),
+            Forecaster::Pdcast(m) => m.forward(past, current),
         }
     }
 }

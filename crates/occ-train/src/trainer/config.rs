@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use occ_model::ForecastOccConfig;
-use occ_model::forecast::{ForecasterConfig, NaiveForecasterConfig};
+use occ_model::forecast::{ForecasterConfig, NaiveForecasterConfig, PdcastConfig};
 
 use crate::class_weights::ClassWeighting;
 use crate::ema::EMA_DECAY;
@@ -34,6 +34,34 @@ pub enum ForecasterChoice {
     Transformer,
     /// The paper's Naive convolutional baseline ([`occ_model::forecast::NaiveForecasterConfig`]).
     Naive,
+    /// PDCast (reconstructed) ([`occ_model::forecast::PdcastConfig`]): the spec's design at the
+    /// model's neck width (at most 256), 8 heads, 6 blocks per horizon, windows of 7 tokens (or
+    /// the feature map's smaller side).
+    Pdcast,
+}
+
+/// [`ForecasterChoice::Pdcast`] for `cfg`: the reconstruction's defaults at the model's neck
+/// width (the width of the stacks capped at the spec's 256) and a window no larger than the
+/// feature map.
+fn pdcast_for(cfg: &ForecastOccConfig) -> PdcastConfig {
+    let c = cfg.img_neck.total_out_channels();
+    let defaults = PdcastConfig::new();
+    let v = &cfg.img_view_transformer;
+    let [h, w] = v.image_size.map(|s| s / v.downsample.max(1));
+    let width = c.min(defaults.width);
+    let heads = if width.is_multiple_of(defaults.num_heads) {
+        defaults.num_heads
+    } else {
+        1
+    };
+    let window = defaults.window.min(h.min(w)).max(1);
+    defaults
+        .with_embed_dims(c)
+        .with_width(width)
+        .with_num_heads(heads)
+        .with_window(window)
+        .with_num_context(cfg.num_context())
+        .with_num_future_frames(cfg.num_horizons())
 }
 
 /// The nuScenes version folder of `data_root` for `version` (`auto` = the first of
@@ -105,7 +133,8 @@ pub struct TrainConfig {
     /// [`ForecastOccConfig::from_toml_str`]); overrides `preset`. Stored as text so the run's
     /// `config.json` and every checkpoint rebuild the same model without the file.
     pub model_toml: Option<String>,
-    /// Replace the preset's forecaster (`None` = keep it). `naive` is the paper's Naive baseline.
+    /// Replace the preset's forecaster (`None` = keep it). `naive` is the paper's Naive baseline,
+    /// `pdcast` PDCast (reconstructed).
     pub forecaster: Option<ForecasterChoice>,
     /// Naive forecaster: projected width per frame (`None` = min(64, neck width)).
     pub naive_proj_dims: Option<usize>,
@@ -265,8 +294,9 @@ impl TrainConfig {
         match (self.forecaster, &cfg.forecast_head) {
             (None, _)
             | (Some(ForecasterChoice::Transformer), ForecasterConfig::Transformer(_))
-            | (Some(ForecasterChoice::Naive), ForecasterConfig::Naive(_)) => {}
-            (Some(ForecasterChoice::Naive), ForecasterConfig::Transformer(_)) => {
+            | (Some(ForecasterChoice::Naive), ForecasterConfig::Naive(_))
+            | (Some(ForecasterChoice::Pdcast), ForecasterConfig::Pdcast(_)) => {}
+            (Some(ForecasterChoice::Naive), _) => {
                 let c = cfg.img_neck.total_out_channels();
                 cfg.forecast_head = ForecasterConfig::Naive(
                     NaiveForecasterConfig::new()
@@ -276,7 +306,10 @@ impl TrainConfig {
                         .with_num_future_frames(cfg.num_horizons()),
                 );
             }
-            (Some(ForecasterChoice::Transformer), ForecasterConfig::Naive(_)) => {
+            (Some(ForecasterChoice::Pdcast), _) => {
+                cfg.forecast_head = ForecasterConfig::Pdcast(pdcast_for(&cfg));
+            }
+            (Some(ForecasterChoice::Transformer), _) => {
                 return Err(OccTrainError::Config(
                     "forecaster = transformer needs a model with a transformer forecaster \
                      (use a preset or model file that has one)"
