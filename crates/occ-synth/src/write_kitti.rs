@@ -16,6 +16,7 @@ use std::time::Instant;
 use glam::DVec3;
 use indicatif::ProgressBar;
 use occ_core::{PinholeCamera, Pose, VoxelGridSpec};
+use occ_data::kitti::velodyne::write_velodyne;
 use occ_data::kitti::{KittiCalib, KittiLayout, VoxelFrame, write_poses, write_times};
 use occ_data::{OccDataError, Result};
 
@@ -154,6 +155,16 @@ pub fn write_kitti(
                 (pose, cast_lidar(&world, t, &pose, &spec))
             })
             .collect();
+        // velodyne/<FFFFFF>.bin of every labelled frame (the frames the depth targets need;
+        // real sequences have one per image): x, y, z in the scan's frame, the remission of
+        // `LidarSpec::kitti_hdl64` (0..1) as reflectance
+        for (n, (_, points)) in scans.iter().enumerate().take(config.labelled_frames) {
+            let frame = (n * LABEL_STRIDE) as u32;
+            let path = layout.velodyne_path(seq, frame);
+            let scan: Vec<[f32; 4]> = points.iter().map(|p| [p[0], p[1], p[2], p[3]]).collect();
+            write_velodyne(&path, &scan)?;
+            stats.add_file(&path);
+        }
         let grid = VoxelGridSpec::KITTI;
         for n in 0..config.labelled_frames {
             let frame = (n * LABEL_STRIDE) as u32;

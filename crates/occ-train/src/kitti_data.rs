@@ -20,8 +20,10 @@
 //!   voxels 255) on the model grid ([`resample_kitti_labels`], MonoScene's downsampling rule);
 //!   the occupancy CE skips 255 (Occ3D labels are checked to be 0..17 when read, so only
 //!   KITTI samples carry it);
-//! - **no LiDAR depth supervision** yet (`velodyne/*.bin` is not read): samples carry no depth
-//!   maps, so the depth loss is off for KITTI.
+//! - **LiDAR depth targets** from `velodyne/<FFFFFF>.bin` of the current frame (and of the
+//!   targets in stage 2), projected into the augmented `image_2` with `K · inv(velo_from_cam2)`
+//!   and kept in the model's depth-bin range, nearest point per pixel (official-spec.md §4.3 on
+//!   nuScenes; `--no-depth` turns them off, and then no velodyne file is read).
 
 pub use crate::grid_map::{EMPTY_FRACTION, model_to_kitti, resample_kitti_labels};
 use std::collections::BTreeMap;
@@ -30,7 +32,10 @@ use std::path::Path;
 use glam::DMat4;
 use occ_core::VoxelGridSpec;
 use occ_data::OccDataError;
-use occ_data::camera_input::{AugMode, CameraInputConfig, decode_image, image_dimensions};
+use occ_data::camera_input::{
+    AugMode, CameraInputConfig, decode_image, depth_map_in_range, image_dimensions,
+};
+use occ_data::kitti::velodyne::read_velodyne;
 use occ_data::kitti::{
     KittiCalib, KittiLayout, KittiSample, KittiSplit, kitti_sequence_samples, read_poses,
 };
@@ -68,6 +73,10 @@ pub struct KittiSource {
     pub with_future: bool,
     /// Random train-time augmentation (else the test transform).
     pub augment: bool,
+    /// LiDAR depth targets from `velodyne/` ([`SourceMode::with_depth`]).
+    pub with_depth: bool,
+    /// Depths kept in the targets, `[min, max)` metres: the model's depth bins.
+    pub depth_range_m: (f32, f32),
 }
 
 /// True when `root` is a SemanticKITTI root (`sequences/` here or in `dataset/`).
@@ -171,7 +180,42 @@ impl KittiSource {
             num_context: model_cfg.num_context(),
             with_future: mode.with_future,
             augment: mode.augment,
+            with_depth: mode.with_depth,
+            depth_range_m: {
+                let [start, stop, _] = model_cfg.img_view_transformer.depth_bins_m;
+                (start as f32, stop as f32)
+            },
         })
+    }
+
+    /// The LiDAR depth map `[h, w]` of `frame` in the augmented image (`post`: its post
+    /// rotation and translation).
+    fn depth(
+        &self,
+        sequence: u32,
+        frame: u32,
+        post: &([[f32; 3]; 3], [f32; 3]),
+        hw: [usize; 2],
+    ) -> Result<Vec<f32>> {
+        let seq = &self.sequences[&sequence];
+        let points = read_velodyne(&self.layout.velodyne_path(sequence, frame))?;
+        let cam_from_velo = seq.velo_from_cam2.inverse();
+        let k = seq.intrins;
+        let m: [[f32; 4]; 3] = std::array::from_fn(|r| {
+            std::array::from_fn(|c| {
+                (0..3)
+                    .map(|i| k[r][i] * cam_from_velo.row(i)[c])
+                    .sum::<f64>() as f32
+            })
+        });
+        Ok(depth_map_in_range(
+            &points,
+            &m,
+            &post.0,
+            &post.1,
+            hw,
+            self.depth_range_m,
+        ))
     }
 
     /// The prediction key of sample `index` (`SS/FFFFFF`, [`occ_eval::predictions::kitti_key`]).
@@ -272,12 +316,25 @@ impl KittiSource {
                 labels.push(self.labels(s.sequence, t)?);
             }
         }
+        let post = aug.post_rot_tran();
+        let depth = if self.with_depth {
+            let used = if self.with_future { 4 } else { 1 };
+            std::iter::once(s.frame)
+                .chain(s.target_frames.iter().copied())
+                .take(used)
+                .collect::<Vec<_>>()
+                .par_iter()
+                .map(|&f| self.depth(s.sequence, f, &post, [out_h as usize, out_w as usize]))
+                .collect::<Result<Vec<_>>>()?
+        } else {
+            Vec::new()
+        };
         Ok(Sample {
             images: context.concat(),
             future_images: self.with_future.then(|| future.concat()),
-            geometry: self.geometry(s, aug.post_rot_tran()),
+            geometry: self.geometry(s, post),
             labels,
-            depth: Vec::new(),
+            depth,
         })
     }
 }

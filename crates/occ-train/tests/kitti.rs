@@ -100,6 +100,54 @@ fn kitti_geometry_training_predict_and_eval() {
             .all(|&c| c < 20 || c == KITTI_IGNORE)
     );
     assert!(ignored > 0 && ignored < grid.num_voxels(), "{ignored}");
+    // LiDAR depth targets from velodyne/ (the current frame; depth-bin range [2, 58) m)
+    assert!(sample.depth.is_empty(), "inference reads no scans");
+    let with_depth = KittiSource::open(
+        &model_cfg,
+        data.path(),
+        KittiSplit::Val,
+        SourceMode {
+            with_depth: true,
+            ..SourceMode::INFERENCE
+        },
+    )
+    .expect("open");
+    let depth = with_depth.get(1, 0).expect("sample").depth;
+    let [h, w] = model_cfg.img_view_transformer.image_size;
+    assert_eq!(depth.len(), 1);
+    assert_eq!(depth[0].len(), h * w);
+    let hits: Vec<f32> = depth[0].iter().copied().filter(|&d| d > 0.0).collect();
+    assert!(
+        hits.len() * 50 > h * w,
+        "{} of {} pixels have depth",
+        hits.len(),
+        h * w
+    );
+    assert!(hits.iter().all(|&d| (2.0..58.0).contains(&d)), "range");
+    // the lowest rows see the road a few metres ahead, the highest rows with returns see farther
+    let row_mean = |r: usize| {
+        let v: Vec<f32> = depth[0][r * w..(r + 1) * w]
+            .iter()
+            .copied()
+            .filter(|&d| d > 0.0)
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f32>() / v.len() as f32)
+    };
+    let rows: Vec<f32> = (0..h).filter_map(row_mean).collect();
+    let (top, bottom) = (rows[0], rows[rows.len() - 1]);
+    assert!(
+        rows.len() > h / 4 && bottom < 10.0 && top > bottom,
+        "{} rows with returns, top {top} m, bottom {bottom} m",
+        rows.len()
+    );
+    // a truncated scan is an error naming the file
+    let scan = with_depth.layout.velodyne_path(8, 5);
+    let bytes = std::fs::read(&scan).expect("scan");
+    std::fs::write(&scan, &bytes[..bytes.len() - 3]).expect("truncate");
+    let err = format!("{}", with_depth.get(1, 0).expect_err("truncated scan"));
+    assert!(err.contains("000005.bin"), "{err}");
+    std::fs::write(&scan, &bytes).expect("restore");
+
     // collate weights them out of the CE
     let batch = HostBatch {
         indices: vec![1],

@@ -27,6 +27,26 @@ pub fn depth_map(
     height: usize,
     width: usize,
 ) -> Vec<f32> {
+    depth_map_in_range(
+        points,
+        lidar2img,
+        post_rot,
+        post_tran,
+        [height, width],
+        DEPTH_RANGE_M,
+    )
+}
+
+/// [`depth_map`] for points of any row width (x, y, z first; KITTI's velodyne rows have 4
+/// values, nuScenes' 5), keeping depths in `range` = `[min, max)` metres.
+pub fn depth_map_in_range<const N: usize>(
+    points: &[[f32; N]],
+    lidar2img: &[[f32; 4]; 3],
+    post_rot: &[[f32; 3]; 3],
+    post_tran: &[f32; 3],
+    [height, width]: [usize; 2],
+    range: (f32, f32),
+) -> Vec<f32> {
     let mut depth = vec![0f32; height * width];
     let m = lidar2img;
     for p in points {
@@ -44,7 +64,7 @@ pub fn depth_map(
         if !(u >= 0.0 && u < width as f32 && v >= 0.0 && v < height as f32) {
             continue;
         }
-        if !(z >= DEPTH_RANGE_M.0 && z < DEPTH_RANGE_M.1) {
+        if !(z >= range.0 && z < range.1) {
             continue;
         }
         let cell = &mut depth[v as usize * width + u as usize];

@@ -298,6 +298,7 @@ impl fmt::Display for KittiReport {
                     n(s.samples),
                     opt(s.poses),
                     opt(s.times),
+                    opt(s.velodyne_scans),
                     if sizes.is_empty() {
                         "-".to_owned()
                     } else {
@@ -308,7 +309,7 @@ impl fmt::Display for KittiReport {
             .collect();
         table(
             f,
-            "llrrrrrl",
+            "llrrrrrrl",
             &[
                 "seq",
                 "split",
@@ -317,6 +318,7 @@ impl fmt::Display for KittiReport {
                 "samples",
                 "poses",
                 "times",
+                "scans",
                 "image sizes",
             ],
             &rows,

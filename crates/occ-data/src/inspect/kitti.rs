@@ -17,6 +17,7 @@ use super::report::{
 };
 use crate::camera_input::decode_image;
 use crate::error::error_chain;
+use crate::kitti::velodyne::read_velodyne;
 use crate::kitti::{
     KITTI_NUM_VOXELS, KittiCalib, KittiLayout, KittiSplit, VoxelFile, frame_name, kitti_samples,
     read_bits, read_label, read_poses, read_times, sequence_name,
@@ -433,6 +434,38 @@ fn inspect_sequence(
             }
         }
     }
+    // velodyne/: the scans of the labelled frames (LiDAR depth targets), when the folder exists.
+    let velodyne_dir = layout.sequence_dir(sequence).join("velodyne");
+    let velodyne_scans = velodyne_dir.is_dir().then(|| {
+        let results: Vec<(u32, Result<usize>)> = labelled
+            .par_iter()
+            .map(|&f| {
+                let path = layout.velodyne_path(sequence, f);
+                (f, read_velodyne(&path).map(|p| p.len()))
+            })
+            .collect();
+        let mut readable = 0;
+        for (frame, r) in results {
+            match r {
+                Ok(_) => readable += 1,
+                Err(OccDataError::Io { source, .. }) if source.kind() == ErrorKind::NotFound => {
+                    issues.push(Inconsistency::new(
+                        InconsistencyKind::MissingFile,
+                        format!(
+                            "labelled frame {} of sequence {name} has no velodyne scan: {}",
+                            frame_name(frame),
+                            layout.velodyne_path(sequence, frame).display()
+                        ),
+                    ))
+                }
+                Err(e) => issues.push(Inconsistency::new(
+                    InconsistencyKind::UnreadableFile,
+                    format!("velodyne scan is unusable: {}", error_chain(&e)),
+                )),
+            }
+        }
+        readable
+    });
     let invalid = frames_of(VoxelFile::Invalid);
     jobs.extend(labelled.iter().map(|&frame| LabelJob {
         sequence,
@@ -449,6 +482,7 @@ fn inspect_sequence(
         samples: kitti_samples(sequence, &labelled).len(),
         poses,
         times,
+        velodyne_scans,
         image_sizes: sizes
             .iter()
             .map(|(&(width, height), &(images, _))| ImageSizeCount {
@@ -634,6 +668,27 @@ mod tests {
             report
                 .to_string()
                 .contains("SemanticKITTI: no inconsistencies found")
+        );
+
+        // velodyne/: a missing and a truncated scan of the labelled frames are named
+        let scan = [[1.0f32, 2.0, 0.5, 0.3]; 3];
+        crate::kitti::velodyne::write_velodyne(&layout.velodyne_path(8, 0), &scan).expect("scan");
+        let report = inspect(dir.path()).expect("inspect");
+        let text = messages_of(&report, InconsistencyKind::MissingFile).join("\n");
+        assert!(
+            text.contains("frame 000005") && text.contains("no velodyne scan"),
+            "{text}"
+        );
+        let DatasetReport::SemanticKitti(k) = &report else {
+            panic!("a KITTI report");
+        };
+        assert_eq!(k.sequences[0].velodyne_scans, Some(1));
+        std::fs::write(layout.velodyne_path(8, 5), [0u8; 7]).expect("truncated");
+        let report = inspect(dir.path()).expect("inspect");
+        let text = messages_of(&report, InconsistencyKind::UnreadableFile).join("\n");
+        assert!(
+            text.contains("000005.bin") && text.contains("16-byte"),
+            "{text}"
         );
     }
 }

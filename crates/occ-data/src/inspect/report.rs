@@ -285,6 +285,9 @@ pub struct KittiSequenceReport {
     pub poses: Option<usize>,
     /// Times in `times.txt` (`None` when missing or unreadable).
     pub times: Option<usize>,
+    /// Readable `velodyne/<FFFFFF>.bin` scans of the labelled frames (`None`: no `velodyne/`
+    /// folder; training then needs `--no-depth`).
+    pub velodyne_scans: Option<usize>,
     /// Distinct image sizes with their image counts, ascending by size.
     pub image_sizes: Vec<ImageSizeCount>,
 }

@@ -145,6 +145,13 @@ impl KittiLayout {
             .join(format!("{}.png", frame_name(frame)))
     }
 
+    /// `<root>/sequences/<SS>/velodyne/<FFFFFF>.bin`.
+    pub fn velodyne_path(&self, sequence: u32, frame: u32) -> PathBuf {
+        self.sequence_dir(sequence)
+            .join("velodyne")
+            .join(format!("{}.bin", frame_name(frame)))
+    }
+
     /// `<root>/sequences/<SS>/predictions/<FFFFFF>.label`.
     pub fn prediction_path(&self, sequence: u32, frame: u32) -> PathBuf {
         self.sequence_dir(sequence)

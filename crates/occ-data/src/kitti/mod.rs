@@ -8,6 +8,7 @@
 //! - [`layout`]: `sequences/<SS>/voxels/<FFFFFF>.*`, `image_2/<FFFFFF>.png`, `predictions/`, the
 //!   listing of labelled frames, and the official split (train 00-07, 09, 10; val 08; test
 //!   11-21) (§3.1, §3.3).
+//! - [`velodyne`]: `velodyne/<FFFFFF>.bin` LiDAR scans (float32 x, y, z, reflectance; §3.1).
 //! - [`window`]: the forecasting sample window below.
 //!
 //! # The KITTI sample window
@@ -31,6 +32,7 @@
 
 pub mod calib;
 pub mod layout;
+pub mod velodyne;
 pub mod voxels;
 pub mod window;
 
