@@ -100,7 +100,8 @@ enum Command {
     /// state-dict prefixes), the total, and the input/output shapes of a preset.
     ///
     /// Presets: official_nuscenes (the released model), official_compat (the same with the
-    /// official horizon-lifting quirk), paper_nuscenes, kitti_mono, tiny (CPU tests), kitti_mono_tiny,
+    /// official horizon-lifting quirk), paper_nuscenes, pdcast_nuscenes (the official model with
+    /// the PDCast (reconstructed) forecaster), kitti_mono, tiny (CPU tests), kitti_mono_tiny,
     /// demo (CPU, the demo's: six cameras, the whole Occ3D volume at 2 m).
     ModelSummary {
         /// Preset name.

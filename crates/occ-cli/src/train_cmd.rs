@@ -78,7 +78,7 @@ pub struct TrainArgs {
     #[arg(long, value_name = "FILE.toml", conflicts_with = "preset")]
     pub config: Option<PathBuf>,
     /// Model preset: tiny (CPU), demo (CPU, the whole Occ3D volume at 2 m), official_nuscenes,
-    /// official_compat, paper_nuscenes, kitti_mono, kitti_mono_tiny.
+    /// official_compat, paper_nuscenes, pdcast_nuscenes, kitti_mono, kitti_mono_tiny.
     #[arg(long)]
     pub preset: Option<String>,
     /// Start from a training config JSON (a run's config.json); the flags below override it.

@@ -21,10 +21,11 @@ use crate::voxel::fpn3d::LssFpn3dConfig;
 use crate::voxel::resnet3d::CustomResNet3dConfig;
 
 /// Names accepted by [`ForecastOccConfig::preset`].
-pub const PRESET_NAMES: [&str; 7] = [
+pub const PRESET_NAMES: [&str; 8] = [
     "official_nuscenes",
     "official_compat",
     "paper_nuscenes",
+    "pdcast_nuscenes",
     "kitti_mono",
     "tiny",
     "kitti_mono_tiny",
@@ -108,6 +109,14 @@ impl ForecastOccConfig {
             .with_conv_channels(64)
             .with_conv_norm(true)
             .with_hidden_channels(128);
+        cfg
+    }
+
+    /// The paper's PDCast baseline at full size: the official model with PDCast
+    /// (reconstructed) at `forecast_head` (pdcast-reconstructed.md §3.3, its defaults).
+    pub fn pdcast_nuscenes() -> Self {
+        let mut cfg = Self::official_nuscenes();
+        cfg.forecast_head = ForecasterConfig::Pdcast(crate::forecast::PdcastConfig::new());
         cfg
     }
 
@@ -215,6 +224,7 @@ impl ForecastOccConfig {
             "official_nuscenes" => Some(Self::official_nuscenes()),
             "official_compat" => Some(Self::official_compat()),
             "paper_nuscenes" => Some(Self::paper_nuscenes()),
+            "pdcast_nuscenes" => Some(Self::pdcast_nuscenes()),
             "kitti_mono" => Some(Self::kitti_mono()),
             "tiny" => Some(Self::tiny()),
             "kitti_mono_tiny" => Some(Self::kitti_mono_tiny()),
