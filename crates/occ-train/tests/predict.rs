@@ -117,6 +117,34 @@ fn predict_writes_one_occ3d_file_per_val_window() {
         assert_eq!(a, b, "{name}: streamed forecasts differ");
     }
 
+    // burn's stock ops instead of the CPU engine: recorded, and the same arg-max up to rounding
+    assert_eq!(summary.kernels, "fast");
+    let so = tempfile::tempdir().expect("tempdir");
+    let stock = predict_with(
+        &ckpt,
+        data.path(),
+        Split::Val,
+        so.path(),
+        &PredictOptions {
+            kernels: occ_model::KernelMode::Stock,
+            ..PredictOptions::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .expect("stock predict");
+    assert_eq!(stock.kernels, "stock");
+    let (mut same, mut total) = (0usize, 0usize);
+    for name in &names {
+        let (_, a) = read_semantics(&out.path().join(name));
+        let (_, b) = read_semantics(&so.path().join(name));
+        total += a.len();
+        same += a.iter().zip(&b).filter(|(x, y)| x == y).count();
+    }
+    assert!(
+        same as f64 >= 0.999 * total as f64,
+        "{same} of {total} voxels agree"
+    );
+
     // copy-current: same layout, one sample only, three identical horizons
     let cc = tempfile::tempdir().expect("tempdir");
     let opts = PredictOptions {
