@@ -19,6 +19,17 @@ use crate::ops::{Ops, Stock};
 use crate::tolerance::ErrorBudget;
 use crate::view::depth_net::{DepthNet, DepthNetConfig, MLP_INPUT_DIM};
 
+/// A stereo DepthNet at reduced widths: 12 input channels, 6 depth bins, dilations 1, 2, 3.
+fn small_depth_net() -> DepthNetConfig {
+    DepthNetConfig::new()
+        .with_in_channels(12)
+        .with_mid_channels(16)
+        .with_context_channels(8)
+        .with_depth_channels(6)
+        .with_aspp_mid_channels(8)
+        .with_aspp_dilations(vec![1, 2, 3])
+}
+
 /// An engine with only the DepthNet's convolutions folded.
 fn depth_net_engine(net: &DepthNet) -> CpuForecastOcc {
     CpuForecastOcc {
@@ -62,15 +73,7 @@ fn the_engine_folds_every_convolution_the_depth_net_runs() {
     // the fold list mirrors the forward: a convolution it missed would silently run stock
     let d = Device::flex();
     for stereo in [true, false] {
-        let net = DepthNetConfig::new()
-            .with_in_channels(12)
-            .with_mid_channels(16)
-            .with_context_channels(8)
-            .with_depth_channels(6)
-            .with_aspp_mid_channels(8)
-            .with_aspp_dilations(vec![1, 2, 3])
-            .with_stereo(stereo)
-            .init(&d);
+        let net = small_depth_net().with_stereo(stereo).init(&d);
         let rec = Recording::default();
         let cv = stereo.then(|| Tensor::<4>::zeros([2, 6, 20, 36], &d));
         net.forward_with(
@@ -144,16 +147,7 @@ fn the_engine_runs_the_depth_net_within_the_rounding_budget() {
     // stereo DepthNet at reduced widths: reduce conv, BasicBlocks (downsample and identity),
     // dilated ASPP branches, cost-volume convs, context and output 1x1 convs
     let d = Device::flex();
-    let mut net = randomized(
-        DepthNetConfig::new()
-            .with_in_channels(12)
-            .with_mid_channels(16)
-            .with_context_channels(8)
-            .with_depth_channels(6)
-            .with_aspp_mid_channels(8)
-            .with_aspp_dilations(vec![1, 2, 3])
-            .init(&d),
-    );
+    let mut net = randomized(small_depth_net().init(&d));
     // random weights grow the activations ~3x per conv (1.4e3 before the last one): scale the
     // last conv so that the depth logits are O(1) and the softmax does not amplify the rounding
     let out = &mut net.depth_conv.out_conv;
