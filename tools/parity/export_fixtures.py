@@ -228,6 +228,63 @@ def case_pdcast():
          'maps 5x7 (padded to 6x9), 2 cams.')
 
 
+def case_losses():
+    """The three training losses of official-spec.md §4 on seeded tensors, with the gradients of
+    each loss with respect to its input (autograd): FSA per layer in the released variant
+    (smooth-L1 beta 1 + 1 - mean cosine, per horizon, averaged) and the paper's (Huber delta 2 of
+    each camera map's L2 distance + the same cosine term), the occupancy CE (mean over every
+    voxel), and the depth BCE on softmax probabilities (patch minimum, bins, foreground sum /
+    #fg). Written for crates/occ-train/tests/loss_parity.rs."""
+    seed()
+    k, m, c, h, w = 3, 2, 8, 4, 5
+    pred, target = rand(k, m, c, h, w), rand(k, m, c, h, w, scale=1.5)
+    p1 = pred.clone().requires_grad_(True)
+    hub = torch.stack([F.smooth_l1_loss(p1[i], target[i], beta=1.0) for i in range(k)])
+    cos = torch.stack([1 - F.cosine_similarity(p1[i].flatten(1), target[i].flatten(1), dim=1,
+                                               eps=1e-8).mean() for i in range(k)])
+    fsa_official = (hub + cos).mean()
+    fsa_official.backward()
+    p2 = pred.clone().requires_grad_(True)
+    norm = (p2 - target).flatten(2).norm(dim=2)  # [k, m]: each camera map's L2 distance
+    delta = 2.0
+    huber = torch.where(norm <= delta, 0.5 * norm ** 2, delta * (norm - 0.5 * delta))
+    cos2 = torch.stack([1 - F.cosine_similarity(p2[i].flatten(1), target[i].flatten(1), dim=1,
+                                                eps=1e-8).mean() for i in range(k)])
+    fsa_paper = huber.mean() + cos2.mean()
+    fsa_paper.backward()
+
+    logits = rand(2, 4, 4, 2, 18, scale=2.0).requires_grad_(True)
+    labels = torch.randint(0, 18, (2, 4, 4, 2))
+    ce = F.cross_entropy(logits.reshape(-1, 18), labels.reshape(-1))
+    ce.backward()
+
+    nm, hh, ww, ds, nb, start, step = 2, 8, 16, 4, 12, 1.0, 0.5
+    depth = torch.rand(nm, hh, ww) * 8.0 + 0.3
+    depth[torch.rand(nm, hh, ww) < 0.6] = 0.0
+    d = torch.where(depth == 0, torch.full_like(depth, 1e5), depth)
+    d = d.view(nm, hh // ds, ds, ww // ds, ds).permute(0, 1, 3, 2, 4).reshape(nm, hh // ds, ww // ds, -1)
+    dmin = d.min(-1).values
+    b = (dmin - (start - step)) / step
+    b = torch.where((b < nb + 1) & (b >= 0), b, torch.zeros_like(b))
+    one_hot = F.one_hot(b.long(), num_classes=nb + 1)[..., 1:].float()  # [nm, h, w, nb]
+    fg = one_hot.max(-1).values > 0
+    depth_logits = rand(nm, nb, hh // ds, ww // ds, scale=2.0).requires_grad_(True)
+    prob = depth_logits.softmax(1).permute(0, 2, 3, 1)
+    bce = F.binary_cross_entropy(prob[fg], one_hot[fg], reduction='none').sum() / max(1.0, fg.sum().item())
+    bce.backward()
+    io = {
+        'pred': pred, 'target': target,
+        'fsa_official': fsa_official, 'fsa_official_grad': p1.grad,
+        'fsa_paper': fsa_paper, 'fsa_paper_grad': p2.grad,
+        'logits': logits, 'labels': labels.double(), 'ce': ce, 'ce_grad': logits.grad,
+        'depth': depth, 'depth_one_hot': one_hot, 'depth_fg': fg.float(),
+        'depth_logits': depth_logits, 'bce': bce, 'bce_grad': depth_logits.grad,
+    }
+    save('losses', {}, io, 'Losses of official-spec.md §4 on seeded tensors and their input '
+         'gradients (FSA both variants, occupancy CE, depth BCE with 12 bins from 1 m at 0.5 m, '
+         'patches of 4).')
+
+
 def case_head():
     seed()
     m = R.OccHead(8, 6, 12, 18).eval()
@@ -656,6 +713,7 @@ CASES = {
     'second_fpn': case_second_fpn,
     'decoder_layer': case_decoder_layer,
     'pdcast': case_pdcast,
+    'losses': case_losses,
     'head': case_head,
     'resnet3d_fpn3d': case_resnet3d_fpn3d,
     'voxel_pool': case_voxel_pool,

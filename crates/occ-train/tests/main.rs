@@ -5,6 +5,7 @@
 
 mod common;
 mod kitti;
+mod loss_parity;
 mod predict;
 mod run_folder;
 mod training;
