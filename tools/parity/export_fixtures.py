@@ -285,6 +285,56 @@ def case_losses():
          'patches of 4).')
 
 
+def case_optim():
+    """The optimizer recipe of official-spec.md §10 on a toy of two Linear layers, one under
+    `forecast_head` (lr x 100): AdamW (betas 0.9/0.999, eps 1e-8, weight decay 0.01), global-norm
+    clip 5, mmcv linear warmup (5 iterations from ratio 0.001, base lr 1e-2), and the EMA of
+    MEGVIIEMAHook (d = 0.999 (1 - exp(-updates / 2000)), updates from 10, incremented before
+    each update), over 20 steps on a fixed sequence of batches. Records every step's loss, the
+    gradient norm before clipping, the parameters after steps 1 and 20 and the EMA after step 3.
+    Written for crates/occ-train/tests/optim_parity.rs."""
+    seed()
+    fh, other = nn.Linear(3, 4), nn.Linear(4, 2)
+    init = {'forecast_head.weight': fh.weight.detach().clone(), 'forecast_head.bias': fh.bias.detach().clone(),
+            'other.weight': other.weight.detach().clone(), 'other.bias': other.bias.detach().clone()}
+    base, warmup, ratio, mult = 1e-2, 5, 0.001, 100.0
+    opt = torch.optim.AdamW([{'params': fh.parameters(), 'lr_mult': mult},
+                             {'params': other.parameters(), 'lr_mult': 1.0}],
+                            lr=base, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.01)
+    named = lambda: {'forecast_head.weight': fh.weight, 'forecast_head.bias': fh.bias,  # noqa: E731
+                     'other.weight': other.weight, 'other.bias': other.bias}
+    ema = {k: v.detach().clone() for k, v in named().items()}
+    updates = 10
+    xs = torch.randn(20, 5, 3)
+    ys = torch.randn(20, 5, 2) * 8.0
+    losses, norms, io = [], [], {}
+    for it in range(20):
+        lr = base * (1 - (1 - it / warmup) * (1 - ratio)) if it < warmup else base
+        for g in opt.param_groups:
+            g['lr'] = lr * g['lr_mult']
+        opt.zero_grad()
+        loss = ((other(torch.tanh(fh(xs[it]))) - ys[it]) ** 2).mean()
+        loss.backward()
+        norms.append(float(torch.nn.utils.clip_grad_norm_(list(fh.parameters()) + list(other.parameters()), 5.0)))
+        opt.step()
+        losses.append(float(loss.detach()))
+        updates += 1
+        d = 0.999 * (1 - math.exp(-updates / 2000))
+        with torch.no_grad():
+            for k, v in named().items():
+                ema[k] = ema[k] * d + v.detach() * (1 - d)
+        if it == 0:
+            io.update({f'step1.{k}': v.detach().clone() for k, v in named().items()})
+        if it == 2:
+            io.update({f'ema3.{k}': v.clone() for k, v in ema.items()})
+    io.update({f'step20.{k}': v.detach().clone() for k, v in named().items()})
+    io.update({f'init.{k}': v for k, v in init.items()})
+    io.update({'xs': xs, 'ys': ys, 'losses': torch.tensor(losses, dtype=torch.float64),
+               'grad_norms': torch.tensor(norms, dtype=torch.float64)})
+    assert max(norms) > 5.0 > min(norms), norms  # the clip acts on some steps only
+    save('optim', {}, io, 'AdamW groups (x100), clip 5, warmup, EMA on a two-Linear toy, 20 steps.')
+
+
 def case_head():
     seed()
     m = R.OccHead(8, 6, 12, 18).eval()
@@ -714,6 +764,7 @@ CASES = {
     'decoder_layer': case_decoder_layer,
     'pdcast': case_pdcast,
     'losses': case_losses,
+    'optim': case_optim,
     'head': case_head,
     'resnet3d_fpn3d': case_resnet3d_fpn3d,
     'voxel_pool': case_voxel_pool,

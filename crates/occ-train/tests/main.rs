@@ -6,6 +6,7 @@
 mod common;
 mod kitti;
 mod loss_parity;
+mod optim_parity;
 mod predict;
 mod run_folder;
 mod training;
