@@ -3,6 +3,9 @@ timed per stage, with FLOPs per stage (torch.utils.flop_counter.FlopCounterMode)
 
     .venv/bin/python tools/bench_pytorch.py                      # official_nuscenes, full size
     .venv/bin/python tools/bench_pytorch.py --small              # reduced config, < 30 s, < 2 GiB
+    .venv/bin/python tools/bench_pytorch.py --forecaster pdcast  # PDCast (reconstructed) at
+                                                                 # forecast_head (the Rust twin:
+                                                                 # bench --preset pdcast_nuscenes)
     .venv/bin/python tools/bench_pytorch.py --skip-current-slot --json-out torch.json \\
         --rust rust.json                                         # + side-by-side with Rust
 
@@ -69,14 +72,25 @@ VARIANTS = {'official': 4, 'skip_current_slot': 3}  # 3D encoder batch slots (3 
 # model, inputs
 
 
-def build_model(cfg, seed):
-    """The official-layout reference at `cfg`'s size, random weights (seed), BN stats randomised."""
+def build_model(cfg, seed, forecaster='transformer'):
+    """The official-layout reference at `cfg`'s size, random weights (seed), BN stats randomised;
+    `forecaster = 'pdcast'` puts PDCast (reconstructed) at `forecast_head`."""
     import torch
     from torch import nn
     import reference as R
     torch.manual_seed(seed)
     depth_bins = len(torch.arange(*cfg['dbound']))
-    fc = R.ForecastingModule(num_cams=cfg['n_cams'])
+    if forecaster == 'pdcast':
+        class PerLayer(nn.Module):
+            def __init__(self):
+                super().__init__()
+                self.inner = R.PdcastForecaster()
+
+            def forward(self, past, curr):
+                return [self.inner(past, curr)]
+        fc = PerLayer()
+    else:
+        fc = R.ForecastingModule(num_cams=cfg['n_cams'])
     dn = R.DepthNet(256, 256, 64, depth_bins)
     pre = R.CustomResNet3D(64, [1], [64], [1])
     enc = R.CustomResNet3D(128, [1, 2, 4], [64, 128, 256], [1, 2, 2])
@@ -253,7 +267,7 @@ def worker(args):
     from torch.utils.flop_counter import FlopCounterMode
     torch.set_num_threads(args.threads)
     cfg = CONFIGS[args.preset_key]
-    m = build_model(cfg, args.seed)
+    m = build_model(cfg, args.seed, args.forecaster)
     imgs, geo = make_inputs(cfg, args.seed)
     rss_built = vm_hwm_bytes()
     res = {'variant': args.worker, 'rss_after_build_bytes': rss_built}
@@ -306,6 +320,7 @@ def spawn(args, role, extra=()):
     cmd = [sys.executable, os.path.abspath(__file__), '--_worker', role, '--_out', path,
            '--threads', str(args.threads), '--seed', str(args.seed), '--runs', str(args.runs)]
     cmd += ['--small'] if args.small else []
+    cmd += ['--forecaster', args.forecaster]
     cmd += ['--flops-in-timed-run'] if args.flops_in_timed_run else []
     cmd += ['--verify'] if args.verify else []
     cmd += list(extra)
@@ -391,6 +406,8 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--small', action='store_true', help='reduced configuration (see above)')
     p.add_argument('--threads', type=int, default=2, help='torch.set_num_threads (default 2)')
+    p.add_argument('--forecaster', choices=['transformer', 'pdcast'], default='transformer',
+                   help='forecast_head: the ForecastingModule (default) or PDCast (reconstructed)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--runs', type=int, default=1, help='timed forwards per variant (best reported)')
     p.add_argument('--skip-current-slot', action='store_true',
@@ -428,6 +445,7 @@ def main():
     recs = [variant_record(v, timed[v], flop[v]) for v in variants]
     cfg = CONFIGS[args.preset_key]
     out = {'preset': 'small' if args.small else 'official_nuscenes', 'config': cfg,
+           'forecaster': args.forecaster,
            'threads': args.threads, 'dtype': 'float32', 'batch': 1, 'torch': torch.__version__,
            'machine': platform.processor() or platform.machine(), 'cpu_count': os.cpu_count(),
            'flops_counted': 'none' if args.no_flops else
