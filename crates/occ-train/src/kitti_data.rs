@@ -31,9 +31,11 @@ use std::path::Path;
 
 use glam::DMat4;
 use occ_core::VoxelGridSpec;
+use occ_core::geometry::mat4_rows;
 use occ_data::OccDataError;
 use occ_data::camera_input::{
     AugMode, CameraInputConfig, decode_image, depth_map_in_range, image_dimensions,
+    image_from_sensor,
 };
 use occ_data::kitti::velodyne::read_velodyne;
 use occ_data::kitti::{
@@ -82,10 +84,6 @@ pub struct KittiSource {
 /// True when `root` is a SemanticKITTI root (`sequences/` here or in `dataset/`).
 pub fn is_kitti_root(root: &Path) -> bool {
     KittiLayout::discover(root).is_ok()
-}
-
-fn rows(m: &DMat4) -> [[f64; 4]; 4] {
-    std::array::from_fn(|r| m.row(r).to_array())
 }
 
 impl KittiSource {
@@ -199,15 +197,7 @@ impl KittiSource {
     ) -> Result<Vec<f32>> {
         let seq = &self.sequences[&sequence];
         let points = read_velodyne(&self.layout.velodyne_path(sequence, frame))?;
-        let cam_from_velo = seq.velo_from_cam2.inverse();
-        let k = seq.intrins;
-        let m: [[f32; 4]; 3] = std::array::from_fn(|r| {
-            std::array::from_fn(|c| {
-                (0..3)
-                    .map(|i| k[r][i] * cam_from_velo.row(i)[c])
-                    .sum::<f64>() as f32
-            })
-        });
+        let m = image_from_sensor(&seq.intrins, &mat4_rows(&seq.velo_from_cam2.inverse()));
         Ok(depth_map_in_range(
             &points,
             &m,
@@ -247,7 +237,7 @@ impl KittiSource {
         // camera at frame f in the velodyne frame of frame 0
         let cam = |f: u32| pose(f) * seq.velo_from_cam2;
         let frames = &s.context_frames[..self.num_context];
-        let identity = rows(&DMat4::IDENTITY);
+        let identity = mat4_rows(&DMat4::IDENTITY);
         SampleGeometry {
             cams: frames
                 .iter()
@@ -256,14 +246,14 @@ impl KittiSource {
                         intrins: seq.intrins,
                         post_rot: post.0.map(|r| r.map(f64::from)),
                         post_tran: post.1.map(f64::from),
-                        sensor2keyego: rows(&(key * cam(f))),
+                        sensor2keyego: mat4_rows(&(key * cam(f))),
                     }]
                 })
                 .collect(),
             curr2adj: (0..frames.len())
                 .map(|k| {
                     vec![match frames.get(k + 1) {
-                        Some(&older) => rows(&(cam(older).inverse() * cam(frames[k]))),
+                        Some(&older) => mat4_rows(&(cam(older).inverse() * cam(frames[k]))),
                         None => identity,
                     }]
                 })

@@ -86,10 +86,18 @@ pub fn lidar2img(
     let global_from_lidar = nusc.global_from_ego(lidar_sd)? * nusc.ego_from_sensor(lidar_sd)?;
     let global_from_cam = nusc.global_from_ego(camera_sd)? * nusc.ego_from_sensor(camera_sd)?;
     let cam_from_lidar = (global_from_cam.inverse() * global_from_lidar).matrix_rows();
-    let k = intrin.map(|row| row.map(f64::from));
-    Ok([0, 1, 2].map(|r| {
-        [0, 1, 2, 3].map(|c| (0..3).map(|i| k[r][i] * cam_from_lidar[i][c]).sum::<f64>() as f32)
-    }))
+    Ok(image_from_sensor(
+        &intrin.map(|row| row.map(f64::from)),
+        &cam_from_lidar,
+    ))
+}
+
+/// `K · camera_from_sensor` (rows of a 4x4 rigid transform), the top 3 rows, composed in f64
+/// and stored in f32: the `lidar2img` that [`depth_map`] takes.
+pub fn image_from_sensor(k: &[[f64; 3]; 3], cam_from_sensor: &[[f64; 4]; 4]) -> [[f32; 4]; 3] {
+    [0, 1, 2].map(|r| {
+        [0, 1, 2, 3].map(|c| (0..3).map(|i| k[r][i] * cam_from_sensor[i][c]).sum::<f64>() as f32)
+    })
 }
 
 /// LiDAR depth targets of one keyframe for all cameras, `[N, h, w]` (camera order

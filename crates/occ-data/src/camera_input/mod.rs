@@ -25,7 +25,8 @@ mod window_inputs;
 pub use augmentation::{ImageAug, ImageAugConfig};
 pub use decode::{check_jpeg_structure, decode_image, decode_image_sized, image_dimensions};
 pub use depth_targets::{
-    DEPTH_RANGE_M, depth_map, depth_map_in_range, depth_targets, lidar2img, window_depth_targets,
+    DEPTH_RANGE_M, depth_map, depth_map_in_range, depth_targets, image_from_sensor, lidar2img,
+    window_depth_targets,
 };
 pub use normalization::{ChannelOrder, Normalization};
 pub use pillow::{crop_zero_fill, resize_bicubic_pillow, rotate_pil_nearest};
