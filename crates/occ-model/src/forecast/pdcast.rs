@@ -281,11 +281,10 @@ fn shift_mask(hp: usize, wp: usize, w: usize, s: usize) -> Vec<f32> {
 impl WindowAttention {
     /// # Shapes
     /// - `x`: `[b, hp, wp, c]` (padded, already shifted) -> `[b, hp, wp, c]`
-    fn forward(&self, x: Tensor<4>, mask: Option<&Tensor<3>>) -> Tensor<4> {
+    fn forward(&self, x: Tensor<4>, g: &WindowGeometry, shifted: bool) -> Tensor<4> {
         let [b, hp, wp, c] = x.dims();
         let (w, heads) = (self.window, self.num_heads);
         let (nh, nw, n, d) = (hp / w, wp / w, w * w, c / heads);
-        let device = x.device();
         // windows: [b, nh, w, nw, w, c] -> [b * nh * nw, w * w, c]
         let win = x
             .reshape([b, nh, w, nw, w, c])
@@ -301,19 +300,15 @@ impl WindowAttention {
         let (q, k, v) = (part(0), part(1), part(2));
         let scale = 1.0 / (d as f64).sqrt();
         let mut logits = q.mul_scalar(scale).matmul(k.swap_dims(2, 3)); // [bw, heads, n, n]
-        let index = Tensor::<1, Int>::from_data(
-            TensorData::new(relative_position_index(w), [n * n]),
-            &device,
-        );
         let bias = self
             .relative_position_bias_table
             .val()
-            .select(0, index)
+            .select(0, g.index.clone())
             .reshape([n, n, heads])
             .permute([2, 0, 1])
             .unsqueeze_dim::<4>(0);
         logits = logits + bias;
-        if let Some(mask) = mask {
+        if let Some(mask) = g.mask.as_ref().filter(|_| shifted) {
             let m =
                 crate::common::in_dtype_of(mask.clone(), &logits).reshape([1, nh * nw, 1, n, n]);
             logits = (logits.reshape([b, nh * nw, heads, n, n]) + m).reshape([bw, heads, n, n]);
@@ -330,32 +325,69 @@ impl WindowAttention {
     }
 }
 
+/// What every block of one forward shares: the map and its padding, the shift, the bias-table
+/// index of a window and the shifted windows' region mask (built once per forward).
+struct WindowGeometry {
+    /// The map `[h, w]`.
+    hw: [usize; 2],
+    /// The map padded to multiples of the window.
+    padded: [usize; 2],
+    /// Window side.
+    window: usize,
+    /// The cyclic shift of the shifted blocks; `None` while the map is not larger than a
+    /// window (pdcast-reconstructed §3.3), and then no block shifts.
+    shift: Option<usize>,
+    /// [`relative_position_index`], `[n * n]`.
+    index: Tensor<1, Int>,
+    /// [`shift_mask`], `[windows, n, n]`, when `shift` is set.
+    mask: Option<Tensor<3>>,
+}
+
+impl WindowGeometry {
+    fn new(hw: [usize; 2], window: usize, device: &Device) -> Self {
+        let [h, w] = hw;
+        let padded = [h.div_ceil(window) * window, w.div_ceil(window) * window];
+        let shift = (h.min(w) > window).then_some(window / 2);
+        let n = window * window;
+        let index = Tensor::<1, Int>::from_data(
+            TensorData::new(relative_position_index(window), [n * n]),
+            device,
+        );
+        let mask = shift.map(|s| {
+            let [hp, wp] = padded;
+            Tensor::<3>::from_data(
+                TensorData::new(
+                    shift_mask(hp, wp, window, s),
+                    [(hp / window) * (wp / window), n, n],
+                ),
+                device,
+            )
+        });
+        Self {
+            hw,
+            padded,
+            window,
+            shift,
+            index,
+            mask,
+        }
+    }
+}
+
 impl SwinBlock {
     /// # Shapes
-    /// - `x`: `[b, h * w, c]` tokens of `[h, w]` maps -> the same
-    fn forward(&self, x: Tensor<3>, hw: [usize; 2]) -> Tensor<3> {
+    /// - `x`: `[b, h * w, c]` tokens of the `[h, w]` maps of `g` -> the same
+    fn forward(&self, x: Tensor<3>, g: &WindowGeometry) -> Tensor<3> {
         let [b, l, c] = x.dims();
-        let [h, w] = hw;
-        let win = self.attn.window;
-        let (hp, wp) = (h.div_ceil(win) * win, w.div_ceil(win) * win);
-        // the shift stays on while the map is larger than a window (pdcast-reconstructed §3.3)
-        let shift = (self.shifted && h.min(w) > win).then_some(win / 2);
+        let ([h, w], [hp, wp]) = (g.hw, g.padded);
+        debug_assert_eq!(self.attn.window, g.window, "one window side per forecaster");
+        let shift = g.shift.filter(|_| self.shifted);
         let u = pad_bottom_right(self.norm1.forward(x.clone()).reshape([b, h, w, c]), hp, wp);
-        let (u, mask) = match shift {
-            Some(s) => {
-                let u = roll(roll(u, -(s as isize), 1), -(s as isize), 2);
-                let m = Tensor::<3>::from_data(
-                    TensorData::new(
-                        shift_mask(hp, wp, win, s),
-                        [(hp / win) * (wp / win), win * win, win * win],
-                    ),
-                    &x.device(),
-                );
-                (u, Some(m))
-            }
-            None => (u, None),
+        let u = match shift {
+            Some(s) => roll(roll(u, -(s as isize), 1), -(s as isize), 2),
+            None => u,
         };
-        let mut y = self.attn.forward(u, mask.as_ref());
+        let mut y = self.attn.forward(u, g, shift.is_some());
         if let Some(s) = shift {
             y = roll(roll(y, s as isize, 1), s as isize, 2);
         }
@@ -395,6 +427,14 @@ impl PdcastForecaster {
             .permute([0, 2, 4, 5, 1, 3])
             .reshape([b * n, h * w, f * c]);
         let z = self.merge.forward(self.merge_norm.forward(tokens));
+        let window = self
+            .stacks
+            .iter()
+            .flat_map(|st| st.blocks.first())
+            .map(|blk| blk.attn.window)
+            .next()
+            .unwrap_or(1);
+        let geometry = WindowGeometry::new([h, w], window, &z.device());
         let forecasts: Vec<Tensor<5>> = self
             .stacks
             .iter()
@@ -403,7 +443,7 @@ impl PdcastForecaster {
                 let x = stack
                     .blocks
                     .iter()
-                    .fold(z.clone(), |x, blk| blk.forward(x, [h, w]));
+                    .fold(z.clone(), |x, blk| blk.forward(x, &geometry));
                 head.proj
                     .forward(head.norm.forward(x))
                     .reshape([b, n, h, w, c])
