@@ -348,7 +348,11 @@ impl ForecastOcc {
     /// # Shapes
     /// - `images`: `[m, 3, h, w]` -> stereo `[m, c_s, h/4, w/4]`, neck `[m, c, h/16, w/16]`
     pub fn encode_images(&self, images: Tensor<4>) -> EncodedImages {
-        let feats = self.img_backbone.forward(images).features;
+        self.encode_features(self.img_backbone.forward(images).features)
+    }
+
+    /// The neck on backbone features (finest first): the stereo map is the finest one.
+    pub(crate) fn encode_features(&self, feats: Vec<Tensor<4>>) -> EncodedImages {
         let stereo = feats[0].clone();
         let neck = self.img_neck.forward(feats);
         EncodedImages { stereo, neck }

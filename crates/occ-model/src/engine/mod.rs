@@ -246,10 +246,7 @@ impl Stages for CpuForecastOcc {
     fn encode_images(&self, model: &ForecastOcc, images: Tensor<4>) -> EncodedImages {
         match &self.backbone {
             Some(f) if images.dims().iter().product::<usize>() > 0 => {
-                let feats = f.forward(images);
-                let stereo = feats[0].clone();
-                let neck = model.img_neck.forward(feats);
-                EncodedImages { stereo, neck }
+                model.encode_features(f.forward(images))
             }
             _ => model.encode_images(images),
         }
