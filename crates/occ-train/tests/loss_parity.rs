@@ -9,10 +9,9 @@
 //! (max |a - b| / max |b|).
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use burn::prelude::*;
-use occ_data::npz::{NpyArray, read_npz};
+use occ_data::npz::NpyArray;
 use occ_train::losses::{
     DepthBinning, FsaVariant, depth_bce, depth_targets, fsa_layer_loss, occupancy_ce,
 };
@@ -21,25 +20,15 @@ struct Io(BTreeMap<String, NpyArray>);
 
 impl Io {
     fn open() -> Self {
-        let path =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../occ-model/tests/fixtures/losses/io.npz");
-        Self(
-            read_npz(&path)
-                .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-                .into_iter()
-                .collect(),
-        )
+        Self(crate::common::fixture_arrays("losses"))
     }
 
     fn values(&self, key: &str) -> (Vec<usize>, Vec<f32>) {
         let a = &self.0[key];
-        let v = a
-            .to_f32_vec()
-            .or_else(|| {
-                a.to_f64_vec()
-                    .map(|v| v.into_iter().map(|x| x as f32).collect())
-            })
-            .unwrap_or_else(|| panic!("{key}: not a float array"));
+        let v = crate::common::floats(a)
+            .into_iter()
+            .map(|x| x as f32)
+            .collect();
         (a.shape().to_vec(), v)
     }
 

@@ -9,16 +9,17 @@
 //! for the trajectory is 1e-3); parameters and EMA within 1e-4 of their largest magnitude.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::tanh;
-use occ_data::npz::{NpyArray, read_npz};
+use occ_data::npz::NpyArray;
 use occ_train::ema::Ema;
 use occ_train::optim::{AdamW, AdamWConfig, LrSchedule, ParamGroupRule, clip_global_norm};
 use occ_train::state::{HostState, gradients, host_state};
+
+use crate::common::floats as values;
 
 #[derive(Module, Debug)]
 struct Toy {
@@ -27,21 +28,7 @@ struct Toy {
 }
 
 fn arrays() -> BTreeMap<String, NpyArray> {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../occ-model/tests/fixtures/optim/io.npz");
-    read_npz(&path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        .into_iter()
-        .collect()
-}
-
-fn values(a: &NpyArray) -> Vec<f64> {
-    a.to_f64_vec()
-        .or_else(|| {
-            a.to_f32_vec()
-                .map(|v| v.into_iter().map(f64::from).collect())
-        })
-        .expect("float array")
+    crate::common::fixture_arrays("optim")
 }
 
 /// A PyTorch `[out, in]` Linear weight as burn's `[in, out]` rows.

@@ -57,3 +57,26 @@ pub fn tiny_sample(cfg: &ForecastOccConfig, k: u64) -> Sample {
         depth,
     }
 }
+
+/// The `io.npz` arrays of a PyTorch fixture under crates/occ-model/tests/fixtures/<case>/
+/// (written by tools/parity/export_fixtures.py), by name.
+pub fn fixture_arrays(case: &str) -> std::collections::BTreeMap<String, occ_data::npz::NpyArray> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../occ-model/tests/fixtures")
+        .join(case)
+        .join("io.npz");
+    occ_data::npz::read_npz(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .into_iter()
+        .collect()
+}
+
+/// The values of a float32 or float64 fixture array, as f64.
+pub fn floats(a: &occ_data::npz::NpyArray) -> Vec<f64> {
+    a.to_f64_vec()
+        .or_else(|| {
+            a.to_f32_vec()
+                .map(|v| v.into_iter().map(f64::from).collect())
+        })
+        .expect("a float array")
+}
