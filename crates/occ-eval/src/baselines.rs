@@ -150,3 +150,22 @@ pub fn copy_current_gt_kitti(
     results.into_iter().collect::<Result<Vec<()>, _>>()?;
     Ok(samples.len())
 }
+
+/// For tests: a small synthetic nuScenes set (seed 5, 2 scenes x 8 keyframes, 96x54 images)
+/// and the future-GT oracle's predictions of its val split: `(data, predictions, files)`.
+#[cfg(test)]
+pub(crate) fn oracle_on_a_small_set() -> (tempfile::TempDir, tempfile::TempDir, usize) {
+    let data = tempfile::tempdir().expect("tempdir");
+    let config = occ_synth::NuScenesSynthConfig {
+        seed: 5,
+        num_scenes: 2,
+        keyframes_per_scene: 8,
+        image_size: (96, 54),
+        ..Default::default()
+    };
+    occ_synth::write_nuscenes(&config, data.path(), &ProgressBar::hidden()).expect("synth");
+    let pred = tempfile::tempdir().expect("tempdir");
+    let n = future_gt_oracle(data.path(), pred.path(), Split::Val, &ProgressBar::hidden())
+        .expect("oracle");
+    (data, pred, n)
+}

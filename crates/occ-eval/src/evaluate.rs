@@ -1164,23 +1164,7 @@ mod tests {
 
     #[test]
     fn eval_warns_about_an_extra_file_and_strict_fails_naming_it() {
-        let data = tempfile::tempdir().expect("tempdir");
-        let config = occ_synth::NuScenesSynthConfig {
-            seed: 5,
-            num_scenes: 2,
-            keyframes_per_scene: 8,
-            image_size: (96, 54),
-            ..Default::default()
-        };
-        occ_synth::write_nuscenes(&config, data.path(), &ProgressBar::hidden()).expect("synth");
-        let pred = tempfile::tempdir().expect("tempdir");
-        let n = crate::baselines::future_gt_oracle(
-            data.path(),
-            pred.path(),
-            Split::Val,
-            &ProgressBar::hidden(),
-        )
-        .expect("oracle");
+        let (data, pred, n) = crate::baselines::oracle_on_a_small_set();
         assert_eq!(n, 2);
         let eval = |policy| {
             evaluate_nuscenes_with(

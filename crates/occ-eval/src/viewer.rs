@@ -532,24 +532,7 @@ mod tests {
 
     #[test]
     fn a_known_window_gives_the_page_of_its_sample() {
-        use indicatif::ProgressBar;
-        let data = tempfile::tempdir().expect("tempdir");
-        let config = occ_synth::NuScenesSynthConfig {
-            seed: 5,
-            num_scenes: 2,
-            keyframes_per_scene: 8,
-            image_size: (96, 54),
-            ..Default::default()
-        };
-        occ_synth::write_nuscenes(&config, data.path(), &ProgressBar::hidden()).expect("synth");
-        let pred = tempfile::tempdir().expect("tempdir");
-        crate::baselines::future_gt_oracle(
-            data.path(),
-            pred.path(),
-            Split::Val,
-            &ProgressBar::hidden(),
-        )
-        .expect("oracle");
+        let (data, pred, _) = crate::baselines::oracle_on_a_small_set();
         let nusc = load_nuscenes(data.path()).expect("tables");
         let window = build_windows(&nusc, Split::Val).expect("windows")[0].clone();
         let sources = [ForecastSource {
