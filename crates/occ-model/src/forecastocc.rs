@@ -732,14 +732,10 @@ impl Lifted<'_> {
         }
     }
 
-    /// Distinct forecast slots encoded: none without forecasts, 2 when deduplicated (+1 s and
-    /// the shared later input), else one per horizon.
+    /// Distinct forecast slots encoded (when `fut` is given): 2 when deduplicated (+1 s and the
+    /// shared later input), else one per horizon.
     pub(crate) fn distinct_horizons(&self, nh: usize) -> usize {
-        match (self.fut, self.dedupe) {
-            (None, _) => 0,
-            (Some(_), true) => 2,
-            (Some(_), false) => nh,
-        }
+        if self.dedupe { 2 } else { nh }
     }
 }
 
