@@ -192,11 +192,6 @@ fn fold_depth_net(net: &DepthNet) -> HashMap<ParamId, FoldedPair> {
 }
 
 impl CpuForecastOcc {
-    /// Whether the 3D convolutions take the Winograd path ([`KernelMode::Fast`]).
-    pub fn winograd(&self) -> bool {
-        self.winograd
-    }
-
     /// Which parts run on the kernels: `(backbone, depth-net convolutions, 3D half)`.
     pub fn coverage(&self) -> (bool, usize, bool) {
         (
