@@ -30,6 +30,63 @@ impl StageClock {
     }
 }
 
+/// BatchNorm with PyTorch's training semantics (the official model trains with `nn.BatchNorm*`
+/// / SyncBN, official-spec.md §10). Inference (a device without autodiff, or a frozen layer) is
+/// burn's own [`BatchNorm::forward`]. In training it differs from burn's in two places:
+/// - the running variance moves towards the **unbiased** batch variance (`n / (n - 1)` times the
+///   biased one), as PyTorch's does; burn's uses the biased one;
+/// - the batch statistics are taken of the input minus a detached per-channel mean. BatchNorm is
+///   shift-invariant, so output and gradients are unchanged mathematically; numerically a
+///   channel that is constant over the batch (the cost-volume branch of the future lifting sees
+///   an all-zero input, §1.7 and §5.4) then normalises to zero, not to the rounding error of its
+///   mean divided by `sqrt(eps)`, which made the forecast depth differ from PyTorch's by 1e-4
+///   and the 3D gradients by a few per cent (crates/occ-train/tests/training_parity.rs).
+pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
+    if !(x.device().is_autodiff() && bn.training.is_enabled()) {
+        return bn.forward(x);
+    }
+    let [c] = bn.gamma.shape().dims();
+    let n = x.shape().num_elements() / c.max(1);
+    let mut per_channel = [1usize; D];
+    per_channel[1] = c;
+    let shift = x
+        .clone()
+        .detach()
+        .swap_dims(0, 1)
+        .reshape([c, n])
+        .mean_dim(1)
+        .reshape(per_channel);
+    let result = burn::tensor::module::batch_norm_train(
+        x - shift.clone(),
+        bn.gamma.val(),
+        bn.beta.val(),
+        bn.epsilon,
+    );
+    let device = result.mean.device();
+    let m = bn.momentum;
+    let unbiased = if n > 1 {
+        n as f64 / (n - 1) as f64
+    } else {
+        1.0
+    };
+    let mean = result.mean.detach() + shift.reshape([c]);
+    let running_mean = bn
+        .running_mean
+        .value_sync()
+        .to_device(&device)
+        .mul_scalar(1.0 - m)
+        .add(mean.mul_scalar(m));
+    let running_var = bn
+        .running_var
+        .value_sync()
+        .to_device(&device)
+        .mul_scalar(1.0 - m)
+        .add(result.variance.detach().mul_scalar(unbiased * m));
+    bn.running_mean.update(running_mean.detach());
+    bn.running_var.update(running_var.detach());
+    result.output
+}
+
 /// Activation applied after a conv/BN pair.
 #[derive(Config, Debug, Copy, PartialEq)]
 pub enum Act {
@@ -213,7 +270,7 @@ impl ConvModule3d {
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
         let x = self.conv.forward(x);
         let x = match &self.bn {
-            Some(bn) => bn.forward(x),
+            Some(bn) => batch_norm(bn, x),
             None => x,
         };
         self.act.apply(x)

@@ -90,7 +90,7 @@ impl Ops for Stock {
     ) -> Tensor<4> {
         let y = conv.forward(x);
         let y = match bn {
-            Some(bn) => bn.forward(y),
+            Some(bn) => crate::common::batch_norm(bn, y),
             None => y,
         };
         let y = match residual {

@@ -139,7 +139,7 @@ impl SecondFpn {
                     ResampleLayer::Down(conv) => conv.forward(x),
                     ResampleLayer::Up(deconv) => deconv.forward(x),
                 };
-                br.act.forward(br.bn.forward(x))
+                br.act.forward(crate::common::batch_norm(&br.bn, x))
             })
             .collect();
         Tensor::cat(outs, 1)

@@ -371,7 +371,7 @@ impl DepthNet {
         cost_volume: Option<Tensor<4>>,
     ) -> DepthNetOutput {
         let [n, _] = mlp_input.dims();
-        let m = self.bn.forward(mlp_input); // [n, 27]
+        let m = crate::common::batch_norm(&self.bn, mlp_input); // [n, 27]
         let x = self.reduce_conv.forward_with(ops, x);
         let mlp = |p: &Mlp, m: Tensor<2>| -> Tensor<4> {
             let y = p.fc2.forward(relu(p.fc1.forward(m)));

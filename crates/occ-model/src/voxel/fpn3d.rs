@@ -100,7 +100,7 @@ impl LssFpn3d {
             v = v + b.val().reshape([1, out_c, 1, 1, 1]);
         }
         let v = match &self.conv.bn {
-            Some(bn) => bn.forward(v),
+            Some(bn) => crate::common::batch_norm(bn, v),
             None => v,
         };
         self.conv.act.apply(v)
