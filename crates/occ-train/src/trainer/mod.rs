@@ -29,6 +29,7 @@ pub mod progress;
 pub mod resume;
 pub mod trained;
 
+use std::collections::BTreeMap;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -300,11 +301,27 @@ impl Trainer {
         }
     }
 
-    /// One optimisation step on a host batch; returns the losses, grad norm and lr.
+    /// One optimisation step on a host batch ([`Self::gradients`], then
+    /// [`Self::apply_gradients`]); returns the losses, grad norm and lr.
     ///
     /// # Errors
     /// A batch that does not fit the model, or a non-finite loss.
     pub fn train_step(&mut self, batch: &HostBatch) -> Result<(LossParts, f64, f64)> {
+        let (parts, grads) = self.gradients(batch)?;
+        let (norm, lr) = self.apply_gradients(grads, batch.samples.len());
+        Ok((parts, norm, lr))
+    }
+
+    /// The forward, the losses and the backward of one step on a host batch: the losses and
+    /// the gradient of every parameter that has one, by path (what [`Self::apply_gradients`]
+    /// takes). Train-mode BatchNorm statistics move, as in any training forward.
+    ///
+    /// # Errors
+    /// A batch that does not fit the model, or a non-finite loss.
+    pub fn gradients(
+        &mut self,
+        batch: &HostBatch,
+    ) -> Result<(LossParts, BTreeMap<String, Tensor<1>>)> {
         self.device
             .seed(mix(&[self.state.seed, self.state.step, 0xD0]));
         let stage = self.config.stage;
@@ -321,22 +338,31 @@ impl Trainer {
             });
         }
         let grads = total.backward();
-        let mut gmap = crate::state::gradients(&self.model, &grads);
-        drop(grads);
+        Ok((parts, crate::state::gradients(&self.model, &grads)))
+    }
+
+    /// The rest of a step: global-norm clipping, the AdamW update at this step's learning
+    /// rate, the EMA, the step count (`samples` = the batch size). Returns the gradient norm
+    /// before clipping and the learning rate.
+    pub fn apply_gradients(
+        &mut self,
+        mut grads: BTreeMap<String, Tensor<1>>,
+        samples: usize,
+    ) -> (f64, f64) {
         let norm = match self.config.clip_grad_norm {
-            Some(max) => clip_global_norm(&mut gmap, max),
-            None => crate::optim::global_grad_norm(&gmap),
+            Some(max) => clip_global_norm(&mut grads, max),
+            None => crate::optim::global_grad_norm(&grads),
         };
         let lr = self.config.schedule().lr(self.state.step, self.state.epoch);
         let model = self.model.clone();
-        let (model, _) = self.optim.step(model, &gmap, lr);
+        let (model, _) = self.optim.step(model, &grads, lr);
         self.model = model;
         if let Some(ema) = &mut self.ema {
             ema.update(&self.model);
         }
         self.state.step += 1;
-        self.state.samples_seen += batch.samples.len() as u64;
-        Ok((parts, norm, lr))
+        self.state.samples_seen += samples as u64;
+        (norm, lr)
     }
 }
 
