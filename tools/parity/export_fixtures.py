@@ -9,6 +9,7 @@ relative to the official part prefix, float32; `num_batches_tracked` kept as int
 moved away from 0/1 by a few training-mode forwards before switching to eval. Seed 0 per case.
 """
 
+import copy
 import math
 import os
 import sys
@@ -56,8 +57,9 @@ def to_np(t):
 
 
 def keep_f64(a):
-    """Geometry stays float64 (the Rust side lifts in f64); everything else is float32."""
-    return a if a.dtype == np.float64 else a.astype(np.float32)
+    """Geometry stays float64 (the Rust side lifts in f64), uint8 stays uint8 (images and labels
+    of the training fixture); everything else is float32."""
+    return a if a.dtype in (np.float64, np.uint8) else a.astype(np.float32)
 
 
 def save(case, state, io, note=''):
@@ -546,10 +548,12 @@ def case_depth_net():
 GAIN_CTX, GAIN_3D, GAIN_HEAD = 4.0, 2.5, 3.0
 
 
-def case_forecastocc_tiny():
+def tiny_detector():
     """The composed detector at tiny widths (backbone 0.1/0.3, neck [2,2,4,8], 4 cyclic decoder
-    layers, 3D encoder [8,8,16]; 32x64 images, 8x8x4 grid at 2 m), both lifting modes."""
-    seed()
+    layers, 3D encoder [8,8,16]; 32x64 images, 8x8x4 grid at 2 m) with randomised BN / LayerNorm
+    and amplified 3D weights, and its two-camera rig over 4 frames. Returns (model, rig) with
+    rig = {'intrins', 'post_rot', 'post_tran', 'sensor2keyego', 'curr2adj', 'bda'} (float64),
+    'g32' (the same in the order of `ForecastOccRef.forward`, float32)."""
     n_cams, image_hw, dbound = 2, (32, 64), (1.0, 9.0, 1.0)
     backbone = R.EfficientNet(0.1, 0.3)
     bb_out = [8, 8, 16, 128]
@@ -597,9 +601,6 @@ def case_forecastocc_tiny():
         ib = ((b - lower.double()) / interval.double()).long()
         assert torch.equal(ia, ib), f'frame {f}: fp32/fp64 voxel index mismatch'
 
-    def imgs(offset=0.0):
-        return rand(1, F_, n_cams, 3, *image_hw, offset=offset)
-
     # BN: random affine parameters and running statistics (a whole-model train-mode pass is not
     # needed: the per-module cases cover the stats update path)
     with torch.no_grad():
@@ -624,6 +625,21 @@ def case_forecastocc_tiny():
         m.final_conv.conv.weight.mul_(GAIN_3D)
         for lin in (m.predicter[0], m.predicter[2]):
             lin.weight.mul_(GAIN_HEAD)
+    rig = {'intrins': intr, 'post_rot': prot, 'post_tran': ptran, 'sensor2keyego': s2k,
+           'curr2adj': curr2adj, 'bda': bda, 'g32': g32}
+    return m, rig
+
+
+def case_forecastocc_tiny():
+    """The composed detector at tiny widths (`tiny_detector`), both lifting modes."""
+    seed()
+    m, rig = tiny_detector()
+    g32 = rig['g32']
+    F_, n_cams, image_hw = 4, 2, (32, 64)
+
+    def imgs(offset=0.0):
+        return rand(1, F_, n_cams, 3, *image_hw, offset=offset)
+
     m.eval()
     x = imgs()
     with torch.no_grad():
@@ -636,12 +652,187 @@ def case_forecastocc_tiny():
     assert torch.equal(logits_c[2], logits_c[3]), 'official-compat: +2 s and +3 s must be identical'
     assert not torch.equal(logits_d[2], logits_d[3])
     assert torch.allclose(depth, depth_d)
-    io = {'images': x, 'intrins': intr, 'post_rot': prot, 'post_tran': ptran, 'sensor2keyego': s2k,
-          'curr2adj': curr2adj, 'bda': bda, 'logits_compat': logits_c, 'logits_default': logits_d,
+    io = {'images': x, **{k: v for k, v in rig.items() if k != 'g32'}, 'logits_compat': logits_c, 'logits_default': logits_d,
           'depth': depth, 'forecast_last': per_layer[-1]}
     save('forecastocc_tiny', m.state_dict(), io,
          'Composed ForecastOcc at tiny widths (1 sample, 2 cams, 4 frames, 32x64 images, grid 8x8x4 @2 m); '
          'logits [current, +1 s, +2 s, +3 s] in official-compat and default lifting.')
+
+
+
+def tiny_depth_targets(depth, ds, nb, start, step):
+    """official-spec.md §4.3 targets: per ds x ds patch the minimum non-zero depth, bin
+    (d - (start - step)) / step kept in [0, nb + 1), one-hot without class 0; depth (m, H, W)."""
+    nm, hh, ww = depth.shape
+    d = torch.where(depth == 0, torch.full_like(depth, 1e5), depth)
+    d = d.view(nm, hh // ds, ds, ww // ds, ds).permute(0, 1, 3, 2, 4).reshape(nm, hh // ds, ww // ds, -1)
+    b = (d.min(-1).values - (start - step)) / step
+    b = torch.where((b < nb + 1) & (b >= 0), b, torch.zeros_like(b))
+    one_hot = F.one_hot(b.long(), num_classes=nb + 1)[..., 1:].to(depth.dtype)
+    return one_hot, one_hot.max(-1).values > 0
+
+
+def tiny_losses(m, stage, batch, g32, fsa_weight=30.0, depth_weight=0.05):
+    """The training loss of official-spec.md §4 on one batch: FSA (released variant, every
+    layer x 30; stage 2 only), the occupancy CE over every voxel of every slot, the depth BCE on
+    softmax probabilities x 0.05. Returns (total, {'occ', 'depth', 'fsa'})."""
+    dtype = torch.get_default_dtype()  # float32; a float64 cross-check sets float64
+    imgs = (batch['images'].to(dtype) - 127.5) / 60.0
+    if stage == 'forecast':
+        fut = (batch['future'].to(dtype) - 127.5) / 60.0
+        logits, depth, per_layer, targets = m.forward_train(imgs, fut, *g32, lift_all=True)
+        fsa = 0.0
+        for P in per_layer:
+            hub = torch.stack([F.smooth_l1_loss(P[i], targets[i], beta=1.0) for i in range(P.shape[0])])
+            cos = torch.stack([1 - F.cosine_similarity(P[i].flatten(1), targets[i].flatten(1), dim=1,
+                                                       eps=1e-8).mean() for i in range(P.shape[0])])
+            fsa = fsa + fsa_weight * (hub + cos).mean()
+        labels, maps = batch['labels'], batch['depth']
+    else:
+        logits, depth = m.forward_current_train(imgs, *g32)
+        fsa = torch.zeros(())
+        labels, maps = batch['labels'][:1], batch['depth'][:1]
+    occ = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1).long())
+    dn = m.img_view_transformer.depth_net
+    one_hot, fg = tiny_depth_targets(maps.reshape(-1, *maps.shape[-2:]), 16, dn.depth_channels,
+                                     m.dbound[0], m.dbound[2])
+    prob = depth.permute(0, 2, 3, 1)
+    bce = F.binary_cross_entropy(prob[fg], one_hot[fg], reduction='none').sum() / max(1.0, fg.sum().item())
+    dep = depth_weight * bce
+    return occ + dep + fsa, {'occ': occ, 'depth': dep, 'fsa': fsa}
+
+
+TRAIN_STEPS, TRAIN_LR, TRAIN_MULT, TRAIN_WARMUP, TRAIN_RATIO, TRAIN_EMA_INIT = 20, 2e-4, 10.0, 5, 0.001, 10560
+
+
+def train_tiny(m, stage, batches, g32):
+    """TRAIN_STEPS steps of the official recipe (official-spec.md §10) on the cycled batches:
+    AdamW (0.9/0.999, eps 1e-8, decay 0.01) with `forecast_head` at TRAIN_MULT x, mmcv warmup,
+    global-norm clip 5, MEGVIIEMAHook's EMA over every float state entry. Stage 2 freezes the
+    image encoder (no grad, eval-mode BN). Returns the records of the fixture."""
+    frozen = stage == 'forecast'
+    for p in m.parameters():
+        p.grad = None
+    for p in list(m.img_backbone.parameters()) + list(m.img_neck.parameters()):
+        p.requires_grad_(not frozen)
+    named = [(k, p) for k, p in m.named_parameters() if p.requires_grad]
+    fh = [p for k, p in named if 'forecast_head' in k]
+    rest = [p for k, p in named if 'forecast_head' not in k]
+    opt = torch.optim.AdamW([{'params': fh, 'lr_mult': TRAIN_MULT}, {'params': rest, 'lr_mult': 1.0}],
+                            lr=TRAIN_LR, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.01)
+    ema = {k: v.detach().clone() for k, v in m.state_dict().items() if v.is_floating_point()}
+    updates = TRAIN_EMA_INIT
+    rec, losses, norms = {}, [], []
+    for it in range(TRAIN_STEPS):
+        lr = TRAIN_LR * (1 - (1 - it / TRAIN_WARMUP) * (1 - TRAIN_RATIO)) if it < TRAIN_WARMUP else TRAIN_LR
+        for g in opt.param_groups:
+            g['lr'] = lr * g['lr_mult']
+        m.train()
+        if frozen:
+            m.img_backbone.eval()
+            m.img_neck.eval()
+        opt.zero_grad()
+        total, parts = tiny_losses(m, stage, batches[it % len(batches)], g32)
+        total.backward()
+        if it == 0:
+            rec.update({f'{stage}.{k}': torch.tensor(float(torch.as_tensor(v).detach()), dtype=torch.float64)
+                        for k, v in parts.items()})
+            rec[f'{stage}.loss'] = torch.tensor(float(total.detach()), dtype=torch.float64)
+            rec.update({f'{stage}.grad.{k}': p.grad.clone() for k, p in m.named_parameters()
+                        if p.grad is not None})
+        params = [p for p in m.parameters() if p.grad is not None]
+        norms.append(float(torch.nn.utils.clip_grad_norm_(params, 5.0)))
+        opt.step()
+        losses.append(float(total.detach()))
+        updates += 1
+        d = 0.999 * (1 - math.exp(-updates / 2000))
+        with torch.no_grad():
+            for k, v in m.state_dict().items():
+                if k in ema:
+                    ema[k] = ema[k] * d + v.detach() * (1 - d)
+        if it == 0 and frozen:
+            rec.update({f'{stage}.step1.{k}': v.detach().clone() for k, v in m.state_dict().items()
+                        if v.is_floating_point() and not k.startswith(('img_backbone', 'img_neck'))})
+        if it == 2 and frozen:
+            rec.update({f'{stage}.ema3.{k}': v.clone() for k, v in ema.items()
+                        if not k.startswith(('img_backbone', 'img_neck'))})
+    rec[f'{stage}.losses'] = torch.tensor(losses, dtype=torch.float64)
+    rec[f'{stage}.grad_norms'] = torch.tensor(norms, dtype=torch.float64)
+    return rec
+
+
+def train_tiny_f64(m, stage, batches, rig):
+    """`train_tiny` on a float64 copy of `m` (the rig and the depth maps in float64): the
+    reference's records up to float64 rounding, for its own float32 error."""
+    m64 = copy.deepcopy(m).double()
+    m64.lower, m64.interval = m.lower.double(), m.interval.double()
+    b64 = [{**b, 'depth': b['depth'].double()} for b in batches]
+    dtype = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        return train_tiny(m64, stage, b64, [t.double() for t in rig['g32']])
+    finally:
+        torch.set_default_dtype(dtype)
+
+
+def case_training_tiny():
+    """Training-step parity of the `forecastocc_tiny` detector (its committed weights.npz; the
+    ASPP dropout off, the only random op) for stage 1 (current occupancy, image encoder trained)
+    and stage 2 (ForecastOcc, encoder frozen), on 4 seeded batches (uint8 images normalised as
+    (u - 127.5) / 60, random labels, sparse LiDAR-like depth maps): every loss term and the
+    gradient of every parameter at step 1, and the losses and gradient norms of TRAIN_STEPS steps
+    of the recipe (`train_tiny`); for stage 2 also every non-encoder state entry after step 1 and
+    the EMA after step 3. Written for crates/occ-train/tests/training_parity.rs."""
+    seed()
+    m, rig = tiny_detector()
+    w = np.load(os.path.join(FIXTURES, 'forecastocc_tiny', 'weights.npz'))
+    m.load_state_dict({k: torch.from_numpy(np.array(w[k])) for k in w.files})
+    m.img_view_transformer.depth_net.depth_conv[3].dropout.p = 0.0
+    init = copy.deepcopy(m.state_dict())
+    g = torch.Generator().manual_seed(7)
+    batches = []
+    for i in range(4):
+        # LiDAR-like: 3 % of the pixels hit, 0.5..10 m (patch minima in and out of the bins)
+        depth = torch.rand(4, 2, 32, 64, generator=g) * 9.5 + 0.5
+        depth[torch.rand(4, 2, 32, 64, generator=g) < 0.97] = 0.0
+        batches.append({
+            'images': torch.randint(0, 256, (1, 4, 2, 3, 32, 64), generator=g, dtype=torch.uint8),
+            'future': torch.randint(0, 256, (1, 3, 2, 3, 32, 64), generator=g, dtype=torch.uint8),
+            'labels': torch.randint(0, 18, (4, 8, 8, 4), generator=g, dtype=torch.uint8),
+            'depth': depth})
+    io = {k: v for k, v in rig.items() if k != 'g32'}
+    for i, b in enumerate(batches):
+        io.update({f'batch{i}.{k}': v for k, v in b.items()})
+    for stage in ('current', 'forecast'):
+        m.load_state_dict(init)
+        io.update(train_tiny(m, stage, batches, rig['g32']))
+        # the float32 rounding of the reference itself, against a float64 run of the same
+        # steps: `{stage}.err32.{key}` = max |g32 - g64| of each step-1 gradient,
+        # `{stage}.losses64` and `{stage}.grad_norms64` (the Rust test allows a multiple of these where they exceed its
+        # tolerances)
+        m.load_state_dict(init)
+        r64 = train_tiny_f64(m, stage, batches, rig)
+        for key in [k[len(f'{stage}.grad.'):] for k in r64 if k.startswith(f'{stage}.grad.')]:
+            g32 = io[f'{stage}.grad.{key}'].double()
+            io[f'{stage}.err32.{key}'] = (g32 - r64[f'{stage}.grad.{key}']).abs().max().reshape(1)
+        io[f'{stage}.losses64'] = r64[f'{stage}.losses']
+        io[f'{stage}.grad_norms64'] = r64[f'{stage}.grad_norms']
+        drift = ((io[f'{stage}.losses'] - r64[f'{stage}.losses']).abs() / r64[f'{stage}.losses'].abs())
+        print(f'training_tiny {stage}: float32 vs float64 loss drift, worst {float(drift.max()):.1e} '
+              f'(first step above 1e-4: {int((drift > 1e-4).nonzero()[0]) + 1 if (drift > 1e-4).any() else None})')
+        ls = io[f'{stage}.losses']
+        print(f'training_tiny {stage}: loss {ls[0]:.4f} -> {ls[-1]:.4f}, grad norms '
+              f'{float(io[stage + ".grad_norms"].min()):.2f}..{float(io[stage + ".grad_norms"].max()):.2f}')
+    io['recipe'] = torch.tensor([TRAIN_STEPS, TRAIN_LR, TRAIN_MULT, TRAIN_WARMUP, TRAIN_RATIO, TRAIN_EMA_INIT],
+                                dtype=torch.float64)
+    save('training_tiny', {}, io,
+         'Training steps of the forecastocc_tiny detector (its weights.npz; the architecture is the '
+         'committed `model.toml` here: every horizon lifted, ASPP dropout off): stage 1 and stage 2, '
+         'every loss term and parameter gradient at step 1, '
+         f'{TRAIN_STEPS}-step loss and gradient-norm trajectories (lr {TRAIN_LR:g}, forecaster '
+         f'x{TRAIN_MULT:g}, warmup {TRAIN_WARMUP}, clip 5, EMA from {TRAIN_EMA_INIT} updates), stage 2 '
+         'state after step 1 and EMA after step 3, and the same steps in float64 (`err32.*`, '
+         '`losses64`, `grad_norms64`: the reference\'s own float32 error).')
 
 
 def case_official_keys():
@@ -772,6 +963,7 @@ CASES = {
     'forecasting_cyclic': case_forecasting_cyclic,
     'forecasting_blocked': case_forecasting_blocked,
     'forecastocc_tiny': case_forecastocc_tiny,
+    'training_tiny': case_training_tiny,
     'official_keys': case_official_keys,
     'import': case_import,
     'tiny_pth': case_tiny_pth,

@@ -815,38 +815,93 @@ class ForecastOccRef(nn.Module):
         """imgs (1, F, N, 3, H, W) frames [t, t-1, t-2, t-3]; geometry (F, N, ...) float32."""
         _, F_, N, _, H, W = imgs.shape
         stereo, neck = self.encode(imgs.reshape(F_ * N, 3, H, W))
-        stereo = stereo.view(F_, N, *stereo.shape[1:])
-        neck = neck.view(F_, N, *neck.shape[1:])
+        stereo = list(stereo.view(F_, N, *stereo.shape[1:]).unbind(0))
+        neck = list(neck.view(F_, N, *neck.shape[1:]).unbind(0))
+        geometry = (intrins, post_rots, post_trans, s2k, curr2adj, bda)
+        return self._from_features(stereo, neck, geometry, lift_all)
+
+    def forward_train(self, imgs, future_imgs, intrins, post_rots, post_trans, s2k, curr2adj, bda,
+                      lift_all):
+        """The official `forward_train` of stage 2 (official-spec.md §1.4-1.8), frozen encoder:
+        frames t-1..t-3 and the future images encoded under no_grad, frame t-1 lifted under
+        no_grad (its BN statistics still move), frame t and the forecasts with grad.
+        future_imgs (1, 3, N, 3, H, W) = the frame-0 images of seqs 1..3. Returns logits
+        [current, +1 s, +2 s, +3 s], depth [current cams; +1 s; +2 s; +3 s], the per-layer
+        forecasts and the alignment targets (3, N, C, h, w)."""
+        assert not any(p.requires_grad for p in self.img_backbone.parameters())
+        _, F_, N, _, H, W = imgs.shape
+        with torch.no_grad():
+            past = [self.encode(imgs[0, f]) for f in range(1, F_)]
+            targets = torch.stack([self.encode(future_imgs[0, h])[1]
+                                   for h in range(future_imgs.shape[1])])
+        cur = self.encode(imgs[0, 0])
+        stereo = [cur[0]] + [e[0] for e in past]
+        neck = [cur[1]] + [e[1] for e in past]
+        geometry = (intrins, post_rots, post_trans, s2k, curr2adj, bda)
+        logits, depth, per_layer = self._from_features(stereo, neck, geometry, lift_all)
+        return logits, depth, per_layer, targets
+
+    def forward_current_train(self, imgs, intrins, post_rots, post_trans, s2k, curr2adj, bda):
+        """Stage 1 (current occupancy) as occ_model's `ForecastOcc::forward_current` trains it
+        (the official stage-1 code is not released): frame t encoded with grad in a call of its
+        own, t-1 and t-2 in one no_grad call (train-mode BN pools them), the stereo BEV of t-1
+        (no_grad) and t fused and decoded. Returns logits (1, X, Y, Z, classes) and the depth of
+        frame t."""
+        _, F_, N, _, H, W = imgs.shape
+        cur = self.encode(imgs[0, 0])
+        with torch.no_grad():
+            ps, pn = self.encode(imgs[0, 1:3].reshape(2 * N, 3, H, W))
+        stereo = [cur[0], ps[:N], ps[N:]]
+        neck = [cur[1], pn[:N], pn[N:]]
+        geometry = (intrins, post_rots, post_trans, s2k, curr2adj, bda)
+        observed = self._observer(stereo, neck, geometry)
+        with torch.no_grad():
+            bev_prev, _ = observed(1)
+        bev_cur, depth_cur = observed(0)
+        v = self.img_bev_encoder_neck(self.img_bev_encoder_backbone(torch.cat([bev_prev, bev_cur], 1)))
+        return self.predicter(self.final_conv(v).permute(0, 4, 3, 2, 1)), depth_cur
+
+    def _observer(self, stereo, neck, geometry):
+        """`observed(f)`: the stereo DepthNet, lift and pre_process_net of context frame f."""
+        intrins, post_rots, post_trans, s2k, curr2adj, bda = geometry
+        N = neck[0].shape[0]
         dn = self.img_view_transformer.depth_net
         D = dn.depth_channels
-        fh, fw = neck.shape[-2:]
-        frustum = make_frustum(self.image_hw, (fh, fw), self.dbound)
-        cv_frustum = make_frustum(self.image_hw, stereo.shape[-2:], self.dbound)
-
-        def mlp(f):
-            return get_mlp_input(s2k[0:1], intrins[f:f + 1], post_rots[f:f + 1], post_trans[f:f + 1], bda[None])
-
-        def coor(f):
-            return get_lidar_coor(frustum, s2k[f:f + 1], intrins[f:f + 1], post_rots[f:f + 1],
-                                  post_trans[f:f + 1], bda[None])
+        frustum = make_frustum(self.image_hw, neck[0].shape[-2:], self.dbound)
+        cv_frustum = make_frustum(self.image_hw, stereo[0].shape[-2:], self.dbound)
 
         def observed(f):
+            mlp = get_mlp_input(s2k[0:1], intrins[f:f + 1], post_rots[f:f + 1], post_trans[f:f + 1], bda[None])
+            coor = get_lidar_coor(frustum, s2k[f:f + 1], intrins[f:f + 1], post_rots[f:f + 1],
+                                  post_trans[f:f + 1], bda[None])
             metas = {'post_trans': post_trans[f:f + 1], 'post_rots': post_rots[f:f + 1],
                      'intrins': intrins[f:f + 1], 'k2s_sensor': curr2adj[f:f + 1],
                      'frustum': cv_frustum, 'cv_feat_list': [stereo[f + 1], stereo[f]]}
-            out, _ = dn(neck[f], mlp(f), metas)
-            vol, depth = self.lift(out, D, coor(f), N)
+            out, _ = dn(neck[f], mlp, metas)
+            vol, depth = self.lift(out, D, coor, N)
             return self.pre_process_net(vol)[0], depth
+        return observed
 
-        bev_prev, _ = observed(1)
+    def _from_features(self, stereo, neck, geometry, lift_all):
+        """Everything after the image encoder; stereo / neck: per-frame (N, C, h, w) lists,
+        frames [t, t-1, t-2, t-3]. Frame t-1 is lifted under no_grad (§1.6)."""
+        intrins, post_rots, post_trans, s2k, curr2adj, bda = geometry
+        N = neck[0].shape[0]
+        dn = self.img_view_transformer.depth_net
+        D = dn.depth_channels
+        frustum = make_frustum(self.image_hw, neck[0].shape[-2:], self.dbound)
+        observed = self._observer(stereo, neck, geometry)
+        with torch.no_grad():
+            bev_prev, _ = observed(1)
         bev_cur, depth_cur = observed(0)
         past = torch.cat([neck[3], neck[2], neck[1]], 0)[None]
         per_layer = self.forecast_head(past, neck[0][None])
         fut = per_layer[-1]  # (3, N, C, h, w)
         nh = fut.shape[0]
-        out, _ = dn(fut.reshape(nh * N, *fut.shape[2:]), mlp(0).repeat(nh, 1, 1),
+        mlp0 = get_mlp_input(s2k[0:1], intrins[0:1], post_rots[0:1], post_trans[0:1], bda[None])
+        out, _ = dn(fut.reshape(nh * N, *fut.shape[2:]), mlp0.repeat(nh, 1, 1),
                     {'cv_feat_list': [None]})
-        c0 = coor(0)
+        c0 = get_lidar_coor(frustum, s2k[0:1], intrins[0:1], post_rots[0:1], post_trans[0:1], bda[None])
         vol, depth_fut = self.lift(out, D, c0.repeat(nh, 1, 1, 1, 1, 1) if lift_all else c0, N)
         fut_bev = self.pre_process_net(vol)[0]
         x = torch.cat([torch.cat([bev_prev, bev_cur], 1)]

@@ -10,4 +10,5 @@ mod optim_parity;
 mod predict;
 mod run_folder;
 mod training;
+mod training_parity;
 mod weights;
