@@ -6,11 +6,14 @@
 //!    preset): the current-occupancy stage, then ForecastOcc initialised from it, and the Naive
 //!    and PDCast (reconstructed) baselines from the same stage 1 (official-spec.md §10; step
 //!    counts in `occ_train::demo`).
-//! 3. Predicts the val windows with ForecastOcc, Naive, PDCast (reconstructed), copy-current (the ForecastOcc model's
-//!    current-frame prediction repeated) and the copy-current-GT reference, scores all of them
-//!    with the official ForecastOcc and the Occ3D conventions (occ-eval), and writes a report
-//!    folder: the metrics table, per-class IoU, loss curves, per-horizon side-by-side pictures
-//!    (GT and every method) and an `index.html`.
+//! 3. Predicts the val windows with ForecastOcc, Naive, PDCast (reconstructed), copy-current (the
+//!    ForecastOcc model's current-frame prediction repeated) and the copy-current-GT reference,
+//!    scores all of them with the official ForecastOcc and the Occ3D conventions (occ-eval).
+//! 4. Trains the monocular SemanticKITTI model (`kitti_mono_tiny`: stage 1, then ForecastOcc,
+//!    depth supervised from `velodyne/`) and scores its forecasts, copy-current and the
+//!    copy-current-GT reference on the val sequence with the SSC metric.
+//! 5. Writes a report folder: the metrics tables, per-class IoU, loss curves, per-horizon
+//!    side-by-side pictures (GT and every method) and an `index.html`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -39,10 +42,12 @@ pub struct DemoArgs {
     /// Regenerate the datasets even if `data/` already holds them.
     #[arg(long)]
     pub fresh: bool,
-    /// Multiplies the training steps of the four runs (at 1: stage 1 600, ForecastOcc 300,
-    /// Naive 300 and PDCast (reconstructed) 300 optimizer steps, `occ_train::demo::DEMO_STEPS`). Steps, not seconds, so a
-    /// seed gives the same results on any machine. Runs resume from their checkpoints when the
-    /// demo is run again, so a larger scale continues them.
+    /// Multiplies the training steps of the six runs (at 1: stage 1 600, ForecastOcc 300,
+    /// Naive 300 and PDCast (reconstructed) 300 optimizer steps on nuScenes,
+    /// `occ_train::demo::DEMO_STEPS`; monocular stage 1 300 and ForecastOcc 200 on
+    /// SemanticKITTI, `DEMO_KITTI_STEPS`). Steps, not seconds, so a seed gives the same results
+    /// on any machine. Runs resume from their checkpoints when the demo is run again, so a
+    /// larger scale continues them.
     #[arg(long, default_value_t = 1.0, value_parser = crate::train_cmd::finite_positive, allow_hyphen_values = true)]
     pub scale: f64,
     /// Only write and check the data; skip training and evaluation.
@@ -52,6 +57,12 @@ pub struct DemoArgs {
 
 /// Samples shown per nuScenes split in the report.
 const FIGURES_PER_SPLIT: usize = 2;
+
+/// Sequences and labelled frames (every 5th of the 10 Hz images) of the SemanticKITTI set:
+/// sequence 00 (train) and 08 (val), 14 forecasting samples each (a sample needs labels 30
+/// frames ahead).
+const KITTI_SEQUENCES: usize = 2;
+const KITTI_KEYFRAMES: usize = 20;
 
 /// Runs the demo and returns the path of `index.html`.
 pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
@@ -83,7 +94,12 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
             args.scenes,
             args.keyframes,
         ),
-        (SynthFormat::Kitti, &kitti_root, 2, 8),
+        (
+            SynthFormat::Kitti,
+            &kitti_root,
+            KITTI_SEQUENCES,
+            KITTI_KEYFRAMES,
+        ),
     ] {
         if args.fresh || !root.is_dir() {
             if root.is_dir() {
@@ -168,7 +184,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     });
 
     if !args.data_only {
-        train_and_evaluate(args, &nuscenes_root, &report_dir, &mut report)?;
+        train_and_evaluate(args, &nuscenes_root, &kitti_root, &report_dir, &mut report)?;
     }
     for block in inventory {
         report.push(block);
@@ -206,6 +222,7 @@ fn remove_staging_leftovers(data: &Path) -> anyhow::Result<()> {
 fn train_and_evaluate(
     args: &DemoArgs,
     nuscenes_root: &Path,
+    kitti_root: &Path,
     report_dir: &Path,
     report: &mut Report,
 ) -> anyhow::Result<()> {
@@ -316,10 +333,22 @@ fn train_and_evaluate(
         &current_classes,
         Metric::Official,
     ));
-    let markdown = format!("{current_md}\n{official}\n{occ3d}\n{current_class_md}\n{classes}");
+    let kitti = kitti_train_and_evaluate(args, kitti_root, &runs_root, &preds_root, &progress)?;
+    let kitti_table: Vec<(&str, &EvalResult, Option<f64>)> = kitti
+        .results
+        .iter()
+        .map(|(n, r, f)| (n.as_str(), r, *f))
+        .collect();
+    let ssc = occ_eval::evaluate::table_markdown_metric(&kitti_table, Metric::Ssc);
+    let kitti_per_class: Vec<(&str, &EvalResult)> =
+        kitti_table.iter().map(|(n, r, _)| (*n, *r)).collect();
+    let ssc_classes = occ_eval::evaluate::class_table_markdown(&kitti_per_class, Metric::Ssc);
+    let markdown = format!(
+        "{current_md}\n{official}\n{occ3d}\n{current_class_md}\n{classes}\n{ssc}\n{ssc_classes}"
+    );
     occ_data::atomic::write_atomic(&report_dir.join("metrics.md"), markdown.as_bytes())?;
-    write_metrics_json(report_dir, &training, &current_rows, &results)?;
-    println!("{current_md}\n{official}\n{occ3d}");
+    write_metrics_json(report_dir, &training, &current_rows, &results, &kitti)?;
+    println!("{current_md}\n{official}\n{occ3d}\n{ssc}");
 
     report.push(Block::Heading(
         "Results (synthetic val split, official convention first)".into(),
@@ -384,10 +413,25 @@ fn train_and_evaluate(
     )));
 
     report.push(Block::Heading(
-        "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; CPU)".into(),
+        "Monocular SemanticKITTI (SSC metric, val sequence 08)".into(),
+    ));
+    report.push(Block::Text(format!(
+        "The kitti_mono_tiny model (one camera, 64x128 images, a 16x32x8 grid of 0.5 m voxels in \
+         front of the car) trained here for {} + {} steps (stage 1, then ForecastOcc) on \
+         sequence 00, depth supervised from the velodyne/ scans. Its forecasts, its current \
+         frame repeated (copy-current) and the current ground truth repeated (an oracle-input \
+         reference) are scored on the {} samples of sequence 08 at +1/+2/+3 s (frames f+10, \
+         f+20, f+30), mapped to the 256x256x32 SSC grid.",
+        kitti.training.stage1.steps, kitti.training.forecastocc.steps, kitti.samples
+    )));
+    report.push(Block::Pre(format!("{ssc}\n{ssc_classes}")));
+
+    report.push(Block::Heading(
+        "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; kitti_mono_tiny; CPU)"
+            .into(),
     ));
     let mut rows = Vec::new();
-    for run in training.runs() {
+    for run in training.runs().into_iter().chain(kitti.training.runs()) {
         rows.push(vec![
             run.kind.label().to_owned(),
             run.steps.to_string(),
@@ -410,7 +454,7 @@ fn train_and_evaluate(
         .to_vec(),
         rows,
     });
-    for run in training.runs() {
+    for run in training.runs().into_iter().chain(kitti.training.runs()) {
         let plot = run.run_dir.join("loss.svg");
         if plot.is_file() {
             let name = format!("loss_{}.svg", run.kind.dir_name());
@@ -425,6 +469,78 @@ fn train_and_evaluate(
         }
     }
     Ok(())
+}
+
+/// What [`kitti_train_and_evaluate`] returns.
+struct KittiOutcome {
+    /// The two monocular runs.
+    training: occ_train::DemoKittiTraining,
+    /// ForecastOcc, copy-current and copy-current GT on the val sequence, SSC metric, with the
+    /// model forward's windows/s where a model ran.
+    results: Vec<(String, occ_eval::evaluate::EvalResult, Option<f64>)>,
+    /// Forecasting samples of the val split.
+    samples: usize,
+}
+
+/// Step 4: the monocular SemanticKITTI model, trained on the train sequences and scored with
+/// the SSC metric on the val sequence beside copy-current and the copy-current-GT reference.
+fn kitti_train_and_evaluate(
+    args: &DemoArgs,
+    kitti_root: &Path,
+    runs_root: &Path,
+    preds_root: &Path,
+    progress: &occ_train::trainer::BarProgress,
+) -> anyhow::Result<KittiOutcome> {
+    use occ_data::kitti::KittiSplit;
+    use occ_data::nuscenes::Split;
+    println!(
+        "training {} + {} steps (monocular SemanticKITTI: stage 1, ForecastOcc)",
+        occ_train::demo::demo_steps(occ_train::demo::DemoRunKind::KittiStage1, args.scale),
+        occ_train::demo::demo_steps(occ_train::demo::DemoRunKind::KittiForecastOcc, args.scale),
+    );
+    let training =
+        occ_train::demo_kitti_training(kitti_root, runs_root, args.scale, args.seed, progress)
+            .with_context(|| format!("training on {}", kitti_root.display()))?;
+    let bar = crate::commands::progress_bar("predict");
+    let ckpt = &training.forecastocc.checkpoint;
+    let mut results = Vec::new();
+    for (name, folder, copy) in [
+        ("ForecastOcc (monocular)", "kitti-forecastocc", false),
+        ("copy-current (monocular)", "kitti-copy-current", true),
+    ] {
+        let dir = preds_root.join(folder);
+        let summary = if copy {
+            occ_train::predict_copy_current(ckpt, kitti_root, Split::Val, &dir, &bar)
+        } else {
+            occ_train::predict(ckpt, kitti_root, Split::Val, &dir, &bar)
+        }
+        .with_context(|| format!("predicting SemanticKITTI with {}", ckpt.display()))?;
+        let mut result = occ_eval::evaluate::evaluate_kitti(kitti_root, &dir, KittiSplit::Val)
+            .with_context(|| format!("evaluating {}", dir.display()))?;
+        result.provenance = occ_eval::card::Provenance::read(&dir).0;
+        result.write_json(dir.join("metrics.json"))?;
+        results.push((name.to_owned(), result, Some(summary.forward_fps)));
+    }
+    bar.finish_and_clear();
+    let gt_dir = preds_root.join("kitti-copy-current-gt");
+    let samples = occ_eval::baselines::copy_current_gt_kitti(
+        kitti_root,
+        &gt_dir,
+        KittiSplit::Val,
+        &indicatif::ProgressBar::hidden(),
+    )?;
+    let gt = occ_eval::evaluate::evaluate_kitti(kitti_root, &gt_dir, KittiSplit::Val)
+        .with_context(|| format!("evaluating {}", gt_dir.display()))?;
+    results.push((
+        format!("{} (monocular)", occ_eval::baselines::COPY_CURRENT_GT_NAME),
+        gt,
+        None,
+    ));
+    Ok(KittiOutcome {
+        training,
+        results,
+        samples,
+    })
 }
 
 /// The current-frame table: mIoU and IoU of each model's present-time prediction, both
@@ -473,6 +589,7 @@ fn write_metrics_json(
     training: &occ_train::DemoTraining,
     current: &[(String, occ_eval::evaluate::EvalResult)],
     results: &[(String, occ_eval::evaluate::EvalResult, Option<f64>)],
+    kitti: &KittiOutcome,
 ) -> anyhow::Result<()> {
     let mut methods = serde_json::Map::new();
     for (name, r, _) in results {
@@ -484,13 +601,19 @@ fn write_metrics_json(
     }
     let steps: serde_json::Map<String, serde_json::Value> = training
         .runs()
-        .iter()
+        .into_iter()
+        .chain(kitti.training.runs())
         .map(|r| (r.kind.dir_name().to_owned(), serde_json::json!(r.steps)))
         .collect();
+    let mut monocular = serde_json::Map::new();
+    for (name, r, _) in &kitti.results {
+        monocular.insert(name.clone(), r.to_json());
+    }
     let json = serde_json::json!({
         "steps": steps,
         "current_frame": current_frame,
         "forecast": methods,
+        "monocular_semantickitti": monocular,
     });
     let text = serde_json::to_vec_pretty(&json)?;
     std::fs::create_dir_all(report_dir)

@@ -10,7 +10,11 @@
 //! 4. **PDCast (reconstructed)** — stage 2 with the reconstructed PDCast forecaster
 //!    ([`ForecasterChoice::Pdcast`]), from the same stage-1 checkpoint,
 //!
-//! with [`DEMO_STEPS`] steps each, times a scale ([`demo_steps`]). Each run resumes from its
+//! with [`DEMO_STEPS`] steps each, times a scale ([`demo_steps`]); and on a synthetic
+//! SemanticKITTI set ([`demo_kitti_training`]) the monocular model of the `kitti_mono_tiny`
+//! preset ([`DEMO_KITTI_PRESET`]: one camera, 64x128 images, a 16x32x8 grid of 0.5 m voxels in
+//! front of the car), stage 1 and then ForecastOcc, [`DEMO_KITTI_STEPS`] steps each, with depth
+//! supervised from the `velodyne/` scans as nuScenes' is from LIDAR_TOP. Each run resumes from its
 //! folder's checkpoints, so a re-run with the same scale returns at once and a larger scale
 //! continues the runs (no step decay in the schedule, so a continued run equals a longer one).
 //!
@@ -47,6 +51,12 @@ pub const DEMO_STEPS: [u64; 4] = [600, 300, 300, 300];
 /// The model preset of the demo runs.
 pub const DEMO_PRESET: &str = "demo";
 
+/// Optimizer steps of the monocular SemanticKITTI stage 1 and ForecastOcc at scale 1.
+pub const DEMO_KITTI_STEPS: [u64; 2] = [300, 200];
+
+/// The model preset of the monocular SemanticKITTI runs.
+pub const DEMO_KITTI_PRESET: &str = "kitti_mono_tiny";
+
 /// The four demo runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -59,11 +69,18 @@ pub enum DemoRunKind {
     Naive,
     /// Stage 2: PDCast (reconstructed).
     Pdcast,
+    /// Monocular SemanticKITTI, stage 1.
+    KittiStage1,
+    /// Monocular SemanticKITTI, stage 2: ForecastOcc.
+    KittiForecastOcc,
 }
 
 impl DemoRunKind {
-    /// All runs in training order.
+    /// The nuScenes runs in training order ([`demo_training`]).
     pub const ALL: [Self; 4] = [Self::Stage1, Self::ForecastOcc, Self::Naive, Self::Pdcast];
+
+    /// The monocular SemanticKITTI runs in training order ([`demo_kitti_training`]).
+    pub const KITTI: [Self; 2] = [Self::KittiStage1, Self::KittiForecastOcc];
 
     /// Folder name under the run root (also the progress label).
     pub fn dir_name(self) -> &'static str {
@@ -72,6 +89,8 @@ impl DemoRunKind {
             Self::ForecastOcc => "forecastocc",
             Self::Naive => "naive",
             Self::Pdcast => "pdcast",
+            Self::KittiStage1 => "kitti_stage1",
+            Self::KittiForecastOcc => "kitti_forecastocc",
         }
     }
 
@@ -82,37 +101,55 @@ impl DemoRunKind {
             Self::ForecastOcc => "ForecastOcc",
             Self::Naive => "Naive",
             Self::Pdcast => occ_model::forecast::PDCAST_NAME,
+            Self::KittiStage1 => "monocular stage 1 (SemanticKITTI)",
+            Self::KittiForecastOcc => "monocular ForecastOcc (SemanticKITTI)",
         }
     }
 
-    fn index(self) -> usize {
+    /// Steps at scale 1.
+    fn base_steps(self) -> u64 {
         match self {
-            Self::Stage1 => 0,
-            Self::ForecastOcc => 1,
-            Self::Naive => 2,
-            Self::Pdcast => 3,
+            Self::Stage1 => DEMO_STEPS[0],
+            Self::ForecastOcc => DEMO_STEPS[1],
+            Self::Naive => DEMO_STEPS[2],
+            Self::Pdcast => DEMO_STEPS[3],
+            Self::KittiStage1 => DEMO_KITTI_STEPS[0],
+            Self::KittiForecastOcc => DEMO_KITTI_STEPS[1],
         }
+    }
+
+    /// Whether this run trains the monocular SemanticKITTI model.
+    pub fn is_kitti(self) -> bool {
+        matches!(self, Self::KittiStage1 | Self::KittiForecastOcc)
     }
 }
 
 /// Steps of `kind` at `scale` (rounded, at least 1).
 pub fn demo_steps(kind: DemoRunKind, scale: f64) -> u64 {
-    ((DEMO_STEPS[kind.index()] as f64 * scale).round() as u64).max(1)
+    ((kind.base_steps() as f64 * scale).round() as u64).max(1)
 }
 
 /// The training config of one demo run (without `init_from`, which [`demo_training`] sets for
 /// the stage-2 runs); `resume` is on, so an existing run folder is continued.
 pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig {
     let stage = match kind {
-        DemoRunKind::Stage1 => Stage::Current,
-        DemoRunKind::ForecastOcc | DemoRunKind::Naive | DemoRunKind::Pdcast => Stage::Forecast,
+        DemoRunKind::Stage1 | DemoRunKind::KittiStage1 => Stage::Current,
+        DemoRunKind::ForecastOcc
+        | DemoRunKind::Naive
+        | DemoRunKind::Pdcast
+        | DemoRunKind::KittiForecastOcc => Stage::Forecast,
     };
     TrainConfig {
-        preset: DEMO_PRESET.into(),
+        preset: if kind.is_kitti() {
+            DEMO_KITTI_PRESET
+        } else {
+            DEMO_PRESET
+        }
+        .into(),
         forecaster: match kind {
             DemoRunKind::Naive => Some(ForecasterChoice::Naive),
             DemoRunKind::Pdcast => Some(ForecasterChoice::Pdcast),
-            DemoRunKind::Stage1 | DemoRunKind::ForecastOcc => None,
+            _ => None,
         },
         stage,
         epochs: 10_000,
@@ -201,37 +238,10 @@ pub fn demo_training(
     seed: u64,
     progress: &dyn TrainProgress,
 ) -> Result<DemoTraining> {
-    if !(scale.is_finite() && scale > 0.0) {
-        return Err(OccTrainError::Config(format!(
-            "the demo's step scale must be a positive number (got {scale})"
-        )));
-    }
+    check_scale(scale)?;
     let started = Instant::now();
-    let run = |kind: DemoRunKind, init_from: Option<&Path>| -> Result<DemoRun> {
-        let config = TrainConfig {
-            init_from: init_from.map(Path::to_path_buf),
-            ..demo_config(kind, seed, demo_steps(kind, scale))
-        };
-        let run_dir = run_root.join(kind.dir_name());
-        progress.phase(kind.dir_name());
-        let t = Instant::now();
-        let summary = train(&config, data_root, &run_dir, progress)?;
-        let train_s = t.elapsed().as_secs_f64();
-        let checkpoint = summary.checkpoint.clone().ok_or_else(|| {
-            OccTrainError::Config(format!("{} wrote no checkpoint", kind.label()))
-        })?;
-        let stats = metrics_stats(&run_dir.join("metrics.jsonl"));
-        Ok(DemoRun {
-            kind,
-            run_dir,
-            checkpoint,
-            train_s,
-            steps: summary.steps,
-            first_loss: stats.first_loss,
-            final_loss: stats.final_loss,
-            mean_step_s: stats.mean_step_s,
-            summary,
-        })
+    let run = |kind: DemoRunKind, init_from: Option<&Path>| {
+        demo_run(kind, data_root, run_root, scale, seed, init_from, progress)
     };
     let stage1 = run(DemoRunKind::Stage1, None)?;
     let forecastocc = run(DemoRunKind::ForecastOcc, Some(&stage1.checkpoint))?;
@@ -243,6 +253,112 @@ pub fn demo_training(
         naive,
         pdcast,
         total_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// What [`demo_kitti_training`] returns.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DemoKittiTraining {
+    /// Monocular stage 1.
+    pub stage1: DemoRun,
+    /// Monocular ForecastOcc (stage 2).
+    pub forecastocc: DemoRun,
+    /// Wall-clock seconds of this call.
+    pub total_s: f64,
+}
+
+impl DemoKittiTraining {
+    /// The runs in training order.
+    pub fn runs(&self) -> [&DemoRun; 2] {
+        [&self.stage1, &self.forecastocc]
+    }
+}
+
+/// Trains the two monocular demo runs on the SemanticKITTI set at `kitti_root` (train
+/// sequences) into `run_root/{kitti_stage1, kitti_forecastocc}`, [`demo_steps`] steps each at
+/// `scale`; resumes runs whose folders hold checkpoints.
+///
+/// # Errors
+/// As [`demo_training`].
+pub fn demo_kitti_training(
+    kitti_root: &Path,
+    run_root: &Path,
+    scale: f64,
+    seed: u64,
+    progress: &dyn TrainProgress,
+) -> Result<DemoKittiTraining> {
+    check_scale(scale)?;
+    let started = Instant::now();
+    let stage1 = demo_run(
+        DemoRunKind::KittiStage1,
+        kitti_root,
+        run_root,
+        scale,
+        seed,
+        None,
+        progress,
+    )?;
+    let forecastocc = demo_run(
+        DemoRunKind::KittiForecastOcc,
+        kitti_root,
+        run_root,
+        scale,
+        seed,
+        Some(&stage1.checkpoint),
+        progress,
+    )?;
+    Ok(DemoKittiTraining {
+        stage1,
+        forecastocc,
+        total_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn check_scale(scale: f64) -> Result<()> {
+    if scale.is_finite() && scale > 0.0 {
+        Ok(())
+    } else {
+        Err(OccTrainError::Config(format!(
+            "the demo's step scale must be a positive number (got {scale})"
+        )))
+    }
+}
+
+/// One demo run: [`demo_config`] for `kind` at `scale`, stage 2 initialised from `init_from`,
+/// trained on `data_root` into `run_root/<kind>`.
+fn demo_run(
+    kind: DemoRunKind,
+    data_root: &Path,
+    run_root: &Path,
+    scale: f64,
+    seed: u64,
+    init_from: Option<&Path>,
+    progress: &dyn TrainProgress,
+) -> Result<DemoRun> {
+    let config = TrainConfig {
+        init_from: init_from.map(Path::to_path_buf),
+        ..demo_config(kind, seed, demo_steps(kind, scale))
+    };
+    let run_dir = run_root.join(kind.dir_name());
+    progress.phase(kind.dir_name());
+    let t = Instant::now();
+    let summary = train(&config, data_root, &run_dir, progress)?;
+    let train_s = t.elapsed().as_secs_f64();
+    let checkpoint = summary
+        .checkpoint
+        .clone()
+        .ok_or_else(|| OccTrainError::Config(format!("{} wrote no checkpoint", kind.label())))?;
+    let stats = metrics_stats(&run_dir.join("metrics.jsonl"));
+    Ok(DemoRun {
+        kind,
+        run_dir,
+        checkpoint,
+        train_s,
+        steps: summary.steps,
+        first_loss: stats.first_loss,
+        final_loss: stats.final_loss,
+        mean_step_s: stats.mean_step_s,
+        summary,
     })
 }
 
@@ -328,5 +444,22 @@ mod tests {
         // the demo's neck width, and windows no larger than its 4x8 feature maps
         assert_eq!((p.embed_dims, p.width, p.window), (32, 32, 4));
         assert!(pd.validate().is_ok());
+        // the monocular runs: kitti_mono_tiny, stage 1 then ForecastOcc, depth supervised
+        let k1 = demo_config(DemoRunKind::KittiStage1, 3, 10);
+        assert_eq!(
+            (k1.preset.as_str(), k1.stage),
+            (DEMO_KITTI_PRESET, Stage::Current)
+        );
+        assert!(k1.data.depth, "monocular stage 1 supervises depth");
+        let k2 = demo_config(DemoRunKind::KittiForecastOcc, 3, 10);
+        assert_eq!(k2.stage, Stage::Forecast);
+        let cfg = k2.model_config().expect("kitti_mono_tiny");
+        assert!(cfg.num_cams == 1 && cfg.freeze_image_encoder);
+        assert_eq!(
+            demo_steps(DemoRunKind::KittiStage1, 1.0),
+            DEMO_KITTI_STEPS[0]
+        );
+        assert!(DemoRunKind::KITTI.iter().all(|k| k.is_kitti()));
+        assert!(!DemoRunKind::ALL.iter().any(|k| k.is_kitti()));
     }
 }

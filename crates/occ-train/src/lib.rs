@@ -41,7 +41,7 @@ pub mod state;
 pub mod trainer;
 pub mod weights;
 
-pub use demo::{DemoRun, DemoTraining, demo_training};
+pub use demo::{DemoKittiTraining, DemoRun, DemoTraining, demo_kitti_training, demo_training};
 pub use error::{OccTrainError, Result};
 pub use predict::{
     PredictMethod, PredictOptions, PredictSummary, forecast_inputs, predict, predict_copy_current,
