@@ -107,11 +107,6 @@ pub fn train(
         with_labels: true,
     };
     let source: Arc<dyn SampleSource> = if crate::kitti_data::is_kitti_root(data_root) {
-        if config.data.depth {
-            log::warn!(
-                "SemanticKITTI: no LiDAR depth targets are loaded yet, so the depth loss is off"
-            );
-        }
         Arc::new(crate::kitti_data::KittiSource::open(
             &model_cfg,
             data_root,
