@@ -32,13 +32,6 @@ impl KernelsArg {
     }
 }
 
-/// Where to run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum DeviceArg {
-    /// The CPU (burn flex backend, rayon threads: set RAYON_NUM_THREADS to change).
-    Cpu,
-}
-
 /// The preset benchmarked when none is named.
 const DEFAULT_PRESET: &str = "official_nuscenes";
 
@@ -61,9 +54,9 @@ pub struct BenchArgs {
     /// encodings come from the ring buffer.
     #[arg(long)]
     pub streaming: bool,
-    /// Device (this build has the CPU backend only).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    pub device: DeviceArg,
+    /// Where to run (see `forecastocc train --help`).
+    #[arg(long, default_value = "cpu", value_name = "DEVICE", long_help = crate::DEVICE_HELP)]
+    pub device: occ_model::DeviceChoice,
     /// CPU inference kernels or burn's stock ops.
     #[arg(long, value_enum, default_value_t = KernelsArg::Fast)]
     pub kernels: KernelsArg,
@@ -100,9 +93,10 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         kernels: args.kernels.mode(),
         repeat: args.repeat,
         streaming: args.streaming,
+        device: args.device,
     };
     let report = match &args.weights {
-        None => run_bench(&cfg, &opts, |line| eprintln!("bench: {line}")),
+        None => run_bench(&cfg, &opts, |line| eprintln!("bench: {line}"))?,
         Some(path) => {
             // a training checkpoint carries its own architecture: take it unless one is named
             let named = args.config.is_some() || args.preset != DEFAULT_PRESET;
@@ -118,7 +112,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
             };
             occ_model::bench::run_bench_model(&loaded.model_config, loaded.model, &opts, |line| {
                 eprintln!("bench: {line}")
-            })
+            })?
         }
     };
     print!("{}", report.table_markdown());

@@ -53,6 +53,9 @@ pub struct DemoArgs {
     /// Only write and check the data; skip training and evaluation.
     #[arg(long)]
     pub data_only: bool,
+    /// Where to train and predict: cpu (default), gpu, gpu:N or gpu-cpu.
+    #[arg(long, default_value = "cpu", value_name = "DEVICE", long_help = crate::DEVICE_HELP)]
+    pub device: occ_model::DeviceChoice,
 }
 
 /// Samples shown per nuScenes split in the report.
@@ -243,9 +246,15 @@ fn train_and_evaluate(
         args.seed
     );
     let progress = occ_train::trainer::BarProgress::default();
-    let training =
-        occ_train::demo_training(nuscenes_root, &runs_root, args.scale, args.seed, &progress)
-            .with_context(|| format!("training into {}", runs_root.display()))?;
+    let training = occ_train::demo_training(
+        nuscenes_root,
+        &runs_root,
+        args.scale,
+        args.seed,
+        args.device,
+        &progress,
+    )
+    .with_context(|| format!("training into {}", runs_root.display()))?;
 
     // Predictions of every method on the val windows.
     let hidden = indicatif::ProgressBar::hidden();
@@ -264,12 +273,7 @@ fn train_and_evaluate(
         ("copy-current", "copy-current", forecast_ckpt, true),
     ] {
         let dir = preds_root.join(folder);
-        let summary = if copy {
-            occ_train::predict_copy_current(ckpt, nuscenes_root, Split::Val, &dir, &bar)
-        } else {
-            occ_train::predict(ckpt, nuscenes_root, Split::Val, &dir, &bar)
-        }
-        .with_context(|| format!("predicting with {}", ckpt.display()))?;
+        let summary = predict_on(args, ckpt, nuscenes_root, &dir, copy, &bar)?;
         methods.push((name.to_owned(), dir, Some(summary.forward_fps)));
     }
     let gt_dir = preds_root.join("copy-current-gt");
@@ -281,14 +285,14 @@ fn train_and_evaluate(
     ));
     // stage 1 on the current frame: its copy-current predictions scored against the labels at t
     let stage1_dir = preds_root.join("stage1-current");
-    occ_train::predict_copy_current(
+    predict_on(
+        args,
         &training.stage1.checkpoint,
         nuscenes_root,
-        Split::Val,
         &stage1_dir,
+        true,
         &bar,
-    )
-    .with_context(|| format!("predicting with {}", training.stage1.checkpoint.display()))?;
+    )?;
     bar.finish_and_clear();
 
     let current = |dir: &Path| {
@@ -471,6 +475,36 @@ fn train_and_evaluate(
     Ok(())
 }
 
+/// The val-split forecasts (or, with `copy_current`, the current frame repeated) of
+/// `checkpoint` on `data_root` into `dir`, on the demo's device.
+fn predict_on(
+    args: &DemoArgs,
+    checkpoint: &Path,
+    data_root: &Path,
+    dir: &Path,
+    copy_current: bool,
+    bar: &indicatif::ProgressBar,
+) -> anyhow::Result<occ_train::PredictSummary> {
+    let opts = occ_train::predict::PredictOptions {
+        method: if copy_current {
+            occ_train::predict::PredictMethod::CopyCurrent
+        } else {
+            occ_train::predict::PredictMethod::Forecast
+        },
+        device: args.device,
+        ..Default::default()
+    };
+    occ_train::predict_with(
+        checkpoint,
+        data_root,
+        occ_data::nuscenes::Split::Val,
+        dir,
+        &opts,
+        bar,
+    )
+    .with_context(|| format!("predicting with {}", checkpoint.display()))
+}
+
 /// What [`kitti_train_and_evaluate`] returns.
 struct KittiOutcome {
     /// The two monocular runs.
@@ -492,15 +526,20 @@ fn kitti_train_and_evaluate(
     progress: &occ_train::trainer::BarProgress,
 ) -> anyhow::Result<KittiOutcome> {
     use occ_data::kitti::KittiSplit;
-    use occ_data::nuscenes::Split;
     println!(
         "training {} + {} steps (monocular SemanticKITTI: stage 1, ForecastOcc)",
         occ_train::demo::demo_steps(occ_train::demo::DemoRunKind::KittiStage1, args.scale),
         occ_train::demo::demo_steps(occ_train::demo::DemoRunKind::KittiForecastOcc, args.scale),
     );
-    let training =
-        occ_train::demo_kitti_training(kitti_root, runs_root, args.scale, args.seed, progress)
-            .with_context(|| format!("training on {}", kitti_root.display()))?;
+    let training = occ_train::demo_kitti_training(
+        kitti_root,
+        runs_root,
+        args.scale,
+        args.seed,
+        args.device,
+        progress,
+    )
+    .with_context(|| format!("training on {}", kitti_root.display()))?;
     let bar = crate::commands::progress_bar("predict");
     let ckpt = &training.forecastocc.checkpoint;
     let mut results = Vec::new();
@@ -509,12 +548,7 @@ fn kitti_train_and_evaluate(
         ("copy-current (monocular)", "kitti-copy-current", true),
     ] {
         let dir = preds_root.join(folder);
-        let summary = if copy {
-            occ_train::predict_copy_current(ckpt, kitti_root, Split::Val, &dir, &bar)
-        } else {
-            occ_train::predict(ckpt, kitti_root, Split::Val, &dir, &bar)
-        }
-        .with_context(|| format!("predicting SemanticKITTI with {}", ckpt.display()))?;
+        let summary = predict_on(args, ckpt, kitti_root, &dir, copy, &bar)?;
         let mut result = occ_eval::evaluate::evaluate_kitti(kitti_root, &dir, KittiSplit::Val)
             .with_context(|| format!("evaluating {}", dir.display()))?;
         result.provenance = occ_eval::card::Provenance::read(&dir).0;

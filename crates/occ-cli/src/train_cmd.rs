@@ -181,6 +181,9 @@ pub struct TrainArgs {
     /// frozen in stage `forecast` (the official recipe).
     #[arg(long, value_name = "BOOL")]
     pub train_image_encoder: Option<bool>,
+    /// Where to train: cpu (default), gpu, gpu:N or gpu-cpu.
+    #[arg(long, value_name = "DEVICE", long_help = crate::DEVICE_HELP)]
+    pub device: Option<occ_model::DeviceChoice>,
 }
 
 /// Most loader threads a `--workers` flag may ask for (each holds decoded samples in memory).
@@ -286,6 +289,10 @@ pub struct PredictArgs {
     /// convolutions; direct: without Winograd) or burn's stock ops. Recorded in predict.json.
     #[arg(long, value_enum, default_value_t = KernelsArg::Fast)]
     pub kernels: KernelsArg,
+    /// Where to run: cpu (default; the CPU kernels), gpu, gpu:N or gpu-cpu (burn's stock ops).
+    /// Recorded in predict.json.
+    #[arg(long, default_value = "cpu", value_name = "DEVICE", long_help = crate::DEVICE_HELP)]
+    pub device: occ_model::DeviceChoice,
 }
 
 /// The training config of `args`: `--train-config` (or the defaults), then every flag given.
@@ -379,6 +386,9 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if args.train_image_encoder.is_some() {
         cfg.train_image_encoder = args.train_image_encoder;
     }
+    if let Some(d) = args.device {
+        cfg.device = d;
+    }
     Ok(cfg)
 }
 
@@ -434,6 +444,7 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         compat: args.compat,
         pngs: args.pngs,
         kernels: args.kernels.mode(),
+        device: args.device,
     };
     let bar = progress_bar(if args.streaming { "stream" } else { "predict" });
     let summary = occ_train::predict_with(&args.weights, &args.data, split, &args.out, &opts, &bar)

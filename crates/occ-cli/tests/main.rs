@@ -2,6 +2,7 @@
 
 mod broken_pipe;
 mod corruptions;
+mod device;
 mod eval_record;
 mod kill_resume;
 mod view;

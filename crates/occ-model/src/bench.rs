@@ -14,6 +14,7 @@ use burn::prelude::*;
 use serde::Serialize;
 
 use crate::ForecastOccConfig;
+use crate::device::{DeviceChoice, DeviceError};
 use crate::engine::{Engine, KernelMode};
 use crate::flops::{FlopOptions, estimate};
 use crate::forecastocc::{ForecastOcc, ForwardMode, StageTimes, synthetic_input};
@@ -30,6 +31,8 @@ pub struct BenchOptions {
     pub repeat: usize,
     /// Also time a streaming forecast.
     pub streaming: bool,
+    /// Where it runs ([`crate::device`]).
+    pub device: DeviceChoice,
 }
 
 /// One stage of one run.
@@ -81,6 +84,11 @@ pub struct BenchReport {
     pub total_s: f64,
     /// Every timed full forward's total.
     pub all_totals_s: Vec<f64>,
+    /// Wall-clock seconds of the fastest forward including the read-back of its arg-max: on a
+    /// GPU the stage times are mostly launch times (the work runs asynchronously until the
+    /// read-back), so this is the number to compare there.
+    #[serde(default)]
+    pub wall_s: f64,
     /// Estimated FLOP of the full forward.
     pub total_flop: f64,
     /// Peak resident memory of the process (`VmHWM`), bytes.
@@ -156,24 +164,30 @@ fn stage_reports(times: &StageTimes, flops: &crate::flops::FlopEstimate) -> Vec<
         .collect()
 }
 
-/// Runs the benchmark on the flex CPU device with randomly initialised weights; `progress`
-/// receives one line per step.
+/// Runs the benchmark on [`BenchOptions::device`] with randomly initialised weights;
+/// `progress` receives one line per step.
+///
+/// # Errors
+/// A device that cannot be built ([`DeviceChoice::device`]).
 pub fn run_bench(
     cfg: &ForecastOccConfig,
     opts: &BenchOptions,
     progress: impl FnMut(&str),
-) -> BenchReport {
+) -> Result<BenchReport, DeviceError> {
     bench_inner(cfg, None, opts, progress)
 }
 
-/// [`run_bench`] with given weights (`model` built from `cfg` on the flex device, e.g. the
-/// official checkpoint).
+/// [`run_bench`] with given weights (`model` built from `cfg`, e.g. the official checkpoint;
+/// moved to the benchmark's device).
+///
+/// # Errors
+/// As [`run_bench`].
 pub fn run_bench_model(
     cfg: &ForecastOccConfig,
     model: ForecastOcc,
     opts: &BenchOptions,
     progress: impl FnMut(&str),
-) -> BenchReport {
+) -> Result<BenchReport, DeviceError> {
     bench_inner(cfg, Some(model), opts, progress)
 }
 
@@ -182,10 +196,13 @@ fn bench_inner(
     model: Option<ForecastOcc>,
     opts: &BenchOptions,
     mut progress: impl FnMut(&str),
-) -> BenchReport {
-    let device = Device::flex();
+) -> Result<BenchReport, DeviceError> {
+    let device = opts.device.device()?;
     let t = Instant::now();
-    let model = model.unwrap_or_else(|| cfg.init(&device));
+    let model = match model {
+        Some(m) => m.to_device(&device),
+        None => cfg.init(&device),
+    };
     materialize(&model);
     let init_s = t.elapsed().as_secs_f64();
     progress(&format!("model ready in {init_s:.1} s"));
@@ -200,11 +217,19 @@ fn bench_inner(
     let flops = estimate(cfg, FlopOptions::default());
     let mut best: Option<StageTimes> = None;
     let mut all = Vec::new();
+    let mut wall_s = f64::INFINITY;
     for k in 0..opts.repeat.max(1) {
+        let t = Instant::now();
         let (out, times) = engine.forward_timed(&input, ForwardMode::Inference);
         drop(out.future_occupancy().into_data());
-        progress(&format!("forward {}: {:.2} s", k + 1, times.total_s()));
+        let wall = t.elapsed().as_secs_f64();
+        progress(&format!(
+            "forward {}: {:.2} s ({wall:.2} s with the read-back)",
+            k + 1,
+            times.total_s()
+        ));
         all.push(times.total_s());
+        wall_s = wall_s.min(wall);
         if best.is_none_or(|b| times.total_s() < b.total_s()) {
             best = Some(times);
         }
@@ -244,9 +269,12 @@ fn bench_inner(
             stages: stage_reports(&times, &sflops),
         }
     });
-    BenchReport {
+    Ok(BenchReport {
         preset: opts.name.clone(),
-        device: format!("cpu (burn flex), {}", cpu_model()),
+        device: match opts.device {
+            DeviceChoice::Cpu => format!("cpu (burn flex), {}", cpu_model()),
+            gpu => format!("{gpu} (burn wgpu)"),
+        },
         kernels: engine.kernels().name().into(),
         threads: rayon::current_num_threads(),
         cpu: cpu_model(),
@@ -255,11 +283,12 @@ fn bench_inner(
         compile_s,
         total_s: best.total_s(),
         all_totals_s: all,
+        wall_s,
         total_flop: flops.total(),
         peak_rss_bytes: peak_rss_bytes(),
         stages: stage_reports(&best, &flops),
         streaming,
-    }
+    })
 }
 
 impl BenchReport {
@@ -268,7 +297,7 @@ impl BenchReport {
         let mut s = format!(
             "{} on {} ({} threads, kernels {}, AVX-512 {})\n\n",
             self.preset,
-            self.cpu,
+            self.device,
             self.threads,
             self.kernels,
             if self.avx512 { "yes" } else { "no" }
@@ -309,6 +338,10 @@ impl BenchReport {
             ));
         }
         s.push('\n');
+        s.push_str(&format!(
+            "\nfastest forward with the read-back of its arg-max: {:.2} s wall\n",
+            self.wall_s
+        ));
         if let Some(b) = self.peak_rss_bytes {
             s.push_str(&format!(
                 "\npeak resident memory {:.2} GiB; model init {:.1} s; engine compiled in {:.2} s\n",
@@ -333,10 +366,12 @@ mod tests {
             kernels: KernelMode::Fast,
             repeat: 2,
             streaming: true,
+            device: DeviceChoice::Cpu,
         };
         let mut lines = 0;
-        let r = run_bench(&cfg, &opts, |_| lines += 1);
+        let r = run_bench(&cfg, &opts, |_| lines += 1).expect("cpu");
         assert_eq!(r.all_totals_s.len(), 2);
+        assert!(r.wall_s >= r.total_s && r.wall_s.is_finite());
         assert!(r.all_totals_s.iter().all(|&t| t >= r.total_s));
         let names: Vec<&str> = r.stages.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(names, crate::flops::STAGE_NAMES);

@@ -15,6 +15,7 @@ pub mod common;
 pub mod config;
 pub mod config_file;
 pub mod current;
+pub mod device;
 pub mod engine;
 pub mod flops;
 pub mod forecast;
@@ -41,6 +42,7 @@ pub use common::{ParamCount, count_params};
 pub use config::{ForecastOccConfig, PRESET_NAMES};
 pub use config_file::ConfigError;
 pub use current::CurrentOutput;
+pub use device::{DeviceChoice, DeviceError};
 pub use engine::{CpuForecastOcc, Engine, KernelMode};
 pub use forecastocc::{
     EncodedFrames, EncodedImages, ForecastOcc, ForecastOccInput, ForecastOccOutput, ForwardMode,

@@ -20,7 +20,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let (data, root) = (PathBuf::from(data), PathBuf::from(root));
     let scale: f64 = scale.parse()?;
-    let runs = demo_training(&data, &root, scale, 0, &BarProgress::default())?;
+    let runs = demo_training(
+        &data,
+        &root,
+        scale,
+        0,
+        occ_model::DeviceChoice::Cpu,
+        &BarProgress::default(),
+    )?;
     println!("{}", serde_json::to_string_pretty(&runs)?);
     let hidden = ProgressBar::hidden();
     let pred = root.join("pred");

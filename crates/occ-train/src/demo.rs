@@ -39,6 +39,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use occ_model::DeviceChoice;
+
 use crate::class_weights::ClassWeighting;
 use crate::trainer::config::{DataConfig, ForecasterChoice, Stage, TrainConfig};
 use crate::trainer::progress::{TrainProgress, TrainSummary};
@@ -226,7 +228,7 @@ impl DemoTraining {
 
 /// Trains the four demo runs on the nuScenes + Occ3D set at `data_root` (train split) into
 /// `run_root/{stage1, forecastocc, naive, pdcast}`, [`demo_steps`] steps each at `scale` (see the
-/// module docs); resumes runs whose folders hold checkpoints.
+/// module docs) on `device`; resumes runs whose folders hold checkpoints.
 ///
 /// # Errors
 /// A scale that is not a positive finite number; data, training and checkpoint errors of
@@ -236,12 +238,15 @@ pub fn demo_training(
     run_root: &Path,
     scale: f64,
     seed: u64,
+    device: DeviceChoice,
     progress: &dyn TrainProgress,
 ) -> Result<DemoTraining> {
     check_scale(scale)?;
     let started = Instant::now();
     let run = |kind: DemoRunKind, init_from: Option<&Path>| {
-        demo_run(kind, data_root, run_root, scale, seed, init_from, progress)
+        demo_run(
+            kind, data_root, run_root, scale, seed, device, init_from, progress,
+        )
     };
     let stage1 = run(DemoRunKind::Stage1, None)?;
     let forecastocc = run(DemoRunKind::ForecastOcc, Some(&stage1.checkpoint))?;
@@ -285,6 +290,7 @@ pub fn demo_kitti_training(
     run_root: &Path,
     scale: f64,
     seed: u64,
+    device: DeviceChoice,
     progress: &dyn TrainProgress,
 ) -> Result<DemoKittiTraining> {
     check_scale(scale)?;
@@ -295,6 +301,7 @@ pub fn demo_kitti_training(
         run_root,
         scale,
         seed,
+        device,
         None,
         progress,
     )?;
@@ -304,6 +311,7 @@ pub fn demo_kitti_training(
         run_root,
         scale,
         seed,
+        device,
         Some(&stage1.checkpoint),
         progress,
     )?;
@@ -324,19 +332,22 @@ fn check_scale(scale: f64) -> Result<()> {
     }
 }
 
-/// One demo run: [`demo_config`] for `kind` at `scale`, stage 2 initialised from `init_from`,
-/// trained on `data_root` into `run_root/<kind>`.
+/// One demo run: [`demo_config`] for `kind` at `scale` on `device`, stage 2 initialised from
+/// `init_from`, trained on `data_root` into `run_root/<kind>`.
+#[allow(clippy::too_many_arguments)] // one call per run kind, every argument distinct
 fn demo_run(
     kind: DemoRunKind,
     data_root: &Path,
     run_root: &Path,
     scale: f64,
     seed: u64,
+    device: DeviceChoice,
     init_from: Option<&Path>,
     progress: &dyn TrainProgress,
 ) -> Result<DemoRun> {
     let config = TrainConfig {
         init_from: init_from.map(Path::to_path_buf),
+        device,
         ..demo_config(kind, seed, demo_steps(kind, scale))
     };
     let run_dir = run_root.join(kind.dir_name());

@@ -39,7 +39,7 @@ use occ_data::nuscenes::Split;
 use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, prediction_path, write_forecast};
 use occ_model::forecast::ForecasterConfig;
 use occ_model::{
-    Engine, ForecastOccConfig, ForecastOccInput, ForwardMode, KernelMode, StageTimes,
+    DeviceChoice, Engine, ForecastOccConfig, ForecastOccInput, ForwardMode, KernelMode, StageTimes,
     StreamingForecaster,
 };
 
@@ -96,6 +96,9 @@ pub struct PredictOptions {
     pub pngs: usize,
     /// What runs the model ([`occ_model::engine`]): the CPU kernels (default) or burn's ops.
     pub kernels: KernelMode,
+    /// Where it runs ([`occ_model::device`]): the CPU (default; the CPU kernels) or a wgpu
+    /// adapter (burn's stock ops).
+    pub device: DeviceChoice,
 }
 
 impl Default for PredictOptions {
@@ -110,6 +113,7 @@ impl Default for PredictOptions {
             compat: false,
             pngs: 0,
             kernels: KernelMode::Fast,
+            device: DeviceChoice::Cpu,
         }
     }
 }
@@ -133,6 +137,10 @@ pub struct PredictSummary {
     /// ops); empty in summaries written before it was recorded.
     #[serde(default)]
     pub kernels: String,
+    /// Where the model ran: `cpu`, `gpu`, `gpu:N` or `gpu-cpu` ([`occ_model::device`]); empty
+    /// in summaries written before it was recorded.
+    #[serde(default)]
+    pub device: String,
     /// The prediction folder.
     pub out_dir: PathBuf,
     /// Method.
@@ -294,7 +302,10 @@ pub fn predict_with(
     progress: &ProgressBar,
 ) -> Result<PredictSummary> {
     let started = Instant::now();
-    let device = Device::flex();
+    let device = opts
+        .device
+        .device()
+        .map_err(|e| OccTrainError::Config(e.to_string()))?;
     // a run folder or checkpoint folder resolves to its newest complete checkpoint
     let arch = opts
         .architecture
@@ -463,6 +474,7 @@ pub fn predict_with(
             "official_compat".into()
         },
         kernels: kernels.name().into(),
+        device: opts.device.to_string(),
         out_dir: out_dir.to_path_buf(),
         method: opts.method,
         used_ema,

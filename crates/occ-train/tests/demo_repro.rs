@@ -7,6 +7,7 @@ use std::path::Path;
 
 use indicatif::ProgressBar;
 use occ_data::nuscenes::Split;
+use occ_model::DeviceChoice;
 use occ_synth::{NuScenesSynthConfig, write_nuscenes};
 use occ_train::demo::{DEMO_STEPS, DemoRunKind, demo_steps};
 use occ_train::trainer::NoProgress;
@@ -55,7 +56,17 @@ fn two_demo_runs_with_one_seed_are_bit_identical() {
     ];
     let runs: Vec<_> = roots
         .iter()
-        .map(|r| demo_training(data.path(), r.path(), scale, 9, &NoProgress).expect("demo"))
+        .map(|r| {
+            demo_training(
+                data.path(),
+                r.path(),
+                scale,
+                9,
+                DeviceChoice::Cpu,
+                &NoProgress,
+            )
+            .expect("demo")
+        })
         .collect();
     for kind in DemoRunKind::ALL {
         let [a, b] =
@@ -96,7 +107,15 @@ fn two_demo_runs_with_one_seed_are_bit_identical() {
         "forecasts differ between two runs of one seed"
     );
     // the same scale again: every run is done, nothing is trained
-    let again = demo_training(data.path(), roots[0].path(), scale, 9, &NoProgress).expect("again");
+    let again = demo_training(
+        data.path(),
+        roots[0].path(),
+        scale,
+        9,
+        DeviceChoice::Cpu,
+        &NoProgress,
+    )
+    .expect("again");
     for run in again.runs() {
         assert_eq!(run.summary.steps_this_run, 0, "{:?}", run.kind);
     }

@@ -225,6 +225,10 @@ pub struct TrainConfig {
     /// one batch, so train-mode BatchNorm statistics are pooled over the context and future
     /// frames there.
     pub train_image_encoder: Option<bool>,
+    /// Where it trains ([`occ_model::device`]): `cpu` (default) or a wgpu adapter (`gpu`,
+    /// `gpu:N`, `gpu-cpu`; the cargo feature `gpu`). A run may continue on another device.
+    #[serde(default)]
+    pub device: occ_model::DeviceChoice,
 }
 
 impl Default for TrainConfig {
@@ -268,6 +272,7 @@ impl Default for TrainConfig {
             data_root: None,
             data: DataConfig::default(),
             train_image_encoder: None,
+            device: occ_model::DeviceChoice::Cpu,
         }
     }
 }

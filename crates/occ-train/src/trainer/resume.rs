@@ -11,7 +11,8 @@ use crate::{OccTrainError, Result};
 
 /// Settings that may differ from the stored run on resume (budget and bookkeeping); the given
 /// values are used and recorded.
-pub const RESUMABLE_FIELDS: [&str; 9] = [
+pub const RESUMABLE_FIELDS: [&str; 10] = [
+    "device",
     "epochs",
     "max_steps",
     "time_budget_s",
