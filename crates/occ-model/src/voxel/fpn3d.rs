@@ -1,8 +1,12 @@
 //! BEVDet `LSSFPN3D`: trilinear (align_corners=True) upsampling of stage `k` by `2^k` (official
 //! `up1` x2, `up2` x4) and, where that misses the finest size (odd grids), a second trilinear
 //! resize to it; concatenation, 1x1x1 Conv3d (no bias) + BN3d + ReLU (computed without the
-//! concatenation, see [`LssFpn3d::forward`]). Trilinear is two separable
-//! bilinear passes (burn has no 5-D interpolate; see burn-notes.md §2).
+//! concatenation, see [`LssFpn3d::forward`]). burn has no 5-D interpolate (burn-notes.md §2), so
+//! trilinear is built from separable passes: on the CPU (flex) two bilinear passes, elsewhere
+//! three linear passes as products with small `[in, out]` interpolation matrices, because burn's
+//! cubecl (GPU) backends have no backward for the bilinear interpolate. Both are the same
+//! function up to float rounding (tested); the CPU keeps the form its parity numbers and the
+//! demo's reproducible trajectory were measured with.
 //!
 //! Spec: official-spec.md §6.2, §12 (`img_bev_encoder_neck.conv.{conv,bn}`).
 
@@ -12,9 +16,63 @@ use burn::tensor::ops::{ConvOptions, InterpolateMode, InterpolateOptions};
 
 use crate::common::{Act, ConvModule3d};
 
+/// The `[in, out]` matrix of PyTorch's 1-D linear resize from `input` to `output` samples
+/// (`align_corners`: the end samples map onto each other; otherwise half-pixel centres, source
+/// positions below 0 clamped): column `o` holds the (at most two) weights of output `o`.
+pub fn linear_resize_matrix(input: usize, output: usize, align_corners: bool) -> Vec<f32> {
+    let mut m = vec![0f32; input * output];
+    for o in 0..output {
+        let src = if align_corners {
+            if output > 1 {
+                o as f64 * (input as f64 - 1.0) / (output as f64 - 1.0)
+            } else {
+                0.0
+            }
+        } else {
+            ((o as f64 + 0.5) * input as f64 / output as f64 - 0.5).max(0.0)
+        };
+        let i0 = (src.floor() as usize).min(input - 1);
+        let i1 = (i0 + 1).min(input - 1);
+        let frac = (src - i0 as f64) as f32;
+        m[i0 * output + o] += 1.0 - frac;
+        m[i1 * output + o] += frac;
+    }
+    m
+}
+
+/// Linear resize of the last axis of `x` (`[.., in]` -> `[.., out]`).
+fn resize_last<const D: usize>(x: Tensor<D>, output: usize, align_corners: bool) -> Tensor<D> {
+    let dims = x.dims();
+    let input = dims[D - 1];
+    if input == output {
+        return x;
+    }
+    let rows = dims[..D - 1].iter().product::<usize>();
+    let w = Tensor::<2>::from_data(
+        TensorData::new(
+            linear_resize_matrix(input, output, align_corners),
+            [input, output],
+        ),
+        &x.device(),
+    );
+    let mut out_dims = dims;
+    out_dims[D - 1] = output;
+    x.reshape([rows, input]).matmul(w).reshape(out_dims)
+}
+
 /// Trilinear resize of `[n, c, d, h, w]` to `[n, c, od, oh, ow]` (PyTorch `F.interpolate(mode=
-/// "trilinear", align_corners=...)`), as a bilinear pass over `(h, w)` then one over `(d, h*w)`.
+/// "trilinear", align_corners=...)`): [`trilinear_bilinear`] on the CPU, [`trilinear_matmul`]
+/// on every other device (see the module docs).
 pub fn trilinear(x: Tensor<5>, size: [usize; 3], align_corners: bool) -> Tensor<5> {
+    if x.device().inner() == Device::flex() {
+        trilinear_bilinear(x, size, align_corners)
+    } else {
+        trilinear_matmul(x, size, align_corners)
+    }
+}
+
+/// [`trilinear`] as a bilinear pass over `(h, w)` then one over `(d, h*w)`.
+pub fn trilinear_bilinear(x: Tensor<5>, size: [usize; 3], align_corners: bool) -> Tensor<5> {
     let [n, c, d, h, w] = x.dims();
     let [od, oh, ow] = size;
     let opts = |s: [usize; 2]| {
@@ -28,6 +86,15 @@ pub fn trilinear(x: Tensor<5>, size: [usize; 3], align_corners: bool) -> Tensor<
     // second pass along d only: treat (d, oh*ow) as an image whose width is kept
     let x = interpolate(x, opts([od, oh * ow])); // [n*c, 1, od, oh*ow]
     x.reshape([n, c, od, oh, ow])
+}
+
+/// [`trilinear`] as linear passes along `w`, `h` and `d`, each a matrix product (differentiable
+/// on every backend).
+pub fn trilinear_matmul(x: Tensor<5>, size: [usize; 3], align_corners: bool) -> Tensor<5> {
+    let [od, oh, ow] = size;
+    let x = resize_last(x, ow, align_corners);
+    let x = resize_last(x.swap_dims(3, 4), oh, align_corners).swap_dims(3, 4);
+    resize_last(x.swap_dims(2, 4), od, align_corners).swap_dims(2, 4)
 }
 
 /// Configuration of [`LssFpn3d`].
@@ -130,6 +197,44 @@ fn upsample_stage(s: Tensor<5>, k: usize, size: [usize; 3]) -> Tensor<5> {
 mod tests {
     use super::*;
     use crate::common::count_params;
+
+    #[test]
+    fn resize_matrices_are_partitions_of_unity() {
+        for (input, output, ac) in [(4, 16, true), (5, 3, true), (4, 7, false), (1, 3, true)] {
+            let m = linear_resize_matrix(input, output, ac);
+            for o in 0..output {
+                let sum: f32 = (0..input).map(|i| m[i * output + o]).sum();
+                assert!(
+                    (sum - 1.0).abs() < 1e-6,
+                    "{input}->{output} column {o}: {sum}"
+                );
+            }
+        }
+        // align_corners keeps the end samples
+        let m = linear_resize_matrix(4, 7, true);
+        assert_eq!((m[0], m[3 * 7 + 6]), (1.0, 1.0));
+    }
+
+    #[test]
+    fn both_trilinear_forms_agree() {
+        let d = Device::flex();
+        let x = Tensor::<5>::random(
+            [2, 3, 4, 5, 6],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &d,
+        );
+        for (size, ac) in [
+            ([8, 10, 12], true),
+            ([16, 20, 24], true),
+            ([7, 9, 11], true),
+            ([8, 10, 12], false),
+        ] {
+            let a = trilinear_bilinear(x.clone(), size, ac);
+            let b = trilinear_matmul(x.clone(), size, ac);
+            let diff = (a - b).abs().max().into_scalar::<f32>();
+            assert!(diff < 1e-5, "{size:?} align_corners {ac}: {diff}");
+        }
+    }
 
     #[test]
     fn trilinear_align_corners_matches_hand_computation() {
