@@ -133,24 +133,44 @@ fn gpu_device(choice: DeviceChoice) -> Result<Device, DeviceError> {
         DeviceChoice::Gpu(Some(n)) => DeviceKind::DiscreteGpu(n),
         DeviceChoice::GpuCpu | DeviceChoice::Cpu => DeviceKind::Cpu,
     };
-    // wgpu starts lazily and panics on the first operation when it finds no adapter
+    // wgpu starts lazily and panics on the first operation when it finds no adapter, on its
+    // device thread (which says why) and then on this one; the panics are caught and their
+    // messages kept for the error instead of printed
+    let messages = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+    let sink = std::sync::Arc::clone(&messages);
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let text = payload
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| payload.downcast_ref::<&str>().map(|s| (*s).to_owned()))
+            .unwrap_or_else(|| "the wgpu backend panicked".into());
+        if let Ok(mut m) = sink.lock() {
+            m.push(text);
+        }
+    }));
     let probe = std::panic::catch_unwind(move || {
         let device = Device::wgpu(kind);
         let x = Tensor::<1>::from_floats([1.0, 2.0, 3.0], &device);
         let back = (x * 2.0).into_data().convert::<f32>().to_vec::<f32>();
         (device, back)
     });
+    std::panic::set_hook(previous);
     match probe {
         Ok((device, Ok(v))) if v == [2.0, 4.0, 6.0] => Ok(device),
         Ok((_, v)) => Err(DeviceError::Unavailable {
             choice,
             reason: format!("the adapter computed {v:?} for [1, 2, 3] x 2"),
         }),
-        Err(panic) => {
-            let reason = panic
-                .downcast_ref::<String>()
+        Err(_) => {
+            let messages = messages.lock().map(|m| m.clone()).unwrap_or_default();
+            // the device thread's message names the adapters wgpu found
+            let reason = messages
+                .iter()
+                .find(|m| m.contains("adapter") || m.contains("Adapter"))
+                .or_else(|| messages.first())
                 .cloned()
-                .or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()))
                 .unwrap_or_else(|| "the wgpu backend panicked".into());
             Err(DeviceError::Unavailable {
                 choice,
