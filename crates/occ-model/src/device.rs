@@ -153,7 +153,7 @@ fn gpu_device(choice: DeviceChoice) -> Result<Device, DeviceError> {
     let probe = std::panic::catch_unwind(move || {
         let device = Device::wgpu(kind);
         let x = Tensor::<1>::from_floats([1.0, 2.0, 3.0], &device);
-        let back = (x * 2.0).into_data().convert::<f32>().to_vec::<f32>();
+        let back = (x * 2.0).into_data().convert::<f32>().try_into_vec::<f32>();
         (device, back)
     });
     std::panic::set_hook(previous);
