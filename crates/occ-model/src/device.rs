@@ -100,11 +100,6 @@ impl TryFrom<String> for DeviceChoice {
 }
 
 impl DeviceChoice {
-    /// Whether this is one of the wgpu kinds.
-    pub fn is_gpu(self) -> bool {
-        !matches!(self, Self::Cpu)
-    }
-
     /// The inference device (add `.autodiff()` for training). A GPU adapter is started here
     /// and checked with one small upload and read-back, so that a missing adapter is this
     /// error and not a panic deep inside the backend later.

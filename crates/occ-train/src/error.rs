@@ -83,6 +83,9 @@ pub enum OccTrainError {
     /// An invalid training configuration.
     #[error("invalid training config: {0}")]
     Config(String),
+    /// A `--device` this binary cannot run (occ_model::device).
+    #[error(transparent)]
+    Device(#[from] occ_model::DeviceError),
     /// A data-loading error from occ-data.
     #[error(transparent)]
     Data(#[from] occ_data::OccDataError),

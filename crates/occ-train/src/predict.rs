@@ -302,10 +302,7 @@ pub fn predict_with(
     progress: &ProgressBar,
 ) -> Result<PredictSummary> {
     let started = Instant::now();
-    let device = opts
-        .device
-        .device()
-        .map_err(|e| OccTrainError::Config(e.to_string()))?;
+    let device = opts.device.device()?;
     // a run folder or checkpoint folder resolves to its newest complete checkpoint
     let arch = opts
         .architecture

@@ -19,6 +19,8 @@
 use std::collections::BTreeMap;
 
 use occ_data::npz::{NpyArray, read_npz};
+
+use crate::common::fixture_dir;
 use occ_model::SampleGeometry;
 use occ_model::import::{RawTensor, TensorMap, load_official};
 use occ_train::data::{HostBatch, Sample};
@@ -29,12 +31,6 @@ use occ_train::trainer::config::{Stage, TrainConfig};
 
 const CASE: &str = "training_tiny";
 const NUM_BATCHES: usize = 4;
-
-fn fixture_dir(case: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../occ-model/tests/fixtures")
-        .join(case)
-}
 
 fn as_f32(a: &NpyArray) -> Vec<f32> {
     if let Some(v) = a.to_f32_vec() {
@@ -59,11 +55,7 @@ struct Fixture {
 
 impl Fixture {
     fn open() -> Self {
-        let io_path = fixture_dir(CASE).join("io.npz");
-        let io = read_npz(&io_path)
-            .unwrap_or_else(|e| panic!("{}: {e}", io_path.display()))
-            .into_iter()
-            .collect();
+        let io = crate::common::fixture_arrays(CASE);
         let w_path = fixture_dir("forecastocc_tiny").join("weights.npz");
         let weights = read_npz(&w_path)
             .unwrap_or_else(|e| panic!("{}: {e}", w_path.display()))
@@ -80,9 +72,7 @@ impl Fixture {
     }
 
     fn f64s(&self, key: &str) -> Vec<f64> {
-        let a = self.array(key);
-        a.to_f64_vec()
-            .unwrap_or_else(|| as_f32(a).into_iter().map(f64::from).collect())
+        crate::common::floats(self.array(key))
     }
 
     fn scalar(&self, key: &str) -> f64 {

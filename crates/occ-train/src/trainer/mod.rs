@@ -100,10 +100,7 @@ pub fn train(
     progress: &dyn TrainProgress,
 ) -> Result<TrainSummary> {
     // a device this binary cannot run is the first error, before any data or run folder
-    config
-        .device
-        .device()
-        .map_err(|e| OccTrainError::Config(e.to_string()))?;
+    config.device.device()?;
     let model_cfg = config.model_config()?;
     let mode = SourceMode {
         with_future: config.stage == Stage::Forecast,
@@ -186,11 +183,7 @@ impl Trainer {
     pub fn new(config: &TrainConfig) -> Result<Self> {
         config.validate()?;
         let model_cfg = config.model_config()?;
-        let device = config
-            .device
-            .device()
-            .map_err(|e| OccTrainError::Config(e.to_string()))?
-            .autodiff();
+        let device = config.device.device()?.autodiff();
         device.seed(config.seed);
         let mut model = model_cfg.init(&device);
         let _ = float_entries(&model);

@@ -58,13 +58,17 @@ pub fn tiny_sample(cfg: &ForecastOccConfig, k: u64) -> Sample {
     }
 }
 
-/// The `io.npz` arrays of a PyTorch fixture under crates/occ-model/tests/fixtures/<case>/
-/// (written by tools/parity/export_fixtures.py), by name.
-pub fn fixture_arrays(case: &str) -> std::collections::BTreeMap<String, occ_data::npz::NpyArray> {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+/// The folder of a PyTorch fixture: crates/occ-model/tests/fixtures/<case>/ (written by
+/// tools/parity/export_fixtures.py).
+pub fn fixture_dir(case: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../occ-model/tests/fixtures")
         .join(case)
-        .join("io.npz");
+}
+
+/// The `io.npz` arrays of a PyTorch fixture ([`fixture_dir`]), by name.
+pub fn fixture_arrays(case: &str) -> std::collections::BTreeMap<String, occ_data::npz::NpyArray> {
+    let path = fixture_dir(case).join("io.npz");
     occ_data::npz::read_npz(&path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
         .into_iter()
