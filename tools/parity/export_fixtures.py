@@ -230,6 +230,37 @@ def case_pdcast():
          'maps 5x7 (padded to 6x9), 2 cams.')
 
 
+def fsa_official_layer(pred, target):
+    """One decoder layer's Future State Alignment, released variant (official-spec.md §4.1,
+    unweighted): per horizon i, smooth-L1 (beta 1) + 1 - mean over cameras of the cosine
+    similarity, averaged over the horizons. pred / target (horizons, cams, c, h, w)."""
+    k = pred.shape[0]
+    hub = torch.stack([F.smooth_l1_loss(pred[i], target[i], beta=1.0) for i in range(k)])
+    cos = torch.stack([1 - F.cosine_similarity(pred[i].flatten(1), target[i].flatten(1), dim=1,
+                                               eps=1e-8).mean() for i in range(k)])
+    return (hub + cos).mean()
+
+
+def depth_targets_ref(depth, ds, nb, start, step):
+    """official-spec.md §4.3 targets: per ds x ds patch the minimum non-zero depth, bin
+    (d - (start - step)) / step kept in [0, nb + 1), one-hot without class 0; depth (m, H, W).
+    Returns the one-hot (m, H/ds, W/ds, nb) and the foreground mask."""
+    nm, hh, ww = depth.shape
+    d = torch.where(depth == 0, torch.full_like(depth, 1e5), depth)
+    d = d.view(nm, hh // ds, ds, ww // ds, ds).permute(0, 1, 3, 2, 4).reshape(nm, hh // ds, ww // ds, -1)
+    b = (d.min(-1).values - (start - step)) / step
+    b = torch.where((b < nb + 1) & (b >= 0), b, torch.zeros_like(b))
+    one_hot = F.one_hot(b.long(), num_classes=nb + 1)[..., 1:].to(depth.dtype)
+    return one_hot, one_hot.max(-1).values > 0
+
+
+def depth_bce_ref(prob, one_hot, fg):
+    """The depth BCE (official-spec.md §4.3, unweighted): element-wise BCE of the softmax
+    probabilities prob (m, D, h, w) over the foreground patches, summed, / max(1, #fg)."""
+    p = prob.permute(0, 2, 3, 1)
+    return F.binary_cross_entropy(p[fg], one_hot[fg], reduction='none').sum() / max(1.0, fg.sum().item())
+
+
 def case_losses():
     """The three training losses of official-spec.md §4 on seeded tensors, with the gradients of
     each loss with respect to its input (autograd): FSA per layer in the released variant
@@ -241,10 +272,7 @@ def case_losses():
     k, m, c, h, w = 3, 2, 8, 4, 5
     pred, target = rand(k, m, c, h, w), rand(k, m, c, h, w, scale=1.5)
     p1 = pred.clone().requires_grad_(True)
-    hub = torch.stack([F.smooth_l1_loss(p1[i], target[i], beta=1.0) for i in range(k)])
-    cos = torch.stack([1 - F.cosine_similarity(p1[i].flatten(1), target[i].flatten(1), dim=1,
-                                               eps=1e-8).mean() for i in range(k)])
-    fsa_official = (hub + cos).mean()
+    fsa_official = fsa_official_layer(p1, target)
     fsa_official.backward()
     p2 = pred.clone().requires_grad_(True)
     norm = (p2 - target).flatten(2).norm(dim=2)  # [k, m]: each camera map's L2 distance
@@ -263,16 +291,9 @@ def case_losses():
     nm, hh, ww, ds, nb, start, step = 2, 8, 16, 4, 12, 1.0, 0.5
     depth = torch.rand(nm, hh, ww) * 8.0 + 0.3
     depth[torch.rand(nm, hh, ww) < 0.6] = 0.0
-    d = torch.where(depth == 0, torch.full_like(depth, 1e5), depth)
-    d = d.view(nm, hh // ds, ds, ww // ds, ds).permute(0, 1, 3, 2, 4).reshape(nm, hh // ds, ww // ds, -1)
-    dmin = d.min(-1).values
-    b = (dmin - (start - step)) / step
-    b = torch.where((b < nb + 1) & (b >= 0), b, torch.zeros_like(b))
-    one_hot = F.one_hot(b.long(), num_classes=nb + 1)[..., 1:].float()  # [nm, h, w, nb]
-    fg = one_hot.max(-1).values > 0
+    one_hot, fg = depth_targets_ref(depth, ds, nb, start, step)  # [nm, h, w, nb], [nm, h, w]
     depth_logits = rand(nm, nb, hh // ds, ww // ds, scale=2.0).requires_grad_(True)
-    prob = depth_logits.softmax(1).permute(0, 2, 3, 1)
-    bce = F.binary_cross_entropy(prob[fg], one_hot[fg], reduction='none').sum() / max(1.0, fg.sum().item())
+    bce = depth_bce_ref(depth_logits.softmax(1), one_hot, fg)
     bce.backward()
     io = {
         'pred': pred, 'target': target,
@@ -660,18 +681,6 @@ def case_forecastocc_tiny():
 
 
 
-def tiny_depth_targets(depth, ds, nb, start, step):
-    """official-spec.md §4.3 targets: per ds x ds patch the minimum non-zero depth, bin
-    (d - (start - step)) / step kept in [0, nb + 1), one-hot without class 0; depth (m, H, W)."""
-    nm, hh, ww = depth.shape
-    d = torch.where(depth == 0, torch.full_like(depth, 1e5), depth)
-    d = d.view(nm, hh // ds, ds, ww // ds, ds).permute(0, 1, 3, 2, 4).reshape(nm, hh // ds, ww // ds, -1)
-    b = (d.min(-1).values - (start - step)) / step
-    b = torch.where((b < nb + 1) & (b >= 0), b, torch.zeros_like(b))
-    one_hot = F.one_hot(b.long(), num_classes=nb + 1)[..., 1:].to(depth.dtype)
-    return one_hot, one_hot.max(-1).values > 0
-
-
 def tiny_losses(m, stage, batch, g32, fsa_weight=30.0, depth_weight=0.05):
     """The training loss of official-spec.md §4 on one batch: FSA (released variant, every
     layer x 30; stage 2 only), the occupancy CE over every voxel of every slot, the depth BCE on
@@ -681,12 +690,7 @@ def tiny_losses(m, stage, batch, g32, fsa_weight=30.0, depth_weight=0.05):
     if stage == 'forecast':
         fut = (batch['future'].to(dtype) - 127.5) / 60.0
         logits, depth, per_layer, targets = m.forward_train(imgs, fut, *g32, lift_all=True)
-        fsa = 0.0
-        for P in per_layer:
-            hub = torch.stack([F.smooth_l1_loss(P[i], targets[i], beta=1.0) for i in range(P.shape[0])])
-            cos = torch.stack([1 - F.cosine_similarity(P[i].flatten(1), targets[i].flatten(1), dim=1,
-                                                       eps=1e-8).mean() for i in range(P.shape[0])])
-            fsa = fsa + fsa_weight * (hub + cos).mean()
+        fsa = sum(fsa_weight * fsa_official_layer(P, targets) for P in per_layer)
         labels, maps = batch['labels'], batch['depth']
     else:
         logits, depth = m.forward_current_train(imgs, *g32)
@@ -694,11 +698,9 @@ def tiny_losses(m, stage, batch, g32, fsa_weight=30.0, depth_weight=0.05):
         labels, maps = batch['labels'][:1], batch['depth'][:1]
     occ = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1).long())
     dn = m.img_view_transformer.depth_net
-    one_hot, fg = tiny_depth_targets(maps.reshape(-1, *maps.shape[-2:]), 16, dn.depth_channels,
-                                     m.dbound[0], m.dbound[2])
-    prob = depth.permute(0, 2, 3, 1)
-    bce = F.binary_cross_entropy(prob[fg], one_hot[fg], reduction='none').sum() / max(1.0, fg.sum().item())
-    dep = depth_weight * bce
+    one_hot, fg = depth_targets_ref(maps.reshape(-1, *maps.shape[-2:]), 16, dn.depth_channels,
+                                    m.dbound[0], m.dbound[2])
+    dep = depth_weight * depth_bce_ref(depth, one_hot, fg)
     return occ + dep + fsa, {'occ': occ, 'depth': dep, 'fsa': fsa}
 
 
