@@ -341,3 +341,16 @@ pub fn in_dtype_of<const D: usize, const E: usize>(t: Tensor<D>, like: &Tensor<E
         t.cast(burn::tensor::FloatDType::from(dtype))
     }
 }
+
+/// Global average pooling `[n, c, h, w] -> [n, c, 1, 1]` (the SE layers of EfficientNet and
+/// the ASPP image pooling of the DepthNet, official-spec.md §2.1 and §5.3), as one mean over
+/// the flattened `h * w`.
+///
+/// Not `mean_dim(2).mean_dim(3)`: on burn 0.22.1's wgpu backend (cubecl-wgpu 0.11.3) a sum or
+/// mean over a dimension of size 1 of a `conv2d` output (channels-last strides) returns wrong
+/// values, rel. error > 1 (crates/occ-train/tests/backend_parity.rs), which an `h = 1` map at
+/// the deepest EfficientNet stage of a small input (the `tiny` preset's 32x64 images) hits.
+pub fn spatial_mean(x: Tensor<4>) -> Tensor<4> {
+    let [n, c, h, w] = x.dims();
+    x.reshape([n, c, h * w]).mean_dim(2).reshape([n, c, 1, 1])
+}

@@ -3,6 +3,8 @@
 //! random-number generator is process-wide (`Device::seed`), so a training running beside it
 //! in the same process would draw from it between its seeding and its use.
 
+#[cfg(feature = "gpu")]
+mod backend_parity;
 mod common;
 mod kitti;
 mod loss_parity;

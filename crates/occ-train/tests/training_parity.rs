@@ -21,8 +21,8 @@ use std::collections::BTreeMap;
 use occ_data::npz::{NpyArray, read_npz};
 
 use crate::common::fixture_dir;
-use occ_model::SampleGeometry;
 use occ_model::import::{RawTensor, TensorMap, load_official};
+use occ_model::{DeviceChoice, SampleGeometry};
 use occ_train::data::{HostBatch, Sample};
 use occ_train::ema::Ema;
 use occ_train::state::{HostState, HostTensor, host_state};
@@ -47,14 +47,14 @@ fn as_f32(a: &NpyArray) -> Vec<f32> {
         .expect("a numeric array")
 }
 
-struct Fixture {
+pub(crate) struct Fixture {
     io: BTreeMap<String, NpyArray>,
     /// The parity weights of `forecastocc_tiny` (official keys).
-    weights: TensorMap,
+    pub(crate) weights: TensorMap,
 }
 
 impl Fixture {
-    fn open() -> Self {
+    pub(crate) fn open() -> Self {
         let io = crate::common::fixture_arrays(CASE);
         let w_path = fixture_dir("forecastocc_tiny").join("weights.npz");
         let weights = read_npz(&w_path)
@@ -109,7 +109,7 @@ impl Fixture {
     }
 
     /// Batch `i`: images as the reference normalises them, `(u - 127.5) / 60`.
-    fn batch(&self, i: usize) -> HostBatch {
+    pub(crate) fn batch(&self, i: usize) -> HostBatch {
         let norm = |key: &str| -> Vec<f32> {
             self.u8s(&format!("batch{i}.{key}"))
                 .into_iter()
@@ -135,14 +135,19 @@ impl Fixture {
     }
 
     /// The recipe of the fixture: steps, lr, forecaster multiplier, warmup, ratio, EMA start.
-    fn recipe(&self) -> (usize, f64, f64, u64, f64, u64) {
+    pub(crate) fn recipe(&self) -> (usize, f64, f64, u64, f64, u64) {
         let r = self.f64s("recipe");
         (r[0] as usize, r[1], r[2], r[3] as u64, r[4], r[5] as u64)
     }
 
     /// A trainer of `stage` on the fixture's model file, with the parity weights and a fresh
-    /// optimizer and EMA.
+    /// optimizer and EMA, on the CPU.
     fn trainer(&self, stage: Stage) -> Trainer {
+        self.trainer_on(stage, DeviceChoice::Cpu)
+    }
+
+    /// [`Self::trainer`] on `device`.
+    pub(crate) fn trainer_on(&self, stage: Stage, device: DeviceChoice) -> Trainer {
         let (_, lr, mult, warmup, ratio, ema_init) = self.recipe();
         let toml = std::fs::read_to_string(fixture_dir(CASE).join("model.toml")).expect("toml");
         let config = TrainConfig {
@@ -156,6 +161,7 @@ impl Fixture {
             clip_grad_norm: Some(5.0),
             ema: true,
             ema_init_updates: ema_init,
+            device,
             ..TrainConfig::default()
         };
         let mut t = Trainer::new(&config).expect("trainer");
@@ -207,7 +213,7 @@ impl Fixture {
 
     /// The reference's own float32 error of each step-1 gradient (`{stage}.err32.{key}`,
     /// against its float64 run), broadcast over the tensor; 0 where it has none.
-    fn err32(&self, trainer: &Trainer, stage: &str) -> HostState {
+    pub(crate) fn err32(&self, trainer: &Trainer, stage: &str) -> HostState {
         self.on_our_paths(trainer, |k, w| {
             let e = self
                 .io
@@ -219,7 +225,7 @@ impl Fixture {
 }
 
 /// `max |a - b| / max |b|`.
-fn rel_max(got: &[f32], expected: &[f32]) -> f64 {
+pub(crate) fn rel_max(got: &[f32], expected: &[f32]) -> f64 {
     assert_eq!(got.len(), expected.len());
     let scale = expected.iter().fold(0f64, |m, v| m.max(f64::from(v.abs())));
     let worst = got
@@ -229,7 +235,7 @@ fn rel_max(got: &[f32], expected: &[f32]) -> f64 {
     worst / scale.max(1e-30)
 }
 
-fn assert_rel(label: &str, got: f64, expected: f64, tol: f64) {
+pub(crate) fn assert_rel(label: &str, got: f64, expected: f64, tol: f64) {
     let rel = (got - expected).abs() / expected.abs().max(1e-12);
     eprintln!("{label}: {got:.8} vs {expected:.8} (rel {rel:.2e})");
     assert!(
@@ -241,7 +247,7 @@ fn assert_rel(label: &str, got: f64, expected: f64, tol: f64) {
 /// Compares tensors by path: each within 1e-4 of its own largest magnitude, or within
 /// `allowance(path)` (absolute) where that is larger. Prints the worst per module and returns
 /// the paths that needed the allowance.
-fn assert_tensors(
+pub(crate) fn assert_tensors(
     label: &str,
     got: &HostState,
     expected: &HostState,
@@ -312,7 +318,7 @@ fn nan_like(w: &RawTensor) -> RawTensor {
 }
 
 /// The learning rate of step `step` (0-based) of the fixture's recipe, times `mult`.
-fn lr_at(fx: &Fixture, step: usize, mult: f64) -> f64 {
+pub(crate) fn lr_at(fx: &Fixture, step: usize, mult: f64) -> f64 {
     let (_, lr, _, warmup, ratio, _) = fx.recipe();
     let it = step as f64;
     let w = warmup as f64;
@@ -475,11 +481,19 @@ fn check_stage(stage: Stage, name: &str) {
     // PyTorch") and the later steps are printed, not compared
     let losses64 = fx.f64s(&format!("{name}.losses64"));
     let norms64 = fx.f64s(&format!("{name}.grad_norms64"));
-    let reproducible = losses
-        .iter()
-        .zip(&losses64)
-        .position(|(a, b)| (a - b).abs() > 1e-4 * b.abs())
+    let parts = |a: f64, b: f64, by: f64| (a - b).abs() > by * b.abs();
+    let reproducible = (0..steps)
+        .position(|i| parts(losses[i], losses64[i], 1e-4))
         .unwrap_or(steps);
+    // in stage 1 the gradient norm turns chaotic first (its float32 and float64 runs part by
+    // 6.8e-3 at step 5, the losses only at step 9), so it is compared while they agree to 1e-3;
+    // stage 2's drift stays small enough to compare all 20 (within 4x of it)
+    let norms_reproducible = match stage {
+        Stage::Current => (0..steps)
+            .position(|i| parts(norms[i], norms64[i], 1e-3))
+            .unwrap_or(steps),
+        Stage::Forecast => steps,
+    };
     let within = |label: &str, step: usize, got: f64, r32: f64, r64: f64, base: f64| -> bool {
         let tol = (base * r32.abs()).max(4.0 * (r32 - r64).abs());
         let diff = (got - r32).abs();
@@ -506,7 +520,8 @@ fn check_stage(stage: Stage, name: &str) {
         // DepthNet gradients (see the module docs), so it gets 1e-2
         if step < reproducible {
             let a = within("loss", step, loss, losses[step], losses64[step], 1e-3);
-            let b = within("grad norm", step, norm, norms[step], norms64[step], 1e-2);
+            let b = step >= norms_reproducible
+                || within("grad norm", step, norm, norms[step], norms64[step], 1e-2);
             strict += usize::from(a && b);
         }
         if step == 2 && stage == Stage::Forecast {
@@ -529,8 +544,9 @@ fn check_stage(stage: Stage, name: &str) {
         }
     }
     eprintln!(
-        "{name}: steps 1..{reproducible} compared (the reference reproducible to 1e-4), {strict} of \
-         {} within 1e-3 (loss) and 1e-2 (grad norm)",
+        "{name}: losses of steps 1..{reproducible} compared (the reference reproducible to 1e-4), \
+         gradient norms of steps 1..{}; {strict} of {} within 1e-3 (loss) and 1e-2 (grad norm)",
+        norms_reproducible.min(reproducible),
         reproducible.saturating_sub(1)
     );
     match stage {
@@ -539,6 +555,10 @@ fn check_stage(stage: Stage, name: &str) {
             assert_eq!(
                 reproducible, steps,
                 "{name}: the reference trajectory is reproducible"
+            );
+            assert_eq!(
+                norms_reproducible, steps,
+                "{name}: reproducible gradient norms"
             );
             assert_eq!(strict, steps - 1, "{name}: every step within 1e-3 / 1e-2");
         }

@@ -245,7 +245,7 @@ impl SeLayer {
     /// # Shapes
     /// - `x`: `[n, c, h, w]` -> same
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let pooled = x.clone().mean_dim(2).mean_dim(3); // [n, c, 1, 1]
+        let pooled = crate::common::spatial_mean(x.clone()); // [n, c, 1, 1]
         let gate = self.conv2.forward(self.conv1.forward(pooled));
         x * gate
     }

@@ -236,7 +236,7 @@ impl Aspp {
         let x2 = br(&self.aspp2, x.clone());
         let x3 = br(&self.aspp3, x.clone());
         let x4 = br(&self.aspp4, x.clone());
-        let pooled = x.mean_dim(2).mean_dim(3); // [n, c, 1, 1]
+        let pooled = crate::common::spatial_mean(x); // [n, c, 1, 1]
         let gp = &self.global_avg_pool;
         let x5 = ops.conv2d(&gp.conv, Some(&gp.bn), Act::Relu, pooled, None);
         let [_, mid, _, _] = x5.dims();
