@@ -361,8 +361,8 @@ fn train_and_evaluate(
         "Trained here from scratch with seed {} for {} + {} + {} + {} optimizer steps (stage 1, \
          ForecastOcc, Naive, {}), the same on any machine. The current-frame table scores each \
          model's prediction of the present against the labels at t (the stage-1 task); the \
-         forecast tables score +1/+2/+3 s. FPS is the model forward alone on this CPU (demo \
-         preset). The copy-current-GT row repeats the current frame's ground truth: an \
+         forecast tables score +1/+2/+3 s. FPS is the model forward alone on this machine's {} \
+         (demo preset). The copy-current-GT row repeats the current frame's ground truth: an \
          oracle-input reference, not a method. Per-class tables open with each class's share \
          of the GT voxels.",
         args.seed,
@@ -370,7 +370,8 @@ fn train_and_evaluate(
         steps[1],
         steps[2],
         steps[3],
-        occ_model::forecast::PDCAST_NAME
+        occ_model::forecast::PDCAST_NAME,
+        device_label(args.device)
     )));
     report.push(Block::Pre(format!("{current_md}\n{official}")));
 
@@ -430,10 +431,10 @@ fn train_and_evaluate(
     )));
     report.push(Block::Pre(format!("{ssc}\n{ssc_classes}")));
 
-    report.push(Block::Heading(
-        "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; kitti_mono_tiny; CPU)"
-            .into(),
-    ));
+    report.push(Block::Heading(format!(
+        "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; kitti_mono_tiny; {})",
+        device_label(args.device)
+    )));
     let mut rows = Vec::new();
     for run in training.runs().into_iter().chain(kitti.training.runs()) {
         rows.push(vec![
@@ -579,6 +580,14 @@ fn kitti_train_and_evaluate(
 
 /// The current-frame table: mIoU and IoU of each model's present-time prediction, both
 /// conventions (every horizon of these results is the current frame; the first is shown).
+/// What the report calls the device the demo ran on.
+fn device_label(device: occ_model::DeviceChoice) -> String {
+    match device {
+        occ_model::DeviceChoice::Cpu => "CPU".to_owned(),
+        gpu => format!("GPU, --device {gpu}"),
+    }
+}
+
 fn current_table_markdown(rows: &[(String, occ_eval::evaluate::EvalResult)]) -> String {
     use occ_eval::evaluate::Metric;
     use std::fmt::Write as _;
