@@ -23,9 +23,10 @@
 //! tiny model and a few hundred steps: stage 1 at 1e-3, stage 2 at 2e-4 with the forecaster at
 //! 10x (the official 1e-5 x 100 assumes 12 epochs of the full dataset), 20 warmup steps, no
 //! step decay. Stage 2 at 1e-3 (forecaster 1e-2) was tried: its alignment loss leveled off like
-//! 2e-4's and then climbed back after ~200 steps, so the demo stays at 2e-4. The stage-1
-//! occupancy CE is unweighted as in the official recipe ([`ClassWeighting::None`]): inverse-sqrt
-//! class weights were measured and gave no gain at this scale (README, "The demo's recipe").
+//! 2e-4's and then climbed back after ~200 steps, so the demo stays at 2e-4. The nuScenes
+//! stage-1 occupancy CE is weighted by inverse-sqrt class frequency
+//! ([`ClassWeighting::InverseSqrt`]; no gain at 300 steps, +0.46 val mIoU at 560 and more
+//! classes learnt: README, "The demo's recipe"); the other runs keep the official unweighted CE.
 //!
 //! The image encoder is trained in stage 1 and frozen (eval mode) in the two stage-2 runs, as
 //! `train` does by default ([`TrainConfig::train_image_encoder`] unset) and as the official
@@ -161,8 +162,15 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig 
         forecast_lr_mult: 10.0,
         warmup_iters: 20,
         lr_step_epochs: Vec::new(),
-        // measured: inverse-sqrt weights gave stage 1 no gain at 300 steps (README table)
-        class_weights: ClassWeighting::None,
+        // nuScenes stage 1: inverse-sqrt weights, measured at 2.52 val mIoU after 560 steps
+        // against 2.06 unweighted, with sidewalk learnt too, and rising to 3.26 by 2,000 steps
+        // (no gain at 300: README, "The demo's recipe"); the stage-2 runs and the monocular
+        // runs keep the official unweighted CE
+        class_weights: if kind == DemoRunKind::Stage1 {
+            ClassWeighting::InverseSqrt
+        } else {
+            ClassWeighting::None
+        },
         checkpoint_every: 50,
         keep_checkpoints: 2,
         workers: 2,
@@ -425,7 +433,13 @@ mod tests {
         let s1 = demo_config(DemoRunKind::Stage1, 3, 100);
         assert_eq!(s1.max_steps, Some(100));
         assert_eq!(s1.time_budget_s, None);
-        assert_eq!(s1.class_weights, ClassWeighting::None);
+        assert_eq!(s1.class_weights, ClassWeighting::InverseSqrt);
+        for kind in [DemoRunKind::ForecastOcc, DemoRunKind::KittiStage1] {
+            assert_eq!(
+                demo_config(kind, 3, 100).class_weights,
+                ClassWeighting::None
+            );
+        }
         assert_eq!(s1.stage, Stage::Current);
         assert!(s1.resume);
         // stage 1 trains the image encoder, both stage-2 runs keep it frozen (module docs)
