@@ -20,11 +20,11 @@
 
 use burn::module::Module;
 use occ_model::{DeviceChoice, ForwardMode};
-use occ_train::state::{HostState, HostTensor, host_state};
+use occ_train::state::host_state;
 use occ_train::trainer::Stage;
 use occ_train::trainer::collate;
 
-use crate::training_parity::{Fixture, assert_rel, assert_tensors, lr_at, rel_max};
+use crate::training_parity::{Fixture, assert_rel, assert_tensors, grads_to_host, lr_at, rel_max};
 
 /// The GPU kind under test: `OCC_TEST_DEVICE`, else the software adapter.
 fn gpu() -> DeviceChoice {
@@ -70,27 +70,6 @@ fn the_eval_forward_matches_flex() {
     assert_close("current-frame logits", &c_gpu, &c_cpu);
 }
 
-fn to_host(grads: &std::collections::BTreeMap<String, burn::Tensor<1>>) -> HostState {
-    grads
-        .iter()
-        .map(|(p, g)| {
-            let data = g
-                .clone()
-                .into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .expect("f32");
-            (
-                p.clone(),
-                HostTensor {
-                    dims: vec![data.len()],
-                    data,
-                },
-            )
-        })
-        .collect()
-}
-
 /// How many times the reference's own float32 error a gradient may be off: 8, as against
 /// PyTorch; 32 for the image encoder that stage 1 trains, whose train-mode BatchNorms at the
 /// deepest stages normalise 4 values per channel (2 images of 1x2 maps). There the reference's
@@ -126,7 +105,7 @@ fn check_step(stage: Stage, name: &str) {
         }
         assert_rel(&format!("{name} {term}"), f64::from(a), f64::from(b), 1e-4);
     }
-    let (h_cpu, h_gpu) = (to_host(&g_cpu), to_host(&g_gpu));
+    let (h_cpu, h_gpu) = (grads_to_host(&g_cpu), grads_to_host(&g_gpu));
     assert_eq!(
         h_cpu.keys().collect::<Vec<_>>(),
         h_gpu.keys().collect::<Vec<_>>(),
@@ -258,30 +237,27 @@ fn the_3d_upsampling_matches_flex() {
     });
 }
 
-#[test]
-fn conv3d_gradients_match_flex() {
+/// A convolution `f(x, w)` on both backends: its value and the gradients of `sum(f * g)` by
+/// the input and by the weight, for fixed `x`, `w` (of `w_dims`) and `g`.
+fn conv_matches_flex<const D: usize>(
+    name: &str,
+    dims: [usize; D],
+    w_dims: [usize; D],
+    f: impl Fn(burn::Tensor<D>, burn::Tensor<D>) -> burn::Tensor<D> + Copy,
+) {
     use burn::tensor::TensorData;
-    let run = |choice: DeviceChoice, dims: [usize; 5], co: usize| {
+    let run = |choice: DeviceChoice| {
         let device = choice.device().expect("device").autodiff();
-        let ci = dims[1];
-        let n: usize = dims.iter().product();
-        let x = burn::Tensor::<5>::from_data(TensorData::new(values(n, 1), dims), &device)
-            .require_grad();
-        let w = burn::Tensor::<5>::from_data(
-            TensorData::new(values(co * ci * 27, 3), [co, ci, 3, 3, 3]),
-            &device,
-        )
-        .require_grad();
-        let y = burn::tensor::module::conv3d(
-            x.clone(),
-            w.clone(),
-            None,
-            burn::tensor::ops::ConvOptions::new([1, 1, 1], [1, 1, 1], [1, 1, 1], 1),
-        );
-        let m: usize = y.dims().iter().product();
-        let g = burn::Tensor::<5>::from_data(TensorData::new(values(m, 2), y.dims()), &device);
+        let tensor = |dims: [usize; D], seed: u64| {
+            let n: usize = dims.iter().product();
+            burn::Tensor::<D>::from_data(TensorData::new(values(n, seed), dims), &device)
+        };
+        let x = tensor(dims, 1).require_grad();
+        let w = tensor(w_dims, 3).require_grad();
+        let y = f(x.clone(), w.clone());
+        let g = tensor(y.dims(), 2);
         let grads = (y.clone() * g).sum().backward();
-        let flat = |t: burn::Tensor<5>| {
+        let flat = |t: burn::Tensor<D>| {
             t.into_data()
                 .convert::<f32>()
                 .try_into_vec::<f32>()
@@ -293,16 +269,33 @@ fn conv3d_gradients_match_flex() {
             flat(w.grad(&grads).expect("dw")),
         )
     };
+    let (y0, dx0, dw0) = run(DeviceChoice::Cpu);
+    let (y1, dx1, dw1) = run(gpu());
+    assert_close(&format!("{name} value"), &y1, &y0);
+    assert_close(&format!("{name} input gradient"), &dx1, &dx0);
+    assert_close(&format!("{name} weight gradient"), &dw1, &dw0);
+}
+
+#[test]
+fn conv3d_gradients_match_flex() {
     for (dims, co) in [
         ([1, 8, 6, 10, 12], 16),
         ([1, 8, 20, 20, 4], 8),
         ([2, 4, 5, 5, 3], 4),
     ] {
-        let (y0, dx0, dw0) = run(DeviceChoice::Cpu, dims, co);
-        let (y1, dx1, dw1) = run(gpu(), dims, co);
-        assert_close(&format!("conv3d {dims:?} value"), &y1, &y0);
-        assert_close(&format!("conv3d {dims:?} input gradient"), &dx1, &dx0);
-        assert_close(&format!("conv3d {dims:?} weight gradient"), &dw1, &dw0);
+        conv_matches_flex(
+            &format!("conv3d {dims:?}"),
+            dims,
+            [co, dims[1], 3, 3, 3],
+            |x, w| {
+                burn::tensor::module::conv3d(
+                    x,
+                    w,
+                    None,
+                    burn::tensor::ops::ConvOptions::new([1, 1, 1], [1, 1, 1], [1, 1, 1], 1),
+                )
+            },
+        );
     }
 }
 
@@ -454,51 +447,26 @@ fn global_pooling_of_a_conv_output_matches_flex() {
 #[test]
 fn depthwise_conv2d_gradients_match_flex() {
     // EfficientNet's depthwise convs (official-spec.md §2.1), down to the 1x2 maps of a 32x64
-    // image's deepest stage: value, input gradient and weight gradient
-    use burn::tensor::TensorData;
-    let run = |choice: DeviceChoice, dims: [usize; 4], k: usize, s: usize| {
-        let device = choice.device().expect("device").autodiff();
-        let c = dims[1];
-        let n: usize = dims.iter().product();
-        let x = burn::Tensor::<4>::from_data(TensorData::new(values(n, 1), dims), &device)
-            .require_grad();
-        let w = burn::Tensor::<4>::from_data(
-            TensorData::new(values(c * k * k, 3), [c, 1, k, k]),
-            &device,
-        )
-        .require_grad();
-        let y = burn::tensor::module::conv2d(
-            x.clone(),
-            w.clone(),
-            None,
-            burn::tensor::ops::ConvOptions::new([s, s], [k / 2, k / 2], [1, 1], c),
-        );
-        let m: usize = y.dims().iter().product();
-        let g = burn::Tensor::<4>::from_data(TensorData::new(values(m, 2), y.dims()), &device);
-        let grads = (y.clone() * g).sum().backward();
-        let flat = |t: burn::Tensor<4>| {
-            t.into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .expect("f32")
-        };
-        (
-            flat(y),
-            flat(x.grad(&grads).expect("dx")),
-            flat(w.grad(&grads).expect("dw")),
-        )
-    };
+    // image's deepest stage
     for (dims, k, s) in [
         ([8usize, 96, 1, 2], 3usize, 1usize),
         ([8, 96, 1, 2], 5, 1),
         ([8, 96, 2, 4], 5, 2),
         ([2, 16, 8, 16], 3, 1),
     ] {
-        let (y0, dx0, dw0) = run(DeviceChoice::Cpu, dims, k, s);
-        let (y1, dx1, dw1) = run(gpu(), dims, k, s);
-        let label = format!("depthwise {dims:?} k{k} s{s}");
-        assert_close(&format!("{label} value"), &y1, &y0);
-        assert_close(&format!("{label} input gradient"), &dx1, &dx0);
-        assert_close(&format!("{label} weight gradient"), &dw1, &dw0);
+        let c = dims[1];
+        conv_matches_flex(
+            &format!("depthwise {dims:?} k{k} s{s}"),
+            dims,
+            [c, 1, k, k],
+            move |x, w| {
+                burn::tensor::module::conv2d(
+                    x,
+                    w,
+                    None,
+                    burn::tensor::ops::ConvOptions::new([s, s], [k / 2, k / 2], [1, 1], c),
+                )
+            },
+        );
     }
 }

@@ -313,6 +313,28 @@ pub(crate) fn assert_tensors(
         .collect()
 }
 
+/// Gradients by path on the host, flattened.
+pub(crate) fn grads_to_host(grads: &BTreeMap<String, burn::Tensor<1>>) -> HostState {
+    grads
+        .iter()
+        .map(|(p, g)| {
+            let data = g
+                .clone()
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("f32");
+            (
+                p.clone(),
+                HostTensor {
+                    dims: vec![data.len()],
+                    data,
+                },
+            )
+        })
+        .collect()
+}
+
 fn nan_like(w: &RawTensor) -> RawTensor {
     RawTensor::new(w.shape.clone(), vec![f32::NAN; w.data.len()])
 }
@@ -381,24 +403,7 @@ fn check_stage(stage: Stage, name: &str) {
         .into_iter()
         .filter(|(p, _)| !occ_train::state::is_running_stat(p))
         .collect();
-    let got: HostState = grads
-        .iter()
-        .map(|(p, g)| {
-            let data = g
-                .clone()
-                .into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .expect("f32");
-            (
-                p.clone(),
-                HostTensor {
-                    dims: vec![data.len()],
-                    data,
-                },
-            )
-        })
-        .collect();
+    let got = grads_to_host(&grads);
     let has_grad = |e: &HostTensor| !e.data.iter().all(|v| v.is_nan());
     for (p, e) in &expected {
         match (has_grad(e), got.contains_key(p)) {
