@@ -578,8 +578,6 @@ fn kitti_train_and_evaluate(
     })
 }
 
-/// The current-frame table: mIoU and IoU of each model's present-time prediction, both
-/// conventions (every horizon of these results is the current frame; the first is shown).
 /// What the report calls the device the demo ran on.
 fn device_label(device: occ_model::DeviceChoice) -> String {
     match device {
@@ -588,6 +586,8 @@ fn device_label(device: occ_model::DeviceChoice) -> String {
     }
 }
 
+/// The current-frame table: mIoU and IoU of each model's present-time prediction, both
+/// conventions (every horizon of these results is the current frame; the first is shown).
 fn current_table_markdown(rows: &[(String, occ_eval::evaluate::EvalResult)]) -> String {
     use occ_eval::evaluate::Metric;
     use std::fmt::Write as _;

@@ -130,8 +130,6 @@ enum Command {
     },
 }
 
-/// glibc's malloc setting that backs its large (mmap'd) blocks with transparent huge pages
-/// (`madvise(MADV_HUGEPAGE)`, glibc >= 2.35; older versions ignore it).
 /// The long help of every `--device` option.
 pub const DEVICE_HELP: &str = "Where the model runs: `cpu` (the default: burn's flex backend, \
 with the CPU kernels at inference), `gpu` (burn's wgpu backend on the adapter wgpu prefers, a \
@@ -140,6 +138,8 @@ or `gpu-cpu` (wgpu on a software adapter such as Mesa's lavapipe, Debian package
 mesa-vulkan-drivers). The GPU kinds run burn's stock ops and need a binary built with the cargo \
 feature `gpu`: cargo build --release -p occ-cli --features gpu";
 
+/// glibc's malloc setting that backs its large (mmap'd) blocks with transparent huge pages
+/// (`madvise(MADV_HUGEPAGE)`, glibc >= 2.35; older versions ignore it).
 const HUGEPAGE_TUNABLE: &str = "glibc.malloc.hugetlb=1";
 
 /// On Linux with glibc, runs this program again with [`HUGEPAGE_TUNABLE`] set, unless
