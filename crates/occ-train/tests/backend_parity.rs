@@ -24,7 +24,9 @@ use occ_train::state::host_state;
 use occ_train::trainer::Stage;
 use occ_train::trainer::collate;
 
-use crate::training_parity::{Fixture, assert_rel, assert_tensors, grads_to_host, lr_at, rel_max};
+use crate::training_parity::{
+    Fixture, assert_rel, assert_tensors, grads_to_host, lr_at, rel_max, update_allowance,
+};
 
 /// The GPU kind under test: `OCC_TEST_DEVICE`, else the software adapter.
 fn gpu() -> DeviceChoice {
@@ -34,11 +36,22 @@ fn gpu() -> DeviceChoice {
     })
 }
 
-fn host(t: burn::Tensor<5>) -> Vec<f32> {
+/// A tensor's values on the host, flattened.
+fn host<const D: usize>(t: burn::Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()
         .expect("f32")
+}
+
+/// A tensor of `dims` holding [`values`] of `seed`, the same on every backend.
+fn fixed<const D: usize>(
+    dims: [usize; D],
+    seed: u64,
+    device: &burn::prelude::Device,
+) -> burn::Tensor<D> {
+    let n: usize = dims.iter().product();
+    burn::Tensor::<D>::from_data(burn::tensor::TensorData::new(values(n, seed), dims), device)
 }
 
 fn assert_close(label: &str, got: &[f32], expected: &[f32]) {
@@ -120,7 +133,7 @@ fn check_step(stage: Stage, name: &str) {
         |p| encoder_margin(stage, p) * err32.get(p).map_or(0.0, |e| f64::from(e.data[0])),
     );
     eprintln!(
-        "{name}: {} of {} gradients within 1e-4 of their scale, {} within 8x the reference's float32 error",
+        "{name}: {} of {} gradients within 1e-4 of their scale, {} within the float32 allowance",
         h_cpu.len() - noisy.len(),
         h_cpu.len(),
         noisy.len()
@@ -135,19 +148,7 @@ fn check_step(stage: Stage, name: &str) {
         &host_state(&gpu.model),
         &host_state(&cpu.model),
         |_| false,
-        |p| {
-            let m = if p.starts_with("forecast_head") {
-                mult
-            } else {
-                1.0
-            };
-            let scale = if noisy.iter().any(|n| n == p) {
-                2.001
-            } else {
-                1e-3
-            };
-            scale * lr0 * m
-        },
+        |p| update_allowance(p, &noisy, lr0, mult),
     );
 }
 
@@ -183,26 +184,16 @@ fn value_and_grad<const D: usize>(
     dims: [usize; D],
     f: impl Fn(burn::Tensor<D>) -> burn::Tensor<D>,
 ) -> (Vec<f32>, Vec<f32>) {
-    use burn::tensor::TensorData;
     let device = choice.device().expect("device").autodiff();
-    let n: usize = dims.iter().product();
-    let x = burn::Tensor::<D>::from_data(TensorData::new(values(n, 1), dims), &device)
+    let x = fixed(dims, 1, &device)
         .mul_scalar(3.0)
         .add_scalar(0.5)
         .require_grad();
     let y = f(x.clone());
-    let out_dims = y.dims();
-    let m: usize = out_dims.iter().product();
-    let g = burn::Tensor::<D>::from_data(TensorData::new(values(m, 2), out_dims), &device);
+    let g = fixed(y.dims(), 2, &device);
     let grads = (y.clone() * g).sum().backward();
     let dx = x.grad(&grads).expect("x gradient");
-    let flat = |t: burn::Tensor<D>| {
-        t.into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .expect("f32")
-    };
-    (flat(y), flat(dx))
+    (host(y), host(dx))
 }
 
 fn op_matches_flex<const D: usize>(
@@ -245,28 +236,17 @@ fn conv_matches_flex<const D: usize>(
     w_dims: [usize; D],
     f: impl Fn(burn::Tensor<D>, burn::Tensor<D>) -> burn::Tensor<D> + Copy,
 ) {
-    use burn::tensor::TensorData;
     let run = |choice: DeviceChoice| {
         let device = choice.device().expect("device").autodiff();
-        let tensor = |dims: [usize; D], seed: u64| {
-            let n: usize = dims.iter().product();
-            burn::Tensor::<D>::from_data(TensorData::new(values(n, seed), dims), &device)
-        };
-        let x = tensor(dims, 1).require_grad();
-        let w = tensor(w_dims, 3).require_grad();
+        let x = fixed(dims, 1, &device).require_grad();
+        let w = fixed(w_dims, 3, &device).require_grad();
         let y = f(x.clone(), w.clone());
-        let g = tensor(y.dims(), 2);
+        let g = fixed(y.dims(), 2, &device);
         let grads = (y.clone() * g).sum().backward();
-        let flat = |t: burn::Tensor<D>| {
-            t.into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .expect("f32")
-        };
         (
-            flat(y),
-            flat(x.grad(&grads).expect("dx")),
-            flat(w.grad(&grads).expect("dw")),
+            host(y),
+            host(x.grad(&grads).expect("dx")),
+            host(w.grad(&grads).expect("dw")),
         )
     };
     let (y0, dx0, dw0) = run(DeviceChoice::Cpu);
@@ -370,14 +350,13 @@ fn scatter_add_with_repeated_indices_matches_flex() {
         let (rows, voxels, c) = (20_000usize, 64usize, 8usize);
         let idx: Vec<i64> = (0..rows).map(|i| ((i * 7919) % voxels) as i64).collect();
         let idx = burn::Tensor::<1, Int>::from_data(TensorData::new(idx, [rows]), &dev);
-        let v = burn::Tensor::<2>::from_data(TensorData::new(values(rows * c, 9), [rows, c]), &dev)
-            .add_scalar(1.0);
-        burn::Tensor::<2>::zeros([voxels, c], &dev)
-            .select_assign(0, idx, v, IndexingUpdateOp::Add)
-            .into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .expect("f32")
+        let v = fixed([rows, c], 9, &dev).add_scalar(1.0);
+        host(burn::Tensor::<2>::zeros([voxels, c], &dev).select_assign(
+            0,
+            idx,
+            v,
+            IndexingUpdateOp::Add,
+        ))
     };
     let a = run(DeviceChoice::Cpu);
     let b = run(gpu());
@@ -396,12 +375,7 @@ fn transposed_conv2d_matches_flex() {
     ] {
         let ci = dims[1];
         op_matches_flex(&format!("conv_transpose2d {dims:?} k{k}"), dims, move |x| {
-            use burn::tensor::TensorData;
-            let device = x.device();
-            let w = burn::Tensor::<4>::from_data(
-                TensorData::new(values(ci * co * k * k, 11), [ci, co, k, k]),
-                &device,
-            );
+            let w = fixed([ci, co, k, k], 11, &x.device());
             burn::tensor::module::conv_transpose2d(
                 x,
                 w,
@@ -412,12 +386,22 @@ fn transposed_conv2d_matches_flex() {
     }
 }
 
+/// EfficientNet's depthwise conv: `w` `[c, 1, k, k]`, stride `s`, "same" padding `k / 2`.
+fn depthwise_conv(x: burn::Tensor<4>, w: burn::Tensor<4>, s: usize) -> burn::Tensor<4> {
+    let [c, _, k, _] = w.dims();
+    burn::tensor::module::conv2d(
+        x,
+        w,
+        None,
+        burn::tensor::ops::ConvOptions::new([s, s], [k / 2, k / 2], [1, 1], c),
+    )
+}
+
 #[test]
 fn global_pooling_of_a_conv_output_matches_flex() {
     // the SE / ASPP pooling (occ_model::common::spatial_mean) of a strided depthwise conv whose
     // output has one row, as at the deepest EfficientNet stage of a 32x64 image; burn's
     // `mean_dim(2)` over that size-1 row is wrong on wgpu (see spatial_mean)
-    use burn::tensor::TensorData;
     for (dims, k, s) in [
         ([8usize, 96, 2, 4], 5usize, 2usize),
         ([8, 96, 1, 2], 3, 1),
@@ -428,17 +412,8 @@ fn global_pooling_of_a_conv_output_matches_flex() {
             &format!("conv {dims:?} k{k} s{s} -> spatial_mean"),
             dims,
             move |x| {
-                let w = burn::Tensor::<4>::from_data(
-                    TensorData::new(values(c * k * k, 4), [c, 1, k, k]),
-                    &x.device(),
-                );
-                let y = burn::tensor::module::conv2d(
-                    x,
-                    w,
-                    None,
-                    burn::tensor::ops::ConvOptions::new([s, s], [k / 2, k / 2], [1, 1], c),
-                );
-                occ_model::common::spatial_mean(y)
+                let w = fixed([c, 1, k, k], 4, &x.device());
+                occ_model::common::spatial_mean(depthwise_conv(x, w, s))
             },
         );
     }
@@ -459,14 +434,7 @@ fn depthwise_conv2d_gradients_match_flex() {
             &format!("depthwise {dims:?} k{k} s{s}"),
             dims,
             [c, 1, k, k],
-            move |x, w| {
-                burn::tensor::module::conv2d(
-                    x,
-                    w,
-                    None,
-                    burn::tensor::ops::ConvOptions::new([s, s], [k / 2, k / 2], [1, 1], c),
-                )
-            },
+            move |x, w| depthwise_conv(x, w, s),
         );
     }
 }

@@ -339,6 +339,30 @@ fn nan_like(w: &RawTensor) -> RawTensor {
     RawTensor::new(w.shape.clone(), vec![f32::NAN; w.data.len()])
 }
 
+/// How far apart AdamW may move one state entry `path` after steps whose learning rates sum
+/// to `lr_sum` (the forecaster's times `forecast_mult`): an AdamW step moves an element by at
+/// most its learning rate (|m / sqrt(v)| <= 1), so where the gradient's sign is rounding noise
+/// (`noisy`: the gradients that needed the float32 allowance) 2 learning rates, elsewhere 1e-3
+/// of one (AdamW's eps matters where a gradient is near 1e-8).
+pub(crate) fn update_allowance(
+    path: &str,
+    noisy: &[String],
+    lr_sum: f64,
+    forecast_mult: f64,
+) -> f64 {
+    let mult = if path.starts_with("forecast_head") {
+        forecast_mult
+    } else {
+        1.0
+    };
+    let scale = if noisy.iter().any(|n| n == path) {
+        2.001
+    } else {
+        1e-3
+    };
+    scale * lr_sum * mult
+}
+
 /// The learning rate of step `step` (0-based) of the fixture's recipe, times `mult`.
 pub(crate) fn lr_at(fx: &Fixture, step: usize, mult: f64) -> f64 {
     let (_, lr, _, warmup, ratio, _) = fx.recipe();
@@ -444,25 +468,9 @@ fn check_stage(stage: Stage, name: &str) {
         noisy.len()
     );
 
-    // the rest of step 1, then the trajectory. An AdamW step moves an element by at most its
-    // learning rate (|m / sqrt(v)| <= 1), so a gradient whose sign is rounding noise (the
-    // allowance above) may end up 2 learning rates apart; any other element within 1e-3 of its
-    // learning rate (AdamW's eps matters where a gradient is near 1e-8).
-    let lr_mult = |p: &str| {
-        if p.starts_with("forecast_head") {
-            mult
-        } else {
-            1.0
-        }
-    };
-    let sign_noise = |p: &str, lr_sum: f64| {
-        let scale = if noisy.iter().any(|n| n == p) {
-            2.001
-        } else {
-            1e-3
-        };
-        scale * lr_sum * lr_mult(p)
-    };
+    // the rest of step 1, then the trajectory; the state after an update within
+    // [`update_allowance`] (2 learning rates where the gradient's sign is noise, else 1e-3)
+    let sign_noise = |p: &str, lr_sum: f64| update_allowance(p, &noisy, lr_sum, mult);
     let norms = fx.f64s(&format!("{name}.grad_norms"));
     let losses = fx.f64s(&format!("{name}.losses"));
     let (norm, _) = t.apply_gradients(grads, 1);
