@@ -57,9 +57,9 @@ def to_np(t):
 
 
 def keep_f64(a):
-    """Geometry stays float64 (the Rust side lifts in f64), uint8 stays uint8 (images and labels
-    of the training fixture); everything else is float32."""
-    return a if a.dtype in (np.float64, np.uint8) else a.astype(np.float32)
+    """Geometry stays float64 (the model's inputs are f64), integers keep their type (uint8
+    images and labels of the training fixture, indices); everything else is float32."""
+    return a if a.dtype == np.float64 or np.issubdtype(a.dtype, np.integer) else a.astype(np.float32)
 
 
 def save(case, state, io, note=''):
@@ -950,6 +950,77 @@ def case_tiny_pth():
     print(f'tiny_pth: {len(state)} tensors, {os.path.getsize(path) / 1024:.0f} KiB')
 
 
+def case_geometry_f32():
+    """The official float32 geometry at full size, as PyTorch rounds it: the frusta
+    (`linspace` / `arange`), `get_lidar_coor`, the voxel index `((p - lower) / 0.4).long()`
+    and the stereo `gen_grid`, for three cameras of the nuScenes-like rig (two at the test
+    resize 0.44 + crop, one with a training augmentation: scale 0.47, crop (21, 167), rotation
+    3.7 deg), `sensor2keyego` / `curr2adj` built in float64 and cast to float32 as the official
+    `prepare_inputs` does. Read by crates/occ-model/tests/geometry_f32.rs, which must reproduce
+    every stored value bit for bit."""
+    seed()
+    image_hw, dbound = (256, 704), (1.0, 45.0, 0.5)
+    rig = nuscenes_like_rig(2, 3, 0.44, (0.0, 140.0))
+    aug = camera(0.97, 0.01, (1.2, 0.6, 1.6), 1267.0, (803.0, 447.0), 0.47, (21.0, 167.0), 3.7)
+    intrins = rig['intrins'][0].clone()
+    post_rot = rig['post_rot'][0].clone()
+    post_tran = rig['post_tran'][0].clone()
+    post_rot[2], post_tran[2], intrins[2] = aug[1], aug[2], aug[0]
+    # the pipeline's calibration is float32 (torch.Tensor of the info values)
+    intrins, post_rot, post_tran = (t.float().double() for t in (intrins, post_rot, post_tran))
+    s2k64 = rig['sensor2keyego'][0]
+    # a larger motion for the stereo warp than the rig's, so that points fall behind the
+    # older camera (p_z < 1e-3) and outside its image
+    move = torch.eye(4, dtype=torch.float64)
+    move[:3, 3] = torch.tensor([0.4, -0.3, -3.0], dtype=torch.float64)
+    c2a64 = torch.stack([move @ rig['curr2adj'][0, i] for i in range(3)])
+    f32 = torch.float32
+    intr32, pr32, pt32 = intrins.to(f32)[None], post_rot.to(f32)[None], post_tran.to(f32)[None]
+    s2k32, c2a32 = s2k64.to(f32)[None], c2a64.to(f32)[None]
+    bda32 = torch.eye(3, dtype=f32)[None]
+    frustum = R.make_frustum(image_hw, (16, 44), dbound)
+    cv_frustum = R.make_frustum(image_hw, (64, 176), dbound)
+    coor = R.get_lidar_coor(frustum, s2k32, intr32, pr32, pt32, bda32)[0]  # (N, D, H, W, 3)
+    lower = torch.Tensor([-40.0, -40.0, -1.0])
+    interval = torch.Tensor([0.4, 0.4, 0.4])
+    idx = ((coor - lower) / interval).long()
+    inside = ((idx >= 0) & (idx < torch.tensor([200, 200, 16]))).all(-1)
+    linear = torch.where(inside, (idx[..., 2] * 200 + idx[..., 1]) * 200 + idx[..., 0],
+                         torch.full_like(idx[..., 0], -1))
+    N, D, H, W = 3, cv_frustum.shape[0], 64, 176
+    metas = {'frustum': cv_frustum, 'post_trans': pt32, 'post_rots': pr32, 'intrins': intr32,
+             'k2s_sensor': c2a32}
+    grid = R.DepthNet.gen_grid(metas, 1, N, D, H, W, 256, 704).reshape(-1, 2)
+    neg = (grid == -2).all(-1)
+    outside = (grid.abs() > 1.0 + 2.0 / 175).any(-1) & ~neg
+    n_neg, n_out = int(neg.sum()), int(outside.sum())
+    assert n_neg > 0 and n_out > 0, (n_neg, n_out)
+    g = torch.Generator().manual_seed(0)
+    pick = torch.randperm(grid.shape[0], generator=g)[:40000]
+    pick = torch.cat([pick, torch.nonzero(neg)[:, 0][:2000]]).unique()
+    lift_flat = coor.reshape(-1, 3)
+    lift_pick = torch.randperm(lift_flat.shape[0], generator=g)[:20000].sort().values
+    # how many of the 3 cameras' frustum points change voxel when the same inputs are lifted
+    # in float64 (what GeometryPrecision::F64 computes)
+    c64 = R.get_lidar_coor(frustum.double(), s2k64[None], intrins[None], post_rot[None],
+                           post_tran[None], torch.eye(3, dtype=torch.float64)[None])[0]
+    i64 = ((c64 - lower.double()) / interval.double()).long()
+    moved = int((i64 != idx).any(-1).sum())
+    io = {'intrins': intrins, 'post_rot': post_rot, 'post_tran': post_tran,
+          'sensor2keyego': s2k64, 'curr2adj': c2a64,
+          'us16': frustum[0, 0, :, 0], 'vs16': frustum[0, :, 0, 1],
+          'us4': cv_frustum[0, 0, :, 0], 'vs4': cv_frustum[0, :, 0, 1], 'depths': frustum[:, 0, 0, 2],
+          'lift_index': lift_pick.to(torch.int64), 'lift': lift_flat[lift_pick],
+          'voxel': linear.reshape(-1).to(torch.int32),
+          'grid_index': pick.to(torch.int64), 'grid': grid[pick]}
+    save('geometry_f32', {}, io,
+         f'Official float32 geometry at 256x704: 3 cameras, frustum 88x16x44 (lift, voxel '
+         f'index of every point: {int(inside.sum())} inside) and 88x64x176 (stereo grid: '
+         f'{grid.shape[0]} points, {len(pick)} stored, {n_neg} behind the older camera, {n_out} '
+         f'outside its image). Lifted in float64 instead, {moved} points change voxel.')
+    print(f'geometry_f32: {n_neg} neg, {n_out} outside, {moved} voxels moved fp32 vs fp64')
+
+
 CASES = {
     'efficientnet': case_efficientnet,
     'efficientnet_full_depth': case_efficientnet_full_depth,
@@ -969,6 +1040,7 @@ CASES = {
     'official_keys': case_official_keys,
     'import': case_import,
     'tiny_pth': case_tiny_pth,
+    'geometry_f32': case_geometry_f32,
 }
 
 if __name__ == '__main__':

@@ -22,11 +22,11 @@ Steps, one process at a time (PyTorch peaks at ~18 GiB, the Rust forward at ~8 G
    horizon and overall; it passes at argmax agreement >= 99.99 % and a max relative logit
    error within twice the model's f32 error budget (tools/parity/tolerance.py).
 
-Lifting precision: the Rust model lifts frustum points in f64 (official-spec.md §5.5; the
-official code uses fp32). `--lift fp64` (default) makes the reference lift in f64 too, from the
-same (fp32-representable) geometry, so the comparison measures the network arithmetic; the
-script also reports how many frustum points land in a different voxel with the fp32 lift.
-`--lift fp32` keeps the official fp32 lift in the reference.
+Lifting precision: the Rust model lifts frustum points in the official fp32 arithmetic
+(official-spec.md §5.5; `img_view_transformer.geometry = "f32"`, the presets' default), as
+the reference does with `--lift fp32` (default). `--lift fp64` makes the reference lift in
+f64 instead, for a Rust model configured with `geometry = "f64"`; the script also reports how
+many frustum points land in a different voxel with the fp32 lift.
 """
 
 import argparse
@@ -207,7 +207,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--work', default=os.path.join(ROOT, 'target-model', 'fullsize_check'))
     p.add_argument('--compat', action='store_true', help='official-compat lifting (spec §1.7)')
-    p.add_argument('--lift', choices=['fp64', 'fp32'], default='fp64')
+    p.add_argument('--lift', choices=['fp64', 'fp32'], default='fp32')
     p.add_argument('--bin-dir', default=None,
                    help='folder holding forecastocc and examples/fullsize_check '
                         '(default: $CARGO_TARGET_DIR/release or target/release)')

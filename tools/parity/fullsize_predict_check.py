@@ -23,8 +23,9 @@ Steps, one process at a time (the reference forward peaks at ~18 GiB, predict at
 
 This checks the network and the file pipeline end to end against the reference; it does not
 check the preprocessing against an independent implementation (both sides use predict's).
-`--lift fp64` (default) lifts frustum points in f64 in the reference too, as the Rust model
-does (official-spec.md §5.5); `--lift fp32` keeps the official fp32 lift.
+`--lift fp32` (default) keeps the official fp32 lift in the reference, which is what the Rust
+model computes by default (official-spec.md §5.5, `geometry = "f32"`); `--lift fp64` lifts in
+f64 in the reference, for comparing with `geometry = "f64"`.
 """
 
 import argparse
@@ -71,16 +72,53 @@ def phase_weights(work):
     torch.save(ckpt, os.path.join(work, 'forecastocc_random.pth'))
 
 
-def phase_forward(work, lift, compat):
-    import reference as R
+def load_reference(work):
+    """The full-size reference with the random weights of `work/forecastocc_random.pth`, eval."""
     import torch
-    from fullsize_check import build_reference, lift64, peak_rss_gib
+    from fullsize_check import build_reference
     torch.set_num_threads(os.cpu_count() or 2)
     torch.manual_seed(0)
     m = build_reference()
     sd = torch.load(os.path.join(work, 'forecastocc_random.pth'), map_location='cpu')['state_dict']
     m.load_state_dict(sd)
-    m.eval()
+    return m.eval()
+
+
+def save_argmax(path, logits, **extra):
+    """The +1/+2/+3 s arg-max of reference logits (4, X, Y, Z, C) and its top-2 margin."""
+    fut = logits[1:].numpy()
+    top2 = np.sort(fut, -1)[..., -2:]
+    np.savez(path, argmax=fut.argmax(-1).astype(np.uint8),
+             margin=(top2[..., 1] - top2[..., 0]).astype(np.float32), **extra)
+
+
+def compare(ref_dir, pred_dir):
+    """Arg-max agreement of `pred_dir/<token>.npz` (`semantics`) with every reference file of
+    `ref_dir`: (agreement, per-horizon agreement, per-window rows)."""
+    agree, total, per_h, rows = 0, 0, np.zeros(3), []
+    for path in sorted(glob.glob(os.path.join(ref_dir, '*.npz'))):
+        token = os.path.splitext(os.path.basename(path))[0]
+        ref = np.load(path)
+        a = ref['argmax']
+        got = np.load(os.path.join(pred_dir, token + '.npz'))['semantics']
+        assert got.shape == a.shape, (got.shape, a.shape)
+        same = got == a
+        h = same.reshape(3, -1).mean(1)
+        per_h += h
+        agree += int(same.sum())
+        total += same.size
+        rows.append({'token': token, 'agreement_per_horizon': h.tolist(),
+                     'disagreeing_margin_median': float(np.median(ref['margin'][~same]))
+                     if (~same).any() else None, 'classes_in_reference': int(len(np.unique(a))),
+                     **{k: ref[k].tolist() for k in ref.files if k not in ('argmax', 'margin')}})
+    return agree / max(total, 1), (per_h / max(len(rows), 1)).tolist(), rows
+
+
+def phase_forward(work, lift, compat):
+    import reference as R
+    import torch
+    from fullsize_check import lift64, peak_rss_gib
+    m = load_reference(work)
     if lift == 'fp64':
         R.get_lidar_coor = lift64(R.get_lidar_coor)
     os.makedirs(os.path.join(work, 'ref'), exist_ok=True)
@@ -94,11 +132,8 @@ def phase_forward(work, lift, compat):
         with torch.no_grad():
             logits, _, _ = m(imgs, *g, lift_all=not compat)
         times.append(time.time() - t0)
-        fut = logits[1:].numpy()  # (3, X, Y, Z, C): +1/+2/+3 s
-        top2 = np.sort(fut, -1)[..., -2:]
         token = os.path.splitext(os.path.basename(path))[0]
-        np.savez(os.path.join(work, 'ref', token + '.npz'), argmax=fut.argmax(-1).astype(np.uint8),
-                 margin=(top2[..., 1] - top2[..., 0]).astype(np.float32))
+        save_argmax(os.path.join(work, 'ref', token + '.npz'), logits)
         print(f'reference {token}: forward {times[-1]:.0f} s', flush=True)
     with open(os.path.join(work, 'reference.json'), 'w') as f:
         json.dump({'reference_forward_s': times, 'reference_peak_rss_gib': peak_rss_gib(),
@@ -108,7 +143,7 @@ def phase_forward(work, lift, compat):
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--work', default=os.path.join(ROOT, 'target-model', 'fullsize_predict_check'))
-    p.add_argument('--lift', choices=['fp64', 'fp32'], default='fp64')
+    p.add_argument('--lift', choices=['fp64', 'fp32'], default='fp32')
     p.add_argument('--compat', action='store_true', help='official-compat lifting (spec §1.7)')
     p.add_argument('--bin-dir', default=None, help='folder holding forecastocc and '
                    'examples/window_inputs_npz (default: $CARGO_TARGET_DIR/release or target/release)')
@@ -150,24 +185,9 @@ def main():
              '--lift', args.lift] + (['--compat'] if args.compat else []))
     with open(os.path.join(work, 'reference.json')) as f:
         res.update(json.load(f))
-    agree, total, per_h = 0, 0, np.zeros(3)
-    windows = []
-    for path in sorted(glob.glob(os.path.join(work, 'ref', '*.npz'))):
-        token = os.path.splitext(os.path.basename(path))[0]
-        ref = np.load(path)
-        got = np.load(os.path.join(pred, token + '.npz'))['semantics']
-        a = ref['argmax']
-        assert got.shape == a.shape, (got.shape, a.shape)
-        same = got == a
-        per_h += same.reshape(3, -1).mean(1)
-        agree += int(same.sum())
-        total += same.size
-        windows.append({'token': token, 'agreement_per_horizon': same.reshape(3, -1).mean(1).tolist(),
-                        'disagreeing_margin_median': float(np.median(ref['margin'][~same])) if (~same).any()
-                        else None, 'classes_in_reference': int(len(np.unique(a)))})
+    res['argmax_agreement'], res['argmax_agreement_per_horizon'], windows = compare(
+        os.path.join(work, 'ref'), pred)
     res['windows'] = windows
-    res['argmax_agreement'] = agree / max(total, 1)
-    res['argmax_agreement_per_horizon'] = (per_h / max(len(windows), 1)).tolist()
     res['pass'] = bool(windows) and res['argmax_agreement'] >= 0.9999
     with open(os.path.join(work, 'result.json'), 'w') as f:
         json.dump(res, f, indent=1)

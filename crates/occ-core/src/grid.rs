@@ -72,32 +72,34 @@ impl VoxelGridSpec {
 
     /// The voxel that geometrically contains `point` (floor rule), or `None` outside the grid.
     pub fn index_floor(&self, point: DVec3) -> Option<[usize; 3]> {
-        let p = point.to_array();
-        let mut idx = [0usize; 3];
-        for a in 0..3 {
-            let r = ((p[a] - self.lower_m[a]) / self.voxel_size_m).floor();
-            if !(r >= 0.0 && r < self.dims[a] as f64) {
-                return None;
-            }
-            idx[a] = r as usize;
-        }
-        Some(idx)
+        self.index_of_rounded(self.ratios(point).map(f64::floor))
     }
 
     /// The official BEVPool-v2 voxel index (official-spec.md §5.5): `((p - lower) / size)`
     /// truncated toward zero (`Tensor.long()`), kept when `0 <= idx < dims`. Ratios in `(-1, 0)`
     /// therefore map to index 0: points up to one voxel below the lower bound are kept.
     pub fn index_trunc(&self, point: DVec3) -> Option<[usize; 3]> {
-        let p = point.to_array();
+        self.index_of_rounded(self.ratios(point).map(f64::trunc))
+    }
+
+    /// The voxel of per-axis ratios `(p - lower) / size` already rounded to whole numbers (by
+    /// floor or truncation, computed in any precision), or `None` unless `0 <= r < dims` on
+    /// every axis (a NaN ratio is outside).
+    pub fn index_of_rounded(&self, r: [f64; 3]) -> Option<[usize; 3]> {
         let mut idx = [0usize; 3];
         for a in 0..3 {
-            let r = ((p[a] - self.lower_m[a]) / self.voxel_size_m).trunc();
-            if !(r >= 0.0 && r < self.dims[a] as f64) {
+            if !(r[a] >= 0.0 && r[a] < self.dims[a] as f64) {
                 return None;
             }
-            idx[a] = r as usize;
+            idx[a] = r[a] as usize;
         }
         Some(idx)
+    }
+
+    /// `(p - lower) / size` per axis, in f64.
+    fn ratios(&self, point: DVec3) -> [f64; 3] {
+        let p = point.to_array();
+        std::array::from_fn(|a| (p[a] - self.lower_m[a]) / self.voxel_size_m)
     }
 }
 

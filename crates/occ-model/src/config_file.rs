@@ -34,7 +34,7 @@ use crate::forecast::pdcast::PdcastConfig;
 use crate::forecast::{ForecastConfig, ForecasterConfig};
 use crate::head::OccHeadConfig;
 use crate::neck::second_fpn::{Resample, SecondFpnConfig};
-use crate::view::{DepthNetConfig, ViewTransformerConfig};
+use crate::view::{DepthNetConfig, GeometryPrecision, ViewTransformerConfig};
 use crate::voxel::fpn3d::LssFpn3dConfig;
 use crate::voxel::resnet3d::{Block3dKind, CustomResNet3dConfig};
 
@@ -321,8 +321,30 @@ pub struct ViewFile {
     pub stereo_group_size: usize,
     /// Cost added where the warped feature is exactly zero. Default 5.0.
     pub stereo_invalid_bias: f64,
+    /// Arithmetic of the host geometry (frusta, lift, voxel index, stereo grid): `"f32"`, the
+    /// official code's float32 operation for operation (default), or `"f64"`.
+    pub geometry: GeometryFile,
     /// `[img_view_transformer.depth_net]`.
     pub depth_net: DepthNetFile,
+}
+
+/// `img_view_transformer.geometry`.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum GeometryFile {
+    /// [`GeometryPrecision::F32`].
+    F32,
+    /// [`GeometryPrecision::F64`].
+    F64,
+}
+
+impl From<GeometryFile> for GeometryPrecision {
+    fn from(g: GeometryFile) -> Self {
+        match g {
+            GeometryFile::F32 => GeometryPrecision::F32,
+            GeometryFile::F64 => GeometryPrecision::F64,
+        }
+    }
 }
 
 impl Default for ViewFile {
@@ -338,6 +360,10 @@ impl Default for ViewFile {
             grid_dims: v.grid_dims,
             stereo_group_size: v.stereo_group_size,
             stereo_invalid_bias: v.stereo_invalid_bias,
+            geometry: match v.geometry {
+                GeometryPrecision::F32 => GeometryFile::F32,
+                GeometryPrecision::F64 => GeometryFile::F64,
+            },
             depth_net: DepthNetFile::default(),
         }
     }
@@ -798,7 +824,8 @@ impl ModelFile {
             .with_voxel_size_m(v.voxel_size_m)
             .with_grid_dims(v.grid_dims)
             .with_stereo_group_size(v.stereo_group_size)
-            .with_stereo_invalid_bias(v.stereo_invalid_bias);
+            .with_stereo_invalid_bias(v.stereo_invalid_bias)
+            .with_geometry(v.geometry.into());
         img_view_transformer.depth_net.depth_channels = img_view_transformer.depth_bins().len();
 
         let p = &self.pre_process_net;

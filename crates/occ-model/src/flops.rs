@@ -7,7 +7,7 @@
 //! (Q/K/V/output projections, `Q K^T` and `A V`). Biases, norms, activations, softmax,
 //! elementwise arithmetic, interpolation, `grid_sample` and scatter pooling count 0. Hence the
 //! `stereo` and `pooling` stages are 0 here; FlopCounterMode sees a few 3x3 geometry matmuls in
-//! them (frustum lift, stereo grid) that the Rust model runs on the host in f64.
+//! them (frustum lift, stereo grid) that the Rust model runs on the host.
 //!
 //! Stages (the names of the Rust bench JSON): `image_encoder`, `forecaster`, `stereo`,
 //! `depth_net` (incl. `cost_volumn_net`), `pooling`, `pre_process`, `encoder_3d_backbone`,

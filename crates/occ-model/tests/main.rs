@@ -1,6 +1,7 @@
 //! The integration tests of occ-model, one target (one link) with a module per topic.
 
 mod common;
+mod geometry_f32;
 mod import_pth;
 mod official_layout;
 mod parity_decoder_layer;

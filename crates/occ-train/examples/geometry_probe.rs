@@ -11,7 +11,7 @@ use std::path::Path;
 
 use occ_data::nuscenes::Split;
 use occ_model::ForecastOccConfig;
-use occ_model::view::Frustum;
+use occ_model::view::{Frustum, GeometryPrecision};
 use occ_train::data::{SampleSource, SourceMode, WindowSource};
 use occ_train::trainer::DataConfig;
 
@@ -58,6 +58,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         us: vec![u as f64],
                         vs: vec![v as f64],
                         depths: vec![f64::from(d)],
+                        precision: GeometryPrecision::F64,
                     };
                     let p = f.lift(geom, &s.geometry.bda)[0];
                     let Some([x, y, z]) = grid.index_floor(p) else {

@@ -331,7 +331,10 @@ pub fn window_geometry(
             intrins: inputs.intrins[i].map(|r| r.map(f64::from)),
             post_rot: inputs.post_rots[i].map(|r| r.map(f64::from)),
             post_tran: inputs.post_trans[i].map(f64::from),
-            sensor2keyego: mat4_rows(&(key * s2g(f, c))),
+            // (global2keyego · ego2global) · sensor2ego, the official association.
+            sensor2keyego: mat4_rows(
+                &(key * m4(&inputs.ego2globals[i]) * m4(&inputs.sensor2egos[i])),
+            ),
         }
     };
     SampleGeometry {

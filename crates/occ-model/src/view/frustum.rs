@@ -1,11 +1,25 @@
 //! Camera frusta (BEVDet convention: pixel coordinates from `linspace(0, W_in - 1, W_feat)`, not
 //! patch centres) and the lift of frustum points into the key-ego frame (`get_lidar_coor`).
 //!
-//! Spec: official-spec.md §5.2 (frusta), §5.5 (lift). Host-side, f64.
+//! Spec: official-spec.md §5.2 (frusta), §5.5 (lift). Host-side, in the official float32
+//! arithmetic by default ([`GeometryPrecision::F32`], [`super::geometry_f32`]), or in f64.
 
+use burn::config::Config;
 use glam::{DMat3, DVec3};
+use occ_core::VoxelGridSpec;
 
 use super::CameraGeometry;
+use super::geometry_f32 as g32;
+
+/// Arithmetic of the host geometry (frusta, lift, voxel index, stereo sampling grid).
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum GeometryPrecision {
+    /// The official code's: `sensor2keyego` and `curr2adj` cast to float32, then every step in
+    /// float32, rounded as PyTorch rounds it ([`super::geometry_f32`]).
+    F32,
+    /// Every step in f64 from the same inputs (frustum points exact to about 1e-13 m).
+    F64,
+}
 
 /// Depth bins `start, start + step, ... < stop` (official `arange(1.0, 45.0, 0.5)`, 88 bins).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,15 +71,36 @@ pub struct Frustum {
     pub vs: Vec<f64>,
     /// Depth per bin (metres).
     pub depths: Vec<f64>,
+    /// Arithmetic of the values above and of everything computed from them.
+    pub precision: GeometryPrecision,
 }
 
 impl Frustum {
-    /// Frustum of a `feat_hw` map on a `image_hw` input.
-    pub fn new(image_hw: [usize; 2], feat_hw: [usize; 2], bins: DepthBins) -> Self {
-        Self {
-            us: linspace(0.0, image_hw[1] as f64 - 1.0, feat_hw[1]),
-            vs: linspace(0.0, image_hw[0] as f64 - 1.0, feat_hw[0]),
-            depths: bins.values(),
+    /// Frustum of a `feat_hw` map on a `image_hw` input; in [`GeometryPrecision::F32`] the
+    /// values are those of the official float32 `linspace` / `arange`.
+    pub fn new(
+        image_hw: [usize; 2],
+        feat_hw: [usize; 2],
+        bins: DepthBins,
+        precision: GeometryPrecision,
+    ) -> Self {
+        let (wi, hi) = (image_hw[1] as f64 - 1.0, image_hw[0] as f64 - 1.0);
+        match precision {
+            GeometryPrecision::F64 => Self {
+                us: linspace(0.0, wi, feat_hw[1]),
+                vs: linspace(0.0, hi, feat_hw[0]),
+                depths: bins.values(),
+                precision,
+            },
+            GeometryPrecision::F32 => {
+                let wide = |v: Vec<f32>| v.into_iter().map(f64::from).collect();
+                Self {
+                    us: wide(g32::linspace(0.0, wi as f32, feat_hw[1])),
+                    vs: wide(g32::linspace(0.0, hi as f32, feat_hw[0])),
+                    depths: wide(g32::arange(bins.start_m, bins.step_m, bins.len())),
+                    precision,
+                }
+            }
         }
     }
 
@@ -79,11 +114,68 @@ impl Frustum {
         self.depths.len() * self.vs.len() * self.us.len()
     }
 
-    /// Points of one camera in the key-ego frame (after `bda`), `[d][h][w]` order.
+    /// Points of one camera in the key-ego frame (after `bda`), `[d][h][w]` order, in the
+    /// frustum's precision (float32 values are returned widened, exactly).
     ///
     /// `p = inv(post_rot) (u, v, d) - post_tran)`, `p = (p_x p_z, p_y p_z, p_z)`,
     /// `p = R inv(K) p + t` (sensor2keyego), `p = bda p`.
     pub fn lift(&self, cam: &CameraGeometry, bda: &[[f64; 3]; 3]) -> Vec<DVec3> {
+        match self.precision {
+            GeometryPrecision::F64 => self.lift_f64(cam, bda),
+            GeometryPrecision::F32 => self
+                .lift_f32(cam, bda)
+                .into_iter()
+                .map(|p| DVec3::new(p[0].into(), p[1].into(), p[2].into()))
+                .collect(),
+        }
+    }
+
+    /// The voxel of every point of [`Self::lift`] (`None` outside the grid), with the official
+    /// truncating index computed in the frustum's precision.
+    pub fn voxels(
+        &self,
+        cam: &CameraGeometry,
+        bda: &[[f64; 3]; 3],
+        grid: &VoxelGridSpec,
+    ) -> Vec<Option<[usize; 3]>> {
+        match self.precision {
+            GeometryPrecision::F64 => self
+                .lift_f64(cam, bda)
+                .into_iter()
+                .map(|p| grid.index_trunc(p))
+                .collect(),
+            GeometryPrecision::F32 => self
+                .lift_f32(cam, bda)
+                .into_iter()
+                .map(|p| g32::voxel_index(p, grid))
+                .collect(),
+        }
+    }
+
+    /// The official float32 lift (`get_lidar_coor`).
+    fn lift_f32(&self, cam: &CameraGeometry, bda: &[[f64; 3]; 3]) -> Vec<g32::Vec3> {
+        let s2e = &cam.sensor2keyego;
+        let un = g32::Unproject::new(
+            &g32::mat3_f32(&cam.post_rot),
+            cam.post_tran.map(|v| v as f32),
+            &g32::rotation_f32(s2e),
+            &g32::mat3_f32(&cam.intrins),
+            g32::translation_f32(s2e),
+        );
+        let bda = g32::mat3_f32(bda);
+        let mut out = Vec::with_capacity(self.num_points());
+        for &d in &self.depths {
+            for &v in &self.vs {
+                for &u in &self.us {
+                    out.push(g32::matvec(&bda, un.apply(u as f32, v as f32, d as f32)));
+                }
+            }
+        }
+        out
+    }
+
+    /// The lift in f64.
+    fn lift_f64(&self, cam: &CameraGeometry, bda: &[[f64; 3]; 3]) -> Vec<DVec3> {
         let inv_post = mat3(&cam.post_rot).inverse();
         let post_t = DVec3::from_array(cam.post_tran);
         let s2e = &cam.sensor2keyego;
@@ -130,28 +222,36 @@ mod tests {
             step_m: 0.5,
         };
         assert_eq!(bins.len(), 88);
-        let f = Frustum::new([256, 704], [16, 44], bins);
-        assert_eq!(f.dims(), [88, 16, 44]);
-        assert!((f.us[43] - 703.0).abs() < 1e-12 && (f.vs[15] - 255.0).abs() < 1e-12);
-        assert!((f.depths[87] - 44.5).abs() < 1e-12);
+        for precision in [GeometryPrecision::F32, GeometryPrecision::F64] {
+            let f = Frustum::new([256, 704], [16, 44], bins, precision);
+            assert_eq!(f.dims(), [88, 16, 44]);
+            assert!((f.us[43] - 703.0).abs() < 1e-12 && (f.vs[15] - 255.0).abs() < 1e-12);
+            assert!((f.depths[87] - 44.5).abs() < 1e-12);
+        }
     }
 
     #[test]
     fn lift_of_the_principal_point_is_on_the_optical_axis() {
         let cam = CameraGeometry::pinhole_forward(100.0, [32.0, 16.0], [0.0, 0.0, 1.5]);
-        let f = Frustum {
-            us: vec![32.0],
-            vs: vec![16.0],
-            depths: vec![2.0, 10.0],
-        };
         let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        let pts = f.lift(&cam, &id);
-        // camera looks along ego +x, 1.5 m up.
-        assert!(
-            (pts[0] - DVec3::new(2.0, 0.0, 1.5)).length() < 1e-9,
-            "{:?}",
-            pts[0]
-        );
-        assert!((pts[1] - DVec3::new(10.0, 0.0, 1.5)).length() < 1e-9);
+        for (precision, tol) in [
+            (GeometryPrecision::F64, 1e-9),
+            (GeometryPrecision::F32, 1e-5),
+        ] {
+            let f = Frustum {
+                us: vec![32.0],
+                vs: vec![16.0],
+                depths: vec![2.0, 10.0],
+                precision,
+            };
+            let pts = f.lift(&cam, &id);
+            // camera looks along ego +x, 1.5 m up.
+            assert!(
+                (pts[0] - DVec3::new(2.0, 0.0, 1.5)).length() < tol,
+                "{:?}",
+                pts[0]
+            );
+            assert!((pts[1] - DVec3::new(10.0, 0.0, 1.5)).length() < tol);
+        }
     }
 }

@@ -6,6 +6,7 @@
 
 pub mod depth_net;
 pub mod frustum;
+pub mod geometry_f32;
 pub mod stereo;
 pub mod voxel_pool;
 
@@ -13,7 +14,7 @@ use burn::prelude::*;
 use occ_core::VoxelGridSpec;
 
 pub use depth_net::{DepthNet, DepthNetConfig, DepthNetOutput, MLP_INPUT_DIM};
-pub use frustum::{DepthBins, Frustum};
+pub use frustum::{DepthBins, Frustum, GeometryPrecision};
 pub use voxel_pool::{PoolIndexHost, VoxelPoolIndex, voxel_pool};
 
 /// Calibration of one camera image in one frame (row-major matrices, network-input pixels).
@@ -122,6 +123,9 @@ pub struct ViewTransformerConfig {
     /// Cost added where the warped feature is exactly zero.
     #[config(default = 5.0)]
     pub stereo_invalid_bias: f64,
+    /// Arithmetic of the host geometry: the official float32 (default) or f64.
+    #[config(default = "GeometryPrecision::F32")]
+    pub geometry: GeometryPrecision,
 }
 
 impl ViewTransformerConfig {
@@ -195,6 +199,7 @@ impl ViewTransformer {
             self.config.image_size,
             self.config.feature_size(),
             self.config.depth_bins(),
+            self.config.geometry,
         )
     }
 
@@ -204,6 +209,7 @@ impl ViewTransformer {
             self.config.image_size,
             self.config.stereo_size(),
             self.config.depth_bins(),
+            self.config.geometry,
         )
     }
 
@@ -211,8 +217,9 @@ impl ViewTransformer {
     pub fn pool_index(&self, rigs: &[&[CameraGeometry]], bdas: &[[[f64; 3]; 3]]) -> PoolIndexHost {
         assert_eq!(rigs.len(), bdas.len(), "pool_index: one bda per sample");
         let frustum = self.frustum();
+        let grid = self.config.grid();
         let num_cams = rigs.first().map_or(0, |r| r.len());
-        let mut points = Vec::with_capacity(rigs.len() * num_cams * frustum.num_points());
+        let mut voxels = Vec::with_capacity(rigs.len() * num_cams * frustum.num_points());
         for (rig, bda) in rigs.iter().zip(bdas) {
             assert_eq!(
                 rig.len(),
@@ -220,16 +227,10 @@ impl ViewTransformer {
                 "pool_index: every sample needs the same camera count"
             );
             for cam in rig.iter() {
-                points.extend(frustum.lift(cam, bda));
+                voxels.extend(frustum.voxels(cam, bda, &grid));
             }
         }
-        PoolIndexHost::from_points(
-            &points,
-            rigs.len(),
-            num_cams,
-            frustum.dims(),
-            &self.config.grid(),
-        )
+        PoolIndexHost::from_voxels(&voxels, rigs.len(), num_cams, frustum.dims(), grid.dims)
     }
 
     /// Stereo cost volume `[n, d, hs, ws]` of `curr` against `prev` (both `[n, c, hs, ws]`).

@@ -3,8 +3,10 @@
 //! padding), accumulate `sum_ch |curr - warped|` over channel groups, add 5.0 where the last
 //! group's first warped channel is exactly 0, softmax(-cost) over depth.
 //!
-//! Spec: official-spec.md §5.4. The grid is geometry (no gradient) and is computed on the host.
-//! The compiled CPU engine runs the cost volume fused instead ([`crate::kernels::stereo`]).
+//! Spec: official-spec.md §5.4. The grid is geometry (no gradient) and is computed on the host,
+//! in the frustum's precision: by default the official float32 arithmetic
+//! ([`super::geometry_f32`]). The compiled CPU engine runs the cost volume fused instead
+//! ([`crate::kernels::stereo`]).
 
 use burn::prelude::*;
 use burn::tensor::activation::softmax;
@@ -13,7 +15,8 @@ use glam::{DMat3, DVec2, DVec3};
 use rayon::prelude::*;
 
 use super::CameraGeometry;
-use super::frustum::{Frustum, mat3};
+use super::frustum::{Frustum, GeometryPrecision, mat3};
+use super::geometry_f32 as g32;
 
 /// Below this camera depth (m) a warped point is invalid (grid set to `(-2, -2)`).
 const MIN_WARP_DEPTH_M: f64 = 1e-3;
@@ -47,6 +50,69 @@ pub fn stereo_grid_values(
         curr2adj.len(),
         "stereo_grid: one curr2adj per camera"
     );
+    match frustum.precision {
+        GeometryPrecision::F32 => stereo_grid_f32(frustum, cams, curr2adj, image_hw),
+        GeometryPrecision::F64 => stereo_grid_f64(frustum, cams, curr2adj, image_hw),
+    }
+}
+
+/// The official float32 `gen_grid`.
+fn stereo_grid_f32(
+    frustum: &Frustum,
+    cams: &[CameraGeometry],
+    curr2adj: &[[[f64; 4]; 4]],
+    image_hw: [usize; 2],
+) -> Vec<f32> {
+    // `wi - 1.0` and `hi - 1.0` are Python floats, cast to float32 by the division.
+    let (hi, wi) = (
+        (image_hw[0] as f64 - 1.0) as f32,
+        (image_hw[1] as f64 - 1.0) as f32,
+    );
+    let min_depth = MIN_WARP_DEPTH_M as f32;
+    let per_cam: Vec<Vec<f32>> = cams
+        .par_iter()
+        .zip(curr2adj)
+        .map(|(cam, k2s)| {
+            let post_rot = g32::mat3_f32(&cam.post_rot);
+            let post_tran = cam.post_tran.map(|v| v as f32);
+            let k = g32::mat3_f32(&cam.intrins);
+            let un = g32::Unproject::new(
+                &post_rot,
+                post_tran,
+                &g32::rotation_f32(k2s),
+                &k,
+                g32::translation_f32(k2s),
+            );
+            let mut data = Vec::with_capacity(frustum.num_points() * 2);
+            for &d in &frustum.depths {
+                for &v in &frustum.vs {
+                    for &u in &frustum.us {
+                        let p = un.apply(u as f32, v as f32, d as f32);
+                        if p[2] < min_depth {
+                            data.extend_from_slice(&[-2.0f32, -2.0]);
+                            continue;
+                        }
+                        let q = g32::matvec(&k, p);
+                        let (x, y) = (q[0] / q[2], q[1] / q[2]);
+                        let x2 = post_rot[0][0] * x + post_rot[0][1] * y + post_tran[0];
+                        let y2 = post_rot[1][0] * x + post_rot[1][1] * y + post_tran[1];
+                        data.extend_from_slice(&[x2 / wi * 2.0 - 1.0, y2 / hi * 2.0 - 1.0]);
+                    }
+                }
+            }
+            data
+        })
+        .collect();
+    per_cam.concat()
+}
+
+/// `gen_grid` in f64 (cast to float32 at the end).
+fn stereo_grid_f64(
+    frustum: &Frustum,
+    cams: &[CameraGeometry],
+    curr2adj: &[[[f64; 4]; 4]],
+    image_hw: [usize; 2],
+) -> Vec<f32> {
     let (hi, wi) = (image_hw[0] as f64, image_hw[1] as f64);
     let per_cam: Vec<Vec<f32>> = cams
         .par_iter()
@@ -165,6 +231,7 @@ mod tests {
                 stop_m: 3.0,
                 step_m: 1.0,
             },
+            GeometryPrecision::F32,
         );
         let id = [
             [1.0, 0.0, 0.0, 0.0],

@@ -28,7 +28,7 @@ pub struct PoolIndexHost {
 }
 
 impl PoolIndexHost {
-    /// Builds the index from lifted points in `[b][n][d][h][w]` order.
+    /// Builds the index from lifted points in `[b][n][d][h][w]` order (f64 voxel index).
     pub fn from_points(
         points: &[DVec3],
         batch: usize,
@@ -36,16 +36,29 @@ impl PoolIndexHost {
         frustum_dims: [usize; 3],
         grid: &VoxelGridSpec,
     ) -> Self {
+        let voxels: Vec<_> = points.iter().map(|p| grid.index_trunc(*p)).collect();
+        Self::from_voxels(&voxels, batch, num_cams, frustum_dims, grid.dims)
+    }
+
+    /// Builds the index from the voxel of every frustum point (`None`: outside the grid), in
+    /// `[b][n][d][h][w]` order.
+    pub fn from_voxels(
+        voxels: &[Option<[usize; 3]>],
+        batch: usize,
+        num_cams: usize,
+        frustum_dims: [usize; 3],
+        grid_dims: [usize; 3],
+    ) -> Self {
         let [nd, nh, nw] = frustum_dims;
         assert_eq!(
-            points.len(),
+            voxels.len(),
             batch * num_cams * nd * nh * nw,
             "PoolIndexHost: points must be [b][n][d][h][w]"
         );
-        let [gx, gy, gz] = grid.dims;
+        let [gx, gy, gz] = grid_dims;
         let mut entries: Vec<(i64, i64, i64)> = Vec::new();
-        for (i, p) in points.iter().enumerate() {
-            let Some([ix, iy, iz]) = grid.index_trunc(*p) else {
+        for (i, v) in voxels.iter().enumerate() {
+            let Some([ix, iy, iz]) = *v else {
                 continue;
             };
             let w = i % nw;
@@ -62,7 +75,7 @@ impl PoolIndexHost {
             ranks_depth: entries.iter().map(|e| e.1).collect(),
             ranks_feat: entries.iter().map(|e| e.2).collect(),
             batch,
-            grid_dims: grid.dims,
+            grid_dims,
         }
     }
 

@@ -84,6 +84,11 @@ impl Io {
         }
     }
 
+    /// An array as stored.
+    pub fn raw(&self, key: &str) -> &NpyArray {
+        self.get(key)
+    }
+
     fn get(&self, key: &str) -> &NpyArray {
         self.arrays
             .get(key)
