@@ -129,7 +129,8 @@ class StageClock:
     """Attributes wall time (and FLOPs, when a FlopCounterMode is attached) to the current stage;
     `switch(name)` closes the running stage, `inside(name)` runs a nested stage and resumes."""
 
-    def __init__(self, counter=None):
+    def __init__(self, counter=None, sync=None):
+        self.sync = sync or (lambda: None)
         self.seconds = {s: 0.0 for s in STAGES}
         self.flop = {s: 0 for s in STAGES}
         self.counter = counter
@@ -138,6 +139,7 @@ class StageClock:
         self.f0 = 0
 
     def switch(self, name):
+        self.sync()  # a GPU's kernels are asynchronous: stage times need the queue drained
         now = time.perf_counter()
         fl = self.counter.get_total_flops() if self.counter is not None else 0
         if self.current is not None:
@@ -266,11 +268,16 @@ def worker(args):
     import torch
     from torch.utils.flop_counter import FlopCounterMode
     torch.set_num_threads(args.threads)
+    sync = None
+    if args.device != 'cpu':
+        # every factory call of the reference (arange, zeros, the parameters) lands there
+        torch.set_default_device(args.device)
+        sync = torch.cuda.synchronize
     cfg = CONFIGS[args.preset_key]
     m = build_model(cfg, args.seed, args.forecaster)
     imgs, geo = make_inputs(cfg, args.seed)
     rss_built = vm_hwm_bytes()
-    res = {'variant': args.worker, 'rss_after_build_bytes': rss_built}
+    res = {'variant': args.worker, 'rss_after_build_bytes': rss_built, 'device': args.device}
     if args.worker == 'flops':
         res['flop'] = {}
         for variant in args.flop_variants.split(','):
@@ -284,7 +291,7 @@ def worker(args):
     runs = []
     for _ in range(args.runs):
         counter = FlopCounterMode(display=False) if args.flops_in_timed_run else None
-        clock = StageClock(counter)
+        clock = StageClock(counter, sync)
         t0 = time.perf_counter()
         with torch.no_grad():
             if counter is not None:
@@ -292,9 +299,13 @@ def worker(args):
                     logits = timed_forward(m, imgs, geo, clock, slots)
             else:
                 logits = timed_forward(m, imgs, geo, clock, slots)
+        if sync:
+            sync()
         runs.append({'total_s': time.perf_counter() - t0, 'seconds': clock.seconds,
                      'flop': clock.flop if counter is not None else None})
     res['peak_rss_bytes'] = vm_hwm_bytes()
+    if args.device != 'cpu':
+        res['peak_gpu_bytes'] = torch.cuda.max_memory_allocated()
     res['ru_maxrss_bytes'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     res['runs'] = runs
     res['logits_shape'] = list(logits.shape)
@@ -318,7 +329,8 @@ def spawn(args, role, extra=()):
     with tempfile.NamedTemporaryFile(suffix='.json', delete=False) as tmp:
         path = tmp.name
     cmd = [sys.executable, os.path.abspath(__file__), '--_worker', role, '--_out', path,
-           '--threads', str(args.threads), '--seed', str(args.seed), '--runs', str(args.runs)]
+           '--threads', str(args.threads), '--seed', str(args.seed), '--runs', str(args.runs),
+           '--device', args.device]
     cmd += ['--small'] if args.small else []
     cmd += ['--forecaster', args.forecaster]
     cmd += ['--flops-in-timed-run'] if args.flops_in_timed_run else []
@@ -356,6 +368,7 @@ def variant_record(name, res, flop):
             'peak_rss_bytes': res['peak_rss_bytes'], 'rss_after_build_bytes':
             res['rss_after_build_bytes'], 'stages': stages,
             'all_runs_total_s': [r['total_s'] for r in res['runs']],
+            'peak_gpu_bytes': res.get('peak_gpu_bytes'),
             'verify_max_rel_err': res.get('verify_max_rel_err')}
 
 
@@ -371,6 +384,9 @@ def table(rec):
     lines.append(f"| **total** | **{ts:.3f}** | 100 % | {fmt_g(tf)} | {rate} |")
     lines.append(f"\npeak RSS {rec['peak_rss_bytes'] / 2 ** 30:.2f} GiB "
                  f"(after model build {rec['rss_after_build_bytes'] / 2 ** 30:.2f} GiB)")
+    if rec.get('peak_gpu_bytes'):
+        lines.append(f"peak GPU memory (torch.cuda.max_memory_allocated) "
+                     f"{rec['peak_gpu_bytes'] / 2 ** 30:.2f} GiB")
     return '\n'.join(lines)
 
 
@@ -409,6 +425,9 @@ def main():
     p.add_argument('--forecaster', choices=['transformer', 'pdcast'], default='transformer',
                    help='forecast_head: the ForecastingModule (default) or PDCast (reconstructed)')
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--device', default='cpu',
+                   help="torch device of the timed forwards: cpu (default) or cuda[:N]; with a GPU "
+                        "every stage boundary synchronises, --runs > 1 leaves the warm-up out")
     p.add_argument('--runs', type=int, default=1, help='timed forwards per variant (best reported)')
     p.add_argument('--skip-current-slot', action='store_true',
                    help='also time the Rust inference layout (3 horizon slots in the 3D encoder)')
@@ -446,7 +465,8 @@ def main():
     cfg = CONFIGS[args.preset_key]
     out = {'preset': 'small' if args.small else 'official_nuscenes', 'config': cfg,
            'forecaster': args.forecaster,
-           'threads': args.threads, 'dtype': 'float32', 'batch': 1, 'torch': torch.__version__,
+           'threads': args.threads, 'device': args.device, 'dtype': 'float32', 'batch': 1,
+           'torch': torch.__version__,
            'machine': platform.processor() or platform.machine(), 'cpu_count': os.cpu_count(),
            'flops_counted': 'none' if args.no_flops else
            ('timed run' if args.flops_in_timed_run else 'separate untimed forward'),
