@@ -57,6 +57,10 @@ pub struct BenchArgs {
     /// Where to run (see `forecastocc train --help`).
     #[arg(long, default_value = "cpu", value_name = "DEVICE", long_help = crate::DEVICE_HELP)]
     pub device: occ_model::DeviceChoice,
+    /// Float precision of the weights and the arithmetic: f32 (default), or f16 / bf16 on a GPU
+    /// kind whose adapter has that arithmetic (see `forecastocc predict --help`).
+    #[arg(long, default_value = "f32", value_name = "PRECISION")]
+    pub precision: occ_model::Precision,
     /// CPU inference kernels or burn's stock ops.
     #[arg(long, value_enum, default_value_t = KernelsArg::Fast)]
     pub kernels: KernelsArg,
@@ -94,6 +98,7 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         repeat: args.repeat,
         streaming: args.streaming,
         device: args.device,
+        precision: args.precision,
     };
     let report = match &args.weights {
         None => run_bench(&cfg, &opts, |line| eprintln!("bench: {line}"))?,

@@ -293,6 +293,12 @@ pub struct PredictArgs {
     /// Recorded in predict.json.
     #[arg(long, default_value = "cpu", value_name = "DEVICE", long_help = crate::DEVICE_HELP)]
     pub device: occ_model::DeviceChoice,
+    /// Float precision of the weights and the arithmetic: f32 (default, as the official model),
+    /// or f16 / bf16 on a GPU kind (`--device gpu`, `gpu:N`, `gpu-cpu`) whose adapter has that
+    /// arithmetic; the README's "GPUs (wgpu)" gives the error measured against f32. Recorded in
+    /// predict.json.
+    #[arg(long, default_value = "f32", value_name = "PRECISION")]
+    pub precision: occ_model::Precision,
 }
 
 /// The training config of `args`: `--train-config` (or the defaults), then every flag given.
@@ -445,6 +451,7 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         pngs: args.pngs,
         kernels: args.kernels.mode(),
         device: args.device,
+        precision: args.precision,
     };
     let bar = progress_bar(if args.streaming { "stream" } else { "predict" });
     let summary = occ_train::predict_with(&args.weights, &args.data, split, &args.out, &opts, &bar)

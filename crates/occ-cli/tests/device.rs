@@ -1,6 +1,7 @@
 //! `--device` (occ_model::device): a GPU kind in a binary built without the `gpu` feature is a
 //! clear error naming the feature and the build command, on every command that takes it, and an
-//! unknown kind is rejected by the argument parser with the list of kinds.
+//! unknown kind is rejected by the argument parser with the list of kinds. `--precision f16` /
+//! `bf16` on the CPU is refused with the reason (occ_model::precision).
 
 use std::process::Command;
 
@@ -67,4 +68,21 @@ fn an_unknown_device_is_rejected_with_the_kinds() {
         stderr.contains("expected cpu, gpu, gpu:N (N = 0, 1, ...) or gpu-cpu"),
         "{stderr}"
     );
+}
+
+#[test]
+fn reduced_precision_on_the_cpu_and_an_unknown_precision_are_clear_errors() {
+    for p in ["f16", "bf16"] {
+        let (ok, stderr) = run(&["bench", "--preset", "tiny", "--precision", p]);
+        assert!(!ok, "--precision {p} on the CPU succeeded");
+        assert!(
+            stderr.contains(&format!("--precision {p} on --device cpu"))
+                && stderr.contains("the CPU engine computes in float32"),
+            "{p}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{p}: {stderr}");
+    }
+    let (ok, stderr) = run(&["bench", "--preset", "tiny", "--precision", "f8"]);
+    assert!(!ok);
+    assert!(stderr.contains("expected f32, f16 or bf16"), "{stderr}");
 }

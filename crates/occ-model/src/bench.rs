@@ -18,6 +18,7 @@ use crate::device::{DeviceChoice, DeviceError};
 use crate::engine::{Engine, KernelMode};
 use crate::flops::{FlopOptions, estimate};
 use crate::forecastocc::{ForecastOcc, ForwardMode, StageTimes, synthetic_input};
+use crate::precision::Precision;
 use crate::streaming::StreamingForecaster;
 
 /// What to run.
@@ -33,6 +34,8 @@ pub struct BenchOptions {
     pub streaming: bool,
     /// Where it runs ([`crate::device`]).
     pub device: DeviceChoice,
+    /// The float precision ([`crate::precision`]; reduced on a GPU kind only).
+    pub precision: Precision,
 }
 
 /// One stage of one run.
@@ -70,6 +73,9 @@ pub struct BenchReport {
     pub device: String,
     /// `fast` (CPU kernels with Winograd), `direct` (kernels, no Winograd) or `stock` (burn ops).
     pub kernels: String,
+    /// The float precision of weights and arithmetic (`f32`, `f16`, `bf16`).
+    #[serde(default)]
+    pub precision: String,
     /// Worker threads of the rayon pool (burn-flex and the kernels).
     pub threads: usize,
     /// CPU model (`/proc/cpuinfo`).
@@ -198,11 +204,12 @@ fn bench_inner(
     mut progress: impl FnMut(&str),
 ) -> Result<BenchReport, DeviceError> {
     let device = opts.device.device()?;
+    opts.precision.check_device(opts.device, &device)?;
     let t = Instant::now();
-    let model = match model {
+    let model = opts.precision.cast_model(match model {
         Some(m) => m.to_device(&device),
         None => cfg.init(&device),
-    };
+    });
     materialize(&model);
     let init_s = t.elapsed().as_secs_f64();
     progress(&format!("model ready in {init_s:.1} s"));
@@ -276,6 +283,7 @@ fn bench_inner(
             gpu => format!("{gpu} (burn wgpu)"),
         },
         kernels: engine.kernels().name().into(),
+        precision: opts.precision.to_string(),
         threads: rayon::current_num_threads(),
         cpu: cpu_model(),
         avx512: has_avx512(),
@@ -295,11 +303,12 @@ impl BenchReport {
     /// The report as a Markdown table (one row per stage).
     pub fn table_markdown(&self) -> String {
         let mut s = format!(
-            "{} on {} ({} threads, kernels {}, AVX-512 {})\n\n",
+            "{} on {} ({} threads, kernels {}, {}, AVX-512 {})\n\n",
             self.preset,
             self.device,
             self.threads,
             self.kernels,
+            self.precision,
             if self.avx512 { "yes" } else { "no" }
         );
         let stream = self.streaming.as_ref();
@@ -367,6 +376,7 @@ mod tests {
             repeat: 2,
             streaming: true,
             device: DeviceChoice::Cpu,
+            precision: Precision::F32,
         };
         let mut lines = 0;
         let r = run_bench(&cfg, &opts, |_| lines += 1).expect("cpu");

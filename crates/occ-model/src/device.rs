@@ -46,6 +46,16 @@ pub enum DeviceError {
          {GPU_BUILD_COMMAND}"
     )]
     NotBuilt(DeviceChoice),
+    /// A `--precision` the device cannot run ([`crate::precision::Precision::check_device`]).
+    #[error("--precision {precision} on --device {choice}: {reason}")]
+    Precision {
+        /// The device.
+        choice: DeviceChoice,
+        /// The precision asked for.
+        precision: crate::precision::Precision,
+        /// Why not.
+        reason: String,
+    },
     /// wgpu found no such adapter, or could not start it.
     #[error("--device {choice}: {reason}")]
     Unavailable {

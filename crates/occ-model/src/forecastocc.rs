@@ -348,6 +348,9 @@ impl ForecastOcc {
     /// # Shapes
     /// - `images`: `[m, 3, h, w]` -> stereo `[m, c_s, h/4, w/4]`, neck `[m, c, h/16, w/16]`
     pub fn encode_images(&self, images: Tensor<4>) -> EncodedImages {
+        // the images follow the weights' dtype (f16 / bf16 inference, the f64 reference:
+        // `crate::precision`)
+        let images = crate::common::in_dtype_of(images, &self.final_conv.conv.weight.val());
         self.encode_features(self.img_backbone.forward(images).features)
     }
 

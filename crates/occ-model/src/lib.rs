@@ -28,6 +28,7 @@ pub mod neck {
     pub mod second_fpn;
 }
 pub mod ops;
+pub mod precision;
 pub mod streaming;
 pub mod summary;
 pub mod tolerance;
@@ -48,6 +49,7 @@ pub use forecastocc::{
     EncodedFrames, EncodedImages, ForecastOcc, ForecastOccInput, ForecastOccOutput, ForwardMode,
     SampleGeometry, StageTimes, synthetic_input,
 };
+pub use precision::Precision;
 pub use streaming::{StreamError, StreamingForecaster};
 pub use summary::{ModelSummaryError, model_summary};
 pub use view::CameraGeometry;

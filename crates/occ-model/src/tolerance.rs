@@ -233,14 +233,7 @@ pub fn relative_deviation_of(got: &[f64], reference: &[f64]) -> f64 {
 /// Maps the module in place of its running statistics, which burn shares between clones: cast a
 /// fresh copy (built from the same seed or weights), not a clone of a module still in use.
 pub fn to_f64<M: Module>(module: M) -> M {
-    struct ToF64;
-    impl burn::module::ModuleMapper for ToF64 {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            let (id, t, mapper) = param.consume();
-            Param::from_mapped_value(id, t.cast(burn::tensor::FloatDType::F64), mapper)
-        }
-    }
-    module.map(&mut ToF64)
+    crate::precision::cast_floats(module, burn::tensor::FloatDType::F64)
 }
 
 #[cfg(test)]

@@ -39,8 +39,8 @@ use occ_data::nuscenes::Split;
 use occ_eval::predictions::{ForecastGrid, NUM_HORIZONS, prediction_path, write_forecast};
 use occ_model::forecast::ForecasterConfig;
 use occ_model::{
-    DeviceChoice, Engine, ForecastOccConfig, ForecastOccInput, ForwardMode, KernelMode, StageTimes,
-    StreamingForecaster,
+    DeviceChoice, Engine, ForecastOccConfig, ForecastOccInput, ForwardMode, KernelMode, Precision,
+    StageTimes, StreamingForecaster,
 };
 
 use crate::data::{Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource};
@@ -99,6 +99,8 @@ pub struct PredictOptions {
     /// Where it runs ([`occ_model::device`]): the CPU (default; the CPU kernels) or a wgpu
     /// adapter (burn's stock ops).
     pub device: DeviceChoice,
+    /// Float precision ([`occ_model::precision`]): f32 (default), f16 / bf16 on a GPU kind.
+    pub precision: Precision,
 }
 
 impl Default for PredictOptions {
@@ -114,6 +116,7 @@ impl Default for PredictOptions {
             pngs: 0,
             kernels: KernelMode::Fast,
             device: DeviceChoice::Cpu,
+            precision: Precision::F32,
         }
     }
 }
@@ -141,6 +144,10 @@ pub struct PredictSummary {
     /// in summaries written before it was recorded.
     #[serde(default)]
     pub device: String,
+    /// Float precision of weights and arithmetic: `f32`, `f16` or `bf16`
+    /// ([`occ_model::precision`]); empty in summaries written before it was recorded.
+    #[serde(default)]
+    pub precision: String,
     /// The prediction folder.
     pub out_dir: PathBuf,
     /// Method.
@@ -303,6 +310,7 @@ pub fn predict_with(
 ) -> Result<PredictSummary> {
     let started = Instant::now();
     let device = opts.device.device()?;
+    opts.precision.check_device(opts.device, &device)?;
     // a run folder or checkpoint folder resolves to its newest complete checkpoint
     let arch = opts
         .architecture
@@ -311,7 +319,11 @@ pub fn predict_with(
         .transpose()?;
     let loaded = load_weights(checkpoint, arch.as_ref(), opts.use_ema, &device)?;
     let checkpoint = loaded.path.clone();
-    let (mut model, data_cfg, used_ema) = (loaded.model, loaded.data, loaded.used_ema);
+    let (mut model, data_cfg, used_ema) = (
+        opts.precision.cast_model(loaded.model),
+        loaded.data,
+        loaded.used_ema,
+    );
     let mut model_cfg = loaded.model_config;
     if opts.compat {
         model.lift_all_horizons = false;
@@ -472,6 +484,7 @@ pub fn predict_with(
         },
         kernels: kernels.name().into(),
         device: opts.device.to_string(),
+        precision: opts.precision.to_string(),
         out_dir: out_dir.to_path_buf(),
         method: opts.method,
         used_ema,

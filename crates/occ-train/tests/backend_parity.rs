@@ -438,3 +438,33 @@ fn depthwise_conv2d_gradients_match_flex() {
         );
     }
 }
+
+#[test]
+fn f16_inference_on_the_gpu_stays_close_to_f32_and_unsupported_types_are_refused() {
+    use occ_model::Precision;
+    let choice = gpu();
+    let device = choice.device().expect("device");
+    for p in [Precision::F16, Precision::Bf16] {
+        let supported = device.supports_dtype(p.dtype());
+        eprintln!("{choice}: {p} arithmetic supported: {supported}");
+        match p.check_device(choice, &device) {
+            Ok(()) => {
+                assert!(supported);
+                // f16 against flex's f32: the adapter's half arithmetic, and the backends'
+                // own f32 difference (within 1e-4, the_eval_forward_matches_flex)
+                let e = crate::precision::precision_error(DeviceChoice::Cpu, choice, p);
+                assert!(e.rel <= 5e-2, "{p}: rel {:.3e}", e.rel);
+                assert!(e.rel >= 1e-5, "{p}: rel {:.3e}: did it run in {p}?", e.rel);
+                assert!(
+                    e.argmax_agreement >= 0.98,
+                    "{p}: arg-max agreement {:.4}",
+                    e.argmax_agreement
+                );
+            }
+            Err(e) => {
+                assert!(!supported, "{p} supported but refused: {e}");
+                assert!(e.to_string().contains("no arithmetic"), "{e}");
+            }
+        }
+    }
+}

@@ -9,6 +9,7 @@ mod common;
 mod kitti;
 mod loss_parity;
 mod optim_parity;
+mod precision;
 mod predict;
 mod run_folder;
 mod training;

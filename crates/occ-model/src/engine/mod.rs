@@ -118,7 +118,9 @@ impl ForecastOcc {
     /// Folds the weights for the CPU kernels (`winograd`: see [`KernelMode::Fast`]); `None`
     /// when the model's device does not run them ([`runs_cpu_kernels`]).
     pub fn compile_cpu(&self, winograd: bool) -> Option<CpuForecastOcc> {
-        if !runs_cpu_kernels(&self.device()) {
+        // the kernels compute in float32 (reduced precision runs the stock ops: `precision`)
+        let f32_weights = self.final_conv.conv.weight.val().dtype() == burn::tensor::DType::F32;
+        if !runs_cpu_kernels(&self.device()) || !f32_weights {
             return None;
         }
         let [gx, gy, gz] = self.img_view_transformer.config.grid().dims;
