@@ -451,9 +451,10 @@ fn f16_inference_on_the_gpu_stays_close_to_f32_and_unsupported_types_are_refused
             Ok(()) => {
                 assert!(supported);
                 // f16 against flex's f32: the adapter's half arithmetic, and the backends'
-                // own f32 difference (within 1e-4, the_eval_forward_matches_flex)
+                // own f32 difference (within 1e-4, the_eval_forward_matches_flex); measured
+                // on lavapipe (Mesa 22.3.6): 3.1e-3 and 99.35 % (5 of 768 voxels)
                 let e = crate::precision::precision_error(DeviceChoice::Cpu, choice, p);
-                assert!(e.rel <= 5e-2, "{p}: rel {:.3e}", e.rel);
+                assert!(e.rel <= 1.5e-2, "{p}: rel {:.3e}", e.rel);
                 assert!(e.rel >= 1e-5, "{p}: rel {:.3e}: did it run in {p}?", e.rel);
                 assert!(
                     e.argmax_agreement >= 0.98,

@@ -55,6 +55,8 @@ fn resize_last<const D: usize>(x: Tensor<D>, output: usize, align_corners: bool)
         ),
         &x.device(),
     );
+    // in the activations' type: wgpu reads an f32 operand of an f16 matmul as f16 bits
+    let w = crate::common::in_dtype_of(w, &x);
     let mut out_dims = dims;
     out_dims[D - 1] = output;
     x.reshape([rows, input]).matmul(w).reshape(out_dims)
@@ -234,6 +236,21 @@ mod tests {
             let diff = (a - b).abs().max().into_scalar::<f32>();
             assert!(diff < 1e-5, "{size:?} align_corners {ac}: {diff}");
         }
+    }
+
+    #[test]
+    fn the_matmul_form_computes_in_the_input_type() {
+        // an f16 volume (`--precision f16`) stays f16 and close to the f32 result
+        let d = Device::flex();
+        let x = Tensor::<5>::random([1, 2, 2, 3, 4], burn::tensor::Distribution::Default, &d);
+        let want = trilinear_matmul(x.clone(), [4, 6, 8], true);
+        let half = trilinear_matmul(x.cast(burn::tensor::FloatDType::F16), [4, 6, 8], true);
+        assert_eq!(half.dtype(), burn::tensor::DType::F16);
+        let diff = (half.cast(burn::tensor::FloatDType::F32) - want)
+            .abs()
+            .max()
+            .into_scalar::<f32>();
+        assert!(diff < 2e-3, "f16 trilinear off by {diff}");
     }
 
     #[test]
