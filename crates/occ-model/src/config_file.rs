@@ -347,6 +347,15 @@ impl From<GeometryFile> for GeometryPrecision {
     }
 }
 
+impl From<GeometryPrecision> for GeometryFile {
+    fn from(g: GeometryPrecision) -> Self {
+        match g {
+            GeometryPrecision::F32 => GeometryFile::F32,
+            GeometryPrecision::F64 => GeometryFile::F64,
+        }
+    }
+}
+
 impl Default for ViewFile {
     fn default() -> Self {
         let v = official().img_view_transformer;
@@ -360,10 +369,7 @@ impl Default for ViewFile {
             grid_dims: v.grid_dims,
             stereo_group_size: v.stereo_group_size,
             stereo_invalid_bias: v.stereo_invalid_bias,
-            geometry: match v.geometry {
-                GeometryPrecision::F32 => GeometryFile::F32,
-                GeometryPrecision::F64 => GeometryFile::F64,
-            },
+            geometry: v.geometry.into(),
             depth_net: DepthNetFile::default(),
         }
     }

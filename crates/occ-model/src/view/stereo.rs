@@ -69,41 +69,29 @@ fn stereo_grid_f32(
         (image_hw[1] as f64 - 1.0) as f32,
     );
     let min_depth = MIN_WARP_DEPTH_M as f32;
-    let per_cam: Vec<Vec<f32>> = cams
-        .par_iter()
-        .zip(curr2adj)
-        .map(|(cam, k2s)| {
-            let post_rot = g32::mat3_f32(&cam.post_rot);
-            let post_tran = cam.post_tran.map(|v| v as f32);
-            let k = g32::mat3_f32(&cam.intrins);
-            let un = g32::Unproject::new(
-                &post_rot,
-                post_tran,
-                &g32::rotation_f32(k2s),
-                &k,
-                g32::translation_f32(k2s),
-            );
-            let mut data = Vec::with_capacity(frustum.num_points() * 2);
-            for &d in &frustum.depths {
-                for &v in &frustum.vs {
-                    for &u in &frustum.us {
-                        let p = un.apply(u as f32, v as f32, d as f32);
-                        if p[2] < min_depth {
-                            data.extend_from_slice(&[-2.0f32, -2.0]);
-                            continue;
-                        }
-                        let q = g32::matvec(&k, p);
-                        let (x, y) = (q[0] / q[2], q[1] / q[2]);
-                        let x2 = post_rot[0][0] * x + post_rot[0][1] * y + post_tran[0];
-                        let y2 = post_rot[1][0] * x + post_rot[1][1] * y + post_tran[1];
-                        data.extend_from_slice(&[x2 / wi * 2.0 - 1.0, y2 / hi * 2.0 - 1.0]);
-                    }
-                }
+    grid_per_camera(frustum, cams, curr2adj, |cam, k2s| {
+        let post_rot = g32::mat3_f32(&cam.post_rot);
+        let post_tran = cam.post_tran.map(|v| v as f32);
+        let k = g32::mat3_f32(&cam.intrins);
+        let un = g32::Unproject::new(
+            &post_rot,
+            post_tran,
+            &g32::rotation_f32(k2s),
+            &k,
+            g32::translation_f32(k2s),
+        );
+        move |u, v, d| {
+            let p = un.apply(u as f32, v as f32, d as f32);
+            if p[2] < min_depth {
+                return [-2.0, -2.0];
             }
-            data
-        })
-        .collect();
-    per_cam.concat()
+            let q = g32::matvec(&k, p);
+            let (x, y) = (q[0] / q[2], q[1] / q[2]);
+            let x2 = post_rot[0][0] * x + post_rot[0][1] * y + post_tran[0];
+            let y2 = post_rot[1][0] * x + post_rot[1][1] * y + post_tran[1];
+            [x2 / wi * 2.0 - 1.0, y2 / hi * 2.0 - 1.0]
+        }
+    })
 }
 
 /// `gen_grid` in f64 (cast to float32 at the end).
@@ -114,41 +102,60 @@ fn stereo_grid_f64(
     image_hw: [usize; 2],
 ) -> Vec<f32> {
     let (hi, wi) = (image_hw[0] as f64, image_hw[1] as f64);
+    grid_per_camera(frustum, cams, curr2adj, |cam, k2s| {
+        let post_rot = mat3(&cam.post_rot);
+        let inv_post = post_rot.inverse();
+        let post_t = DVec3::from_array(cam.post_tran);
+        let k = mat3(&cam.intrins);
+        let rot = mat3(&[
+            [k2s[0][0], k2s[0][1], k2s[0][2]],
+            [k2s[1][0], k2s[1][1], k2s[1][2]],
+            [k2s[2][0], k2s[2][1], k2s[2][2]],
+        ]);
+        let trans = DVec3::new(k2s[0][3], k2s[1][3], k2s[2][3]);
+        let combine: DMat3 = rot * k.inverse();
+        move |u, v, d| {
+            let p = inv_post * (DVec3::new(u, v, d) - post_t);
+            let p = DVec3::new(p.x * p.z, p.y * p.z, p.z);
+            let p = combine * p + trans;
+            if p.z < MIN_WARP_DEPTH_M {
+                return [-2.0, -2.0];
+            }
+            let q = k * p;
+            let uv = DVec2::new(q.x / q.z, q.y / q.z);
+            let uv = DVec2::new(
+                post_rot.x_axis.x * uv.x + post_rot.y_axis.x * uv.y + post_t.x,
+                post_rot.x_axis.y * uv.x + post_rot.y_axis.y * uv.y + post_t.y,
+            );
+            let gx = uv.x / (wi - 1.0) * 2.0 - 1.0;
+            let gy = uv.y / (hi - 1.0) * 2.0 - 1.0;
+            [gx as f32, gy as f32]
+        }
+    })
+}
+
+/// The sampling positions of every frustum point, `[cam][d][h][w][x, y]`, cameras in parallel:
+/// `warp_of` builds one camera's map from a frustum point `(u, v, d)` to its position in the
+/// older image (`(-2, -2)` where the point is behind it), in either precision.
+fn grid_per_camera<W>(
+    frustum: &Frustum,
+    cams: &[CameraGeometry],
+    curr2adj: &[[[f64; 4]; 4]],
+    warp_of: impl Fn(&CameraGeometry, &[[f64; 4]; 4]) -> W + Sync,
+) -> Vec<f32>
+where
+    W: Fn(f64, f64, f64) -> [f32; 2],
+{
     let per_cam: Vec<Vec<f32>> = cams
         .par_iter()
         .zip(curr2adj)
         .map(|(cam, k2s)| {
+            let warp = warp_of(cam, k2s);
             let mut data = Vec::with_capacity(frustum.num_points() * 2);
-            let post_rot = mat3(&cam.post_rot);
-            let inv_post = post_rot.inverse();
-            let post_t = DVec3::from_array(cam.post_tran);
-            let k = mat3(&cam.intrins);
-            let rot = mat3(&[
-                [k2s[0][0], k2s[0][1], k2s[0][2]],
-                [k2s[1][0], k2s[1][1], k2s[1][2]],
-                [k2s[2][0], k2s[2][1], k2s[2][2]],
-            ]);
-            let trans = DVec3::new(k2s[0][3], k2s[1][3], k2s[2][3]);
-            let combine: DMat3 = rot * k.inverse();
             for &d in &frustum.depths {
                 for &v in &frustum.vs {
                     for &u in &frustum.us {
-                        let p = inv_post * (DVec3::new(u, v, d) - post_t);
-                        let p = DVec3::new(p.x * p.z, p.y * p.z, p.z);
-                        let p = combine * p + trans;
-                        if p.z < MIN_WARP_DEPTH_M {
-                            data.extend_from_slice(&[-2.0f32, -2.0]);
-                            continue;
-                        }
-                        let q = k * p;
-                        let uv = DVec2::new(q.x / q.z, q.y / q.z);
-                        let uv = DVec2::new(
-                            post_rot.x_axis.x * uv.x + post_rot.y_axis.x * uv.y + post_t.x,
-                            post_rot.x_axis.y * uv.x + post_rot.y_axis.y * uv.y + post_t.y,
-                        );
-                        let gx = uv.x / (wi - 1.0) * 2.0 - 1.0;
-                        let gy = uv.y / (hi - 1.0) * 2.0 - 1.0;
-                        data.extend_from_slice(&[gx as f32, gy as f32]);
+                        data.extend_from_slice(&warp(u, v, d));
                     }
                 }
             }
@@ -218,6 +225,37 @@ pub fn cost_volume(
 mod tests {
     use super::*;
     use crate::view::frustum::DepthBins;
+
+    #[test]
+    fn both_precisions_give_the_same_grid() {
+        // a moved camera (rotation about z and a translation) at the official input size
+        let cam = CameraGeometry::pinhole_forward(560.0, [351.5, 127.5], [0.0, 0.0, 1.5]);
+        let (c, s) = (0.05f64.cos(), 0.05f64.sin());
+        let k2s = [
+            [c, -s, 0.0, 0.4],
+            [s, c, 0.0, -0.1],
+            [0.0, 0.0, 1.0, 0.05],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        let bins = DepthBins {
+            start_m: 1.0,
+            stop_m: 45.0,
+            step_m: 0.5,
+        };
+        let grid = |p| {
+            let f = Frustum::new([256, 704], [64, 176], bins, p);
+            stereo_grid_values(&f, &[cam, cam], &[k2s, k2s], [256, 704])
+        };
+        let (a, b) = (grid(GeometryPrecision::F32), grid(GeometryPrecision::F64));
+        assert_eq!(a.len(), 2 * 88 * 64 * 176 * 2);
+        let invalid = a.iter().filter(|v| **v == -2.0).count();
+        assert_eq!(invalid, b.iter().filter(|v| **v == -2.0).count());
+        let diff = a
+            .iter()
+            .zip(&b)
+            .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(diff < 1e-4, "f32 and f64 grids differ by {diff}");
+    }
 
     #[test]
     fn identity_warp_samples_the_same_pixel() {
