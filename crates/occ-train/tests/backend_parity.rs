@@ -24,6 +24,7 @@ use occ_train::state::host_state;
 use occ_train::trainer::Stage;
 use occ_train::trainer::collate;
 
+use crate::common::host;
 use crate::training_parity::{
     Fixture, assert_rel, assert_tensors, grads_to_host, lr_at, rel_max, update_allowance,
 };
@@ -34,14 +35,6 @@ fn gpu() -> DeviceChoice {
         s.parse()
             .unwrap_or_else(|e| panic!("OCC_TEST_DEVICE={s}: {e}"))
     })
-}
-
-/// A tensor's values on the host, flattened.
-fn host<const D: usize>(t: burn::Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32")
 }
 
 /// A tensor of `dims` holding [`values`] of `seed`, the same on every backend.

@@ -15,6 +15,7 @@ use occ_model::{DeviceChoice, ForwardMode, Precision};
 use occ_train::trainer::Stage;
 use occ_train::trainer::collate;
 
+use crate::common::host;
 use crate::training_parity::{Fixture, rel_max};
 
 /// How far a reduced-precision eval forward is from float32.
@@ -24,13 +25,6 @@ pub(crate) struct PrecisionError {
     pub(crate) rel: f64,
     /// Share of voxels (all horizons) with the same arg-max class.
     pub(crate) argmax_agreement: f64,
-}
-
-fn host<const D: usize>(t: burn::Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32")
 }
 
 /// Arg-max over the last axis of `[.., classes]` values.

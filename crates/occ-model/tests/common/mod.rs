@@ -86,10 +86,6 @@ impl Io {
 
     /// An array as stored.
     pub fn raw(&self, key: &str) -> &NpyArray {
-        self.get(key)
-    }
-
-    fn get(&self, key: &str) -> &NpyArray {
         self.arrays
             .get(key)
             .unwrap_or_else(|| panic!("{}/io.npz: no array {key:?}", self.case))
@@ -97,14 +93,14 @@ impl Io {
 
     /// An array as a rank-`D` f32 tensor.
     pub fn tensor<const D: usize>(&self, key: &str, device: &Device) -> Tensor<D> {
-        let a = self.get(key);
+        let a = self.raw(key);
         assert_eq!(a.shape().len(), D, "{key}: rank {:?}", a.shape());
         Tensor::from_data(TensorData::new(as_f32(a), a.shape().to_vec()), device)
     }
 
     /// An array as f64 values with its shape.
     pub fn f64s(&self, key: &str) -> (Vec<usize>, Vec<f64>) {
-        let a = self.get(key);
+        let a = self.raw(key);
         let v = match a.dtype() {
             Dtype::F64 => a.to_f64_vec().expect("f64"),
             _ => as_f32(a).iter().map(|&v| v as f64).collect(),

@@ -84,3 +84,11 @@ pub fn floats(a: &occ_data::npz::NpyArray) -> Vec<f64> {
         })
         .expect("a float array")
 }
+
+/// A tensor's values on the host, flattened, as f32 (whatever its dtype).
+pub fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32")
+}
