@@ -66,6 +66,12 @@ pub struct ForecastOccConfig {
     /// Freeze backbone + neck (no gradients, eval-mode BN), as the official training does.
     #[config(default = true)]
     pub freeze_image_encoder: bool,
+    /// An auxiliary 1x1 conv from the DepthNet's context features to the class logits
+    /// (`image_semantic_head`), which training supervises with per-pixel classes of the LiDAR
+    /// points ([`crate::ForecastOcc::image_semantic_head`]). Not in the official model (off in
+    /// every official preset); inference never runs it.
+    #[config(default = false)]
+    pub image_semantic_head: bool,
 }
 
 fn nuscenes_view(depth_net: DepthNetConfig) -> ViewTransformerConfig {
@@ -196,7 +202,8 @@ impl ForecastOccConfig {
     /// [-1, 5.4) m), for the demo: all 6 cameras at 64x128, a 40x40x4 grid of 2 m voxels from
     /// `(-40, -40, -1)` (z up to 7 m: voxels are cubes, and 3 layers would stop at 5 m), and 19
     /// depth bins from 1 m in 3 m steps (1..=55 m, as far as the grid's corner voxel centres at
-    /// ~55 m; the official bins stop at 45 m for a grid whose corners are at 57 m).
+    /// ~55 m; the official bins stop at 45 m for a grid whose corners are at 57 m), with the
+    /// training-only [`Self::image_semantic_head`] that the demo's stage 1 supervises.
     pub fn demo() -> Self {
         let mut cfg = Self::tiny().with_cameras(6);
         let view = &mut cfg.img_view_transformer;
@@ -205,6 +212,7 @@ impl ForecastOccConfig {
         view.voxel_size_m = 2.0;
         view.grid_dims = [40, 40, 4];
         view.depth_net.depth_channels = view.depth_bins().len();
+        cfg.image_semantic_head = true;
         cfg
     }
 

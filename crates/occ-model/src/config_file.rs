@@ -107,6 +107,8 @@ pub struct ModelFile {
     pub lift_all_horizons: bool,
     /// Freeze backbone + neck with eval-mode BN. Default `true`.
     pub freeze_image_encoder: bool,
+    /// The training-only image semantic head (not official). Default `false`.
+    pub image_semantic_head: bool,
     /// `[img_backbone]`.
     pub img_backbone: BackboneFile,
     /// `[img_neck]`.
@@ -138,6 +140,7 @@ impl Default for ModelFile {
             num_cams: o.num_cams,
             lift_all_horizons: o.lift_all_horizons,
             freeze_image_encoder: o.freeze_image_encoder,
+            image_semantic_head: o.image_semantic_head,
             img_backbone: BackboneFile::default(),
             img_neck: NeckFile::default(),
             forecast_head: ForecastFile::default(),
@@ -900,7 +903,8 @@ impl ModelFile {
             self.num_cams,
         )
         .with_lift_all_horizons(self.lift_all_horizons)
-        .with_freeze_image_encoder(self.freeze_image_encoder);
+        .with_freeze_image_encoder(self.freeze_image_encoder)
+        .with_image_semantic_head(self.image_semantic_head);
         cfg.check_values()?;
         Ok(cfg)
     }

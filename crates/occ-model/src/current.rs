@@ -17,6 +17,9 @@ pub struct CurrentOutput {
     pub logits: Tensor<5>,
     /// Depth distribution of frame `t`, `[b n, d, h, w]` (the depth loss's input).
     pub depth: Tensor<4>,
+    /// Context features of frame `t`, `[b n, c, h, w]` (what is lifted; the input of
+    /// [`ForecastOcc::image_semantic_head`]).
+    pub context: Tensor<4>,
 }
 
 impl ForecastOcc {
@@ -107,6 +110,7 @@ impl ForecastOcc {
         CurrentOutput {
             logits,
             depth: cur_out.depth,
+            context: cur_out.context,
         }
     }
 }

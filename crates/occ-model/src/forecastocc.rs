@@ -16,6 +16,7 @@
 //! them on burn's ops, the compiled CPU engine ([`crate::engine`]) on its kernels.
 
 use burn::nn::Linear;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::prelude::*;
 
 use crate::backbone::efficientnet::EfficientNet;
@@ -229,6 +230,10 @@ pub struct ForecastOcc {
     pub num_horizons: usize,
     /// See [`ForecastOccConfig::lift_all_horizons`].
     pub lift_all_horizons: bool,
+    /// Training-only head on the current frame's context features, `[m, C_ctx, h, w] ->
+    /// [m, classes, h, w]` ([`ForecastOccConfig::image_semantic_head`]; `None` in the official
+    /// model, so its state dict is unchanged).
+    pub image_semantic_head: Option<Conv2d>,
 }
 
 /// Encoded images.
@@ -338,6 +343,9 @@ impl ForecastOccConfig {
             num_context: self.num_context(),
             num_horizons: self.num_horizons(),
             lift_all_horizons: self.lift_all_horizons,
+            image_semantic_head: self
+                .image_semantic_head
+                .then(|| Conv2dConfig::new([ctx, self.head.num_classes], [1, 1]).init(device)),
         }
     }
 }

@@ -53,6 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         augment: false,
         with_depth: config.data.depth,
         with_labels: true,
+        with_semantics: false,
     };
     let source = WindowSource::open(&model_cfg, &config.data, &data, Split::Train, mode)?;
     let windows: Vec<_> = (0..samples.min(source.len()))

@@ -134,6 +134,7 @@ mod tests {
             },
             labels: vec![labels, vec![1; 4]],
             depth: Vec::new(),
+            semantics: Vec::new(),
         };
         let source = InMemorySource {
             samples: vec![sample(vec![0, 1, 1, 255]), sample(vec![2, 2, 2, 1])],

@@ -23,7 +23,7 @@ use occ_core::geometry::{mat4_from_rows, mat4_rows, rigid_inverse};
 use occ_core::grid::VoxelGridSpec;
 use occ_data::camera_input::{
     AugMode, CameraInputConfig, FrameSelection, ImageAugConfig, NUM_CAMS, WindowInputs,
-    load_window_inputs, window_depth_targets,
+    load_window_inputs, semantic_targets, window_depth_targets,
 };
 use occ_data::nuscenes::{CAMS_FORECASTOCC, NuScenes, Split};
 use occ_data::occ3d::read_semantics;
@@ -47,6 +47,10 @@ pub struct Sample {
     pub labels: Vec<Vec<u8>>,
     /// LiDAR depth maps `[n, h, w]` (0 = empty), same frames as `labels`; empty = no depth loss.
     pub depth: Vec<Vec<f32>>,
+    /// Per-pixel classes of the current frame's LiDAR points `[n, h, w]`
+    /// ([`occ_data::camera_input::semantic_targets`], 255 = none); empty = no image semantic
+    /// loss.
+    pub semantics: Vec<u8>,
 }
 
 /// A host batch.
@@ -386,6 +390,8 @@ pub struct WindowSource {
     /// for inference, which then needs no `gts/` folder (the nuScenes test split, a
     /// camera-only deployment); [`Sample::labels`] is empty then.
     pub with_labels: bool,
+    /// Compute the current frame's per-pixel semantic targets ([`Sample::semantics`]).
+    pub with_semantics: bool,
 }
 
 /// What a [`WindowSource`] loads.
@@ -399,6 +405,9 @@ pub struct SourceMode {
     pub with_depth: bool,
     /// Occ3D labels ([`WindowSource::with_labels`]; SemanticKITTI sources always read theirs).
     pub with_labels: bool,
+    /// Per-pixel semantic targets of the current frame ([`Sample::semantics`]; nuScenes +
+    /// Occ3D only).
+    pub with_semantics: bool,
 }
 
 impl SourceMode {
@@ -409,6 +418,7 @@ impl SourceMode {
         augment: false,
         with_depth: false,
         with_labels: false,
+        with_semantics: false,
     };
 }
 
@@ -478,6 +488,7 @@ impl WindowSource {
             augment: mode.augment,
             with_depth: mode.with_depth,
             with_labels: mode.with_labels,
+            with_semantics: mode.with_semantics,
         })
     }
 
@@ -519,10 +530,21 @@ impl WindowSource {
         let gts = window.gt_paths(&self.occ_root);
         let used = if self.with_future { 4 } else { 1 };
         let labelled = if self.with_labels { used } else { 0 };
-        let labels = gts[..labelled]
+        let occ3d = gts[..labelled.max(usize::from(self.with_semantics))]
             .iter()
-            .map(|p| read_semantics(p).map(|s| resample_labels(&s, &self.grid)))
+            .map(read_semantics)
             .collect::<occ_data::Result<Vec<_>>>()?;
+        let labels = occ3d[..labelled]
+            .iter()
+            .map(|s| resample_labels(s, &self.grid))
+            .collect();
+        let semantics = match (self.with_semantics, occ3d.first()) {
+            (true, Some(current)) => {
+                let maps = semantic_targets(&self.nusc, &window.current, &inputs, current)?;
+                select_cams(&maps, &self.cams, h * w)
+            }
+            _ => Vec::new(),
+        };
         let depth = if self.with_depth {
             let maps = window_depth_targets(&self.nusc, window, &inputs)?;
             maps[..used]
@@ -538,6 +560,7 @@ impl WindowSource {
             geometry,
             labels,
             depth,
+            semantics,
         })
     }
 }
@@ -575,10 +598,11 @@ pub fn sample_from_inputs(inputs: &WindowInputs, cams: &[usize], num_context: us
         geometry: window_geometry(inputs, cams, num_context),
         labels: Vec::new(),
         depth: Vec::new(),
+        semantics: Vec::new(),
     }
 }
 
-fn select_cams(maps: &[f32], cams: &[usize], plane: usize) -> Vec<f32> {
+fn select_cams<T: Copy>(maps: &[T], cams: &[usize], plane: usize) -> Vec<T> {
     cams.iter()
         .flat_map(|&c| maps[c * plane..(c + 1) * plane].iter().copied())
         .collect()
@@ -646,6 +670,7 @@ mod tests {
                 },
                 labels: vec![],
                 depth: vec![],
+                semantics: vec![],
             })
         }
     }

@@ -27,6 +27,10 @@
 //! stage-1 occupancy CE is weighted by inverse-sqrt class frequency
 //! ([`ClassWeighting::InverseSqrt`]; no gain at 300 steps, +0.46 val mIoU at 560 and more
 //! classes learnt: README, "The demo's recipe"); the other runs keep the official unweighted CE.
+//! The nuScenes stage 1 also trains the preset's image semantic head
+//! ([`TrainConfig::image_semantic_weight`] 1.0, not official): each camera's context features
+//! are asked for the classes of the LiDAR points that land in them, a direct signal to the
+//! from-scratch image encoder (+0.49 to +0.69 val mIoU at 600 steps over two seeds).
 //!
 //! The image encoder is trained in stage 1 and frozen (eval mode) in the two stage-2 runs, as
 //! `train` does by default ([`TrainConfig::train_image_encoder`] unset) and as the official
@@ -170,6 +174,14 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig 
             ClassWeighting::InverseSqrt
         } else {
             ClassWeighting::None
+        },
+        // nuScenes stage 1: the image semantic loss (the LiDAR points' Occ3D classes on the
+        // context features; not official), +0.69 / +0.49 val mIoU at 600 steps over seeds 0 / 1
+        // (README, "The demo's recipe")
+        image_semantic_weight: if kind == DemoRunKind::Stage1 {
+            1.0
+        } else {
+            0.0
         },
         checkpoint_every: 50,
         keep_checkpoints: 2,
@@ -442,6 +454,21 @@ mod tests {
         }
         assert_eq!(s1.stage, Stage::Current);
         assert!(s1.resume);
+        // only the nuScenes stage 1 has the image semantic loss, and its preset the head
+        assert_eq!(s1.image_semantic_weight, 1.0);
+        assert!(s1.model_config().expect("stage 1").image_semantic_head);
+        assert!(s1.validate().is_ok());
+        for kind in [
+            DemoRunKind::ForecastOcc,
+            DemoRunKind::Naive,
+            DemoRunKind::Pdcast,
+            DemoRunKind::KittiStage1,
+            DemoRunKind::KittiForecastOcc,
+        ] {
+            let c = demo_config(kind, 3, 100);
+            assert_eq!(c.image_semantic_weight, 0.0, "{kind:?}");
+            assert!(c.validate().is_ok(), "{kind:?}");
+        }
         // stage 1 trains the image encoder, both stage-2 runs keep it frozen (module docs)
         assert!(!s1.model_config().expect("stage 1").freeze_image_encoder);
         let naive = demo_config(DemoRunKind::Naive, 3, 100);

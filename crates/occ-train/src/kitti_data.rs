@@ -325,6 +325,7 @@ impl KittiSource {
             geometry: self.geometry(s, post),
             labels,
             depth,
+            semantics: Vec::new(),
         })
     }
 }

@@ -10,6 +10,8 @@
 //! - Depth BCE (§4.3): LiDAR depth -> per-patch minimum of the non-zero depths -> bin -> 88-dim
 //!   one-hot; BCE summed over foreground patches x bins / max(1, #fg), weight 0.05, logs clamped
 //!   at -100 (PyTorch `binary_cross_entropy`).
+//! - Image semantic CE (not official, off by default): soft per-patch class targets from the
+//!   LiDAR points' Occ3D classes on the DepthNet's context features ([`image_semantic_ce`]).
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -283,6 +285,76 @@ pub fn depth_bce(pred: Tensor<4>, one_hot: Tensor<4>, fg: Tensor<3>) -> Tensor<1
     (bce * fg).sum() / num_fg
 }
 
+/// Soft per-patch class targets of the image semantic loss (not official; the demo's
+/// auxiliary signal, README "The demo's recipe"): each `downsample x downsample` patch of a
+/// per-pixel label map (`NO_LABEL` = 255 where no LiDAR point lands) becomes the class
+/// histogram of its labelled pixels, normalised to sum 1, and a foreground flag (1 when the
+/// patch holds any labelled pixel). Returns `(targets [m, h, w, classes], fg [m, h, w])` with
+/// `h = height / downsample`, `w = width / downsample`; labels `>= classes` count as unlabelled.
+///
+/// # Panics
+/// If `labels` is not `m x height x width` or the size is not a multiple of `downsample`.
+pub fn semantic_patch_targets(
+    labels: &[u8],
+    m: usize,
+    [height, width]: [usize; 2],
+    downsample: usize,
+    classes: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let ds = downsample;
+    assert_eq!(
+        labels.len(),
+        m * height * width,
+        "semantic_patch_targets: size"
+    );
+    assert!(
+        height.is_multiple_of(ds) && width.is_multiple_of(ds),
+        "semantic_patch_targets: {height}x{width} not a multiple of {ds}"
+    );
+    let (h, w) = (height / ds, width / ds);
+    let mut targets = vec![0f32; m * h * w * classes];
+    let mut fg = vec![0f32; m * h * w];
+    for map in 0..m {
+        for pi in 0..h {
+            for pj in 0..w {
+                let cell = (map * h + pi) * w + pj;
+                let hist = &mut targets[cell * classes..(cell + 1) * classes];
+                let mut count = 0u32;
+                for y in pi * ds..(pi + 1) * ds {
+                    let row = &labels[(map * height + y) * width..][..width];
+                    for &c in &row[pj * ds..(pj + 1) * ds] {
+                        if usize::from(c) < classes {
+                            hist[usize::from(c)] += 1.0;
+                            count += 1;
+                        }
+                    }
+                }
+                if count > 0 {
+                    let inv = 1.0 / count as f32;
+                    hist.iter_mut().for_each(|v| *v *= inv);
+                    fg[cell] = 1.0;
+                }
+            }
+        }
+    }
+    (targets, fg)
+}
+
+/// Soft-target cross-entropy of the image semantic head over the foreground patches:
+/// `sum_fg (-sum_c q_c log softmax(x)_c) / max(1, #fg)`.
+///
+/// # Shapes
+/// - `logits`: `[m, C, h, w]`; `targets`: `[m, h, w, C]`; `fg`: `[m, h, w]`
+pub fn image_semantic_ce(logits: Tensor<4>, targets: Tensor<4>, fg: Tensor<3>) -> Tensor<1> {
+    let [m, c, h, w] = logits.dims();
+    let logp = log_softmax(logits.permute([0, 2, 3, 1]).reshape([m * h * w, c]), 1);
+    let q = targets.reshape([m * h * w, c]);
+    let fg = fg.reshape([m * h * w, 1]);
+    let num_fg = fg.clone().sum().clamp_min(1.0);
+    let ce = (q * logp).sum_dim(1).neg();
+    (ce * fg).sum() / num_fg
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -297,6 +369,36 @@ mod tests {
 
     fn scalar(t: Tensor<1>) -> f64 {
         f64::from(t.into_scalar::<f32>())
+    }
+
+    #[test]
+    fn semantic_patch_targets_are_the_labelled_pixels_histogram() {
+        // one 2x4 map, patches of 2: left patch {3, 3, 5, unlabelled}, right all unlabelled
+        let labels = [3, 3, 255, 255, 5, 255, 255, 255];
+        let (t, fg) = semantic_patch_targets(&labels, 1, [2, 4], 2, 6);
+        assert_eq!(fg, vec![1.0, 0.0]);
+        let third = 1.0 / 3.0;
+        assert_eq!(&t[..6], &[0.0, 0.0, 0.0, 2.0 * third, 0.0, third]);
+        assert!(t[6..].iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn image_semantic_ce_is_the_soft_cross_entropy_of_the_foreground() {
+        // two patches of 2 classes; only the first is foreground
+        let logits = Tensor::<4>::from_data(
+            TensorData::new(vec![0.0f32, 1.0, 2.0, -1.0], [1, 2, 1, 2]),
+            &dev(),
+        );
+        let q = Tensor::<4>::from_data(
+            TensorData::new(vec![0.25f32, 0.75, 1.0, 0.0], [1, 1, 2, 2]),
+            &dev(),
+        );
+        let fg = Tensor::<3>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 1, 2]), &dev());
+        // patch 0 has logits (0, 2): log p = (-2 - ln(1 + e^-2), -ln(1 + e^-2))
+        let l = (1.0f64 + (-2.0f64).exp()).ln();
+        let want = 0.25 * (2.0 + l) + 0.75 * l;
+        let got = scalar(image_semantic_ce(logits, q, fg));
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
     }
 
     fn close(a: f64, b: f64, tol: f64) {

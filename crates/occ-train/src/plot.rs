@@ -17,11 +17,12 @@ const H: u32 = 480;
 pub const SMOOTHING: usize = 20;
 
 /// Series keys of `metrics.jsonl`, legend labels and colours.
-pub const SERIES: [(&str, &str, [u8; 3]); 4] = [
+pub const SERIES: [(&str, &str, [u8; 3]); 5] = [
     ("loss", "total", [0, 0, 0]),
     ("loss_occ", "occupancy CE", [30, 90, 220]),
     ("loss_fsa", "alignment (FSA, x30 per layer)", [220, 40, 40]),
     ("loss_depth", "depth BCE (x0.05)", [20, 160, 60]),
+    ("loss_semantic", "image semantic CE", [200, 120, 0]),
 ];
 
 /// One curve: legend label, `(step, value)` points and an RGB colour.

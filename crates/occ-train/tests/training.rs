@@ -251,3 +251,84 @@ fn class_weights_change_the_stage_one_loss_and_stay_deterministic() {
     );
     assert!(weighted.iter().all(|l| l.is_finite() && *l > 0.0));
 }
+
+/// The tiny preset with the image semantic head (configs/tiny.toml + the top-level key).
+fn tiny_with_semantic_head() -> String {
+    let text = include_str!("../../../configs/tiny.toml");
+    let table = text.find("\n[").expect("a table in tiny.toml");
+    format!(
+        "{}\nimage_semantic_head = true\n{}",
+        &text[..table],
+        &text[table..]
+    )
+}
+
+#[test]
+fn the_image_semantic_loss_trains_the_head_and_is_checked() {
+    let _guard = serial();
+    let cfg = ForecastOccConfig::tiny();
+    let [hi, wi] = cfg.img_view_transformer.image_size;
+    let pixels = cfg.num_cams * hi * wi;
+    // per-pixel classes: road in the lower half of every image, manmade above, a few unlabelled
+    let samples = (0..2)
+        .map(|k| {
+            let mut s = crate::common::tiny_sample(&cfg, k);
+            s.semantics = (0..pixels)
+                .map(|i| match (i % (hi * wi)) / wi {
+                    r if r % 5 == 0 => 255,
+                    r if r >= hi / 2 => 11,
+                    _ => 15,
+                })
+                .collect();
+            s
+        })
+        .collect();
+    let source: Arc<dyn SampleSource> = Arc::new(InMemorySource { samples });
+    let config = TrainConfig {
+        model_toml: Some(tiny_with_semantic_head()),
+        max_steps: Some(20),
+        lr: 1e-2,
+        image_semantic_weight: 1.0,
+        ..base(Stage::Current)
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    train_with_source(&config, source.clone(), dir.path(), &NoProgress).expect("train");
+    let losses: Vec<f64> = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
+        .expect("metrics")
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).expect("json");
+            v["loss_semantic"].as_f64().expect("loss_semantic")
+        })
+        .collect();
+    assert_eq!(losses.len(), 20);
+    // two patterns of two classes: the head learns them
+    assert!(
+        losses[19] < 0.5 * losses[0],
+        "semantic loss did not fall: {losses:?}"
+    );
+
+    // without the head, and in stage 2, the weight is refused before anything is written
+    for (bad, why) in [
+        (
+            TrainConfig {
+                model_toml: None,
+                ..config.clone()
+            },
+            "image_semantic_head",
+        ),
+        (
+            TrainConfig {
+                stage: Stage::Forecast,
+                ..config.clone()
+            },
+            "stage-1",
+        ),
+    ] {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let err = train_with_source(&bad, source.clone(), &dir.path().join("run"), &NoProgress)
+            .expect_err("refused");
+        assert!(err.to_string().contains(why), "{err}");
+        assert!(!dir.path().join("run").exists());
+    }
+}

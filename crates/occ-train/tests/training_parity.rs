@@ -130,6 +130,7 @@ impl Fixture {
                     .map(<[u8]>::to_vec)
                     .collect(),
                 depth: slot(&depth, 4),
+                semantics: Vec::new(),
             }],
         }
     }

@@ -44,12 +44,28 @@ pub fn depth_map_in_range<const N: usize>(
     lidar2img: &[[f32; 4]; 3],
     post_rot: &[[f32; 3]; 3],
     post_tran: &[f32; 3],
-    [height, width]: [usize; 2],
+    size: [usize; 2],
     range: (f32, f32),
 ) -> Vec<f32> {
-    let mut depth = vec![0f32; height * width];
+    nearest_points(points, lidar2img, post_rot, post_tran, size, range)
+        .into_iter()
+        .map(|hit| hit.map_or(0.0, |(z, _)| z))
+        .collect()
+}
+
+/// The projection of [`depth_map_in_range`]: per pixel (`[height, width]` row-major) the
+/// nearest kept point as `(depth, index into points)`, `None` where no point lands.
+pub(crate) fn nearest_points<const N: usize>(
+    points: &[[f32; N]],
+    lidar2img: &[[f32; 4]; 3],
+    post_rot: &[[f32; 3]; 3],
+    post_tran: &[f32; 3],
+    [height, width]: [usize; 2],
+    range: (f32, f32),
+) -> Vec<Option<(f32, usize)>> {
+    let mut nearest: Vec<Option<(f32, usize)>> = vec![None; height * width];
     let m = lidar2img;
-    for p in points {
+    for (index, p) in points.iter().enumerate() {
         let cam: [f32; 3] =
             [0, 1, 2].map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]);
         let img = [cam[0] / cam[2], cam[1] / cam[2], cam[2]];
@@ -67,12 +83,12 @@ pub fn depth_map_in_range<const N: usize>(
         if !(z >= range.0 && z < range.1) {
             continue;
         }
-        let cell = &mut depth[v as usize * width + u as usize];
-        if *cell == 0.0 || z < *cell {
-            *cell = z;
+        let cell = &mut nearest[v as usize * width + u as usize];
+        if cell.is_none_or(|(d, _)| z < d) {
+            *cell = Some((z, index));
         }
     }
-    depth
+    nearest
 }
 
 /// `K · camera_from_lidar` for one camera file and one lidar file (official-spec.md §4.3:

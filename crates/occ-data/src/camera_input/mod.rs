@@ -1,6 +1,7 @@
 //! Camera inputs of a window, as BEVDet's `PrepareImageInputs` builds them
 //! (official-spec.md §8.3, §1.3), and the LiDAR depth targets of
-//! `GenerateForecastOccDepthTargets` (official-spec.md §4.3).
+//! `GenerateForecastOccDepthTargets` (official-spec.md §4.3), and per-pixel semantic targets
+//! from the same projection (an auxiliary signal outside the official recipe).
 //!
 //! Per camera: decode (JPEG or PNG, checked: see [`decode_image`]) -> resize (Pillow BICUBIC,
 //! re-implemented bit-exactly on 8-bit RGB: Pillow's fixed-point two-pass resampler, horizontal
@@ -20,6 +21,7 @@ mod decode;
 mod depth_targets;
 mod normalization;
 mod pillow;
+mod semantic_targets;
 mod window_inputs;
 
 pub use augmentation::{ImageAug, ImageAugConfig};
@@ -30,6 +32,7 @@ pub use depth_targets::{
 };
 pub use normalization::{ChannelOrder, Normalization};
 pub use pillow::{crop_zero_fill, resize_bicubic_pillow, rotate_pil_nearest};
+pub use semantic_targets::{NO_LABEL, point_class, semantic_targets};
 pub use window_inputs::{
     AugMode, CameraInputConfig, FrameSelection, WindowInputs, load_window_inputs,
 };

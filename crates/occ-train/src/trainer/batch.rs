@@ -6,7 +6,7 @@ use burn::prelude::*;
 use occ_model::{ForecastOccConfig, ForecastOccInput, SampleGeometry};
 
 use crate::data::HostBatch;
-use crate::losses::{DepthBinning, depth_targets};
+use crate::losses::{DepthBinning, depth_targets, semantic_patch_targets};
 use crate::trainer::config::Stage;
 use crate::{OccTrainError, Result};
 
@@ -18,6 +18,10 @@ pub struct BatchTensors {
     pub labels: Tensor<4, Int>,
     /// Depth one-hot `[m, h, w, D]` and foreground `[m, h, w]`, or `None` without LiDAR.
     pub depth: Option<(Tensor<4>, Tensor<3>)>,
+    /// Image semantic targets of the current frame, soft per-patch classes `[b n, h, w,
+    /// classes]` and foreground `[b n, h, w]` ([`semantic_patch_targets`]), or `None` when
+    /// a sample has no [`crate::data::Sample::semantics`].
+    pub semantics: Option<(Tensor<4>, Tensor<3>)>,
     /// When some labels are ignored ([`IGNORE_LABEL`], SemanticKITTI): the 0/1 weights of
     /// `labels` (same shape; ignored voxels carry class 0 in `labels`) and the number of
     /// counted voxels. `None` = every voxel counts (Occ3D).
@@ -54,6 +58,7 @@ pub fn collate(
     let mut future = Vec::with_capacity(b * nh * n * img);
     let mut labels = vec![0i64; slots * b * gx * gy * gz];
     let mut have_depth = true;
+    let mut have_semantics = true;
     let mut ignored = 0usize;
     for (k, s) in batch.samples.iter().enumerate() {
         let index = batch.indices.get(k).copied().unwrap_or(k);
@@ -99,6 +104,9 @@ pub fn collate(
         if s.depth.len() < slots || s.depth.iter().take(slots).any(|d| d.len() != n * hi * wi) {
             have_depth = false;
         }
+        if s.semantics.len() != n * hi * wi {
+            have_semantics = false;
+        }
         if s.geometry.cams.len() < f || s.geometry.cams.iter().any(|c| c.len() != n) {
             return Err(bad("geometry does not match frames x cameras".into()));
         }
@@ -142,6 +150,20 @@ pub fn collate(
             Tensor::<3>::from_data(TensorData::new(fg, [m, h, w]), device),
         )
     });
+    let semantics = have_semantics.then(|| {
+        let maps: Vec<u8> = batch
+            .samples
+            .iter()
+            .flat_map(|s| s.semantics.iter().copied())
+            .collect();
+        let classes = cfg.head.num_classes;
+        let (t, fg) = semantic_patch_targets(&maps, b * n, [hi, wi], vt.downsample, classes);
+        let (h, w) = (hi / vt.downsample, wi / vt.downsample);
+        (
+            Tensor::<4>::from_data(TensorData::new(t, [b * n, h, w, classes]), device),
+            Tensor::<3>::from_data(TensorData::new(fg, [b * n, h, w]), device),
+        )
+    });
     let geometry: Vec<SampleGeometry> = batch.samples.iter().map(|s| s.geometry.clone()).collect();
     Ok(BatchTensors {
         input: ForecastOccInput {
@@ -151,6 +173,7 @@ pub fn collate(
         },
         labels,
         depth,
+        semantics,
         valid,
         class_weights: None,
     })

@@ -182,6 +182,11 @@ pub struct TrainConfig {
     pub fsa_weight: f64,
     /// Depth-loss weight (official 0.05).
     pub depth_weight: f64,
+    /// Weight of the image semantic loss ([`crate::losses::image_semantic_ce`]: the model's
+    /// `image_semantic_head` on the current frame's context features against the LiDAR
+    /// points' Occ3D classes). Not official: 0 (the default) turns it off; above 0 it needs a
+    /// model with `image_semantic_head = true`, stage 1 and a nuScenes + Occ3D set.
+    pub image_semantic_weight: f64,
     /// Class weights of the occupancy CE (official: none), computed from the training
     /// labels at the start of the run ([`crate::class_weights`]).
     pub class_weights: ClassWeighting,
@@ -259,6 +264,7 @@ impl Default for TrainConfig {
             fsa_variant: FsaVariant::Official,
             fsa_weight: FSA_LAYER_WEIGHT,
             depth_weight: DEPTH_LOSS_WEIGHT,
+            image_semantic_weight: 0.0,
             class_weights: ClassWeighting::None,
             batch_size: 1,
             workers: 2,
@@ -353,6 +359,19 @@ impl TrainConfig {
         if self.epochs == 0 && self.max_steps.is_none() {
             return bad("epochs must be >= 1");
         }
+        if self.image_semantic_weight > 0.0 {
+            if self.stage != Stage::Current {
+                return bad(
+                    "image_semantic_weight is a stage-1 loss (stage 2 keeps the image encoder \
+                     frozen); set it to 0 for stage 2",
+                );
+            }
+            if !self.model_config()?.image_semantic_head {
+                return bad(
+                    "image_semantic_weight > 0 needs a model with image_semantic_head = true",
+                );
+            }
+        }
         if self.resume && self.overwrite {
             return bad(
                 "resume and overwrite exclude each other (--resume continues the run in the \
@@ -401,6 +420,7 @@ impl TrainConfig {
         }
         non_negative("fsa_weight", self.fsa_weight)?;
         non_negative("depth_weight", self.depth_weight)?;
+        non_negative("image_semantic_weight", self.image_semantic_weight)?;
         let a = &self.adamw;
         for (key, v) in [("adamw.beta1", a.beta1), ("adamw.beta2", a.beta2)] {
             if !(0.0..1.0).contains(&v) {

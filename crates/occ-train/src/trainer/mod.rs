@@ -47,7 +47,8 @@ use crate::class_weights::{ClassWeighting, class_histogram, class_weights};
 use crate::data::{HostBatch, Loader, LoaderConfig, SampleSource, SourceMode, WindowSource, mix};
 use crate::ema::Ema;
 use crate::losses::{
-    depth_bce, fsa_loss, occupancy_ce, occupancy_ce_masked, occupancy_ce_weighted,
+    depth_bce, fsa_loss, image_semantic_ce, occupancy_ce, occupancy_ce_masked,
+    occupancy_ce_weighted,
 };
 use crate::optim::{AdamW, ParamGroupRule, clip_global_norm};
 use crate::state::{float_entries, host_state, load_host};
@@ -74,6 +75,9 @@ pub struct LossParts {
     pub loss_occ: f32,
     /// Depth BCE (weighted).
     pub loss_depth: f32,
+    /// Image semantic CE (weighted; `None` unless `image_semantic_weight > 0`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loss_semantic: Option<f32>,
     /// RMS of the alignment targets (the frozen encoder's features of the future frames;
     /// `None` in stage 1). Near zero means the targets carry no information: see
     /// [`FSA_TARGET_RMS_WARN`].
@@ -107,6 +111,7 @@ pub fn train(
         augment: config.data.augment,
         with_depth: config.data.depth,
         with_labels: true,
+        with_semantics: config.image_semantic_weight > 0.0,
     };
     let source: Arc<dyn SampleSource> = if crate::kitti_data::is_kitti_root(data_root) {
         Arc::new(crate::kitti_data::KittiSource::open(
@@ -379,11 +384,27 @@ pub fn compute_losses(
     let device = batch.input.images.device();
     let zero = || Tensor::<1>::zeros([1], &device);
     let mut target_rms = None;
+    let mut semantic = None;
     let (logits, depth_pred, fsa) = match train.stage {
         Stage::Current => {
             let out = model.forward_current(&batch.input);
-            let (logits, depth) = (out.logits, out.depth);
-            (logits, depth, None)
+            if train.image_semantic_weight > 0.0 {
+                let head = model.image_semantic_head.as_ref().ok_or_else(|| {
+                    OccTrainError::Config(
+                        "image_semantic_weight > 0 needs a model with image_semantic_head".into(),
+                    )
+                })?;
+                let (targets, fg) = batch.semantics.clone().ok_or_else(|| {
+                    OccTrainError::Config(
+                        "image_semantic_weight > 0 needs per-pixel semantic targets (a nuScenes \
+                         + Occ3D set; SemanticKITTI has none)"
+                            .into(),
+                    )
+                })?;
+                let ce = image_semantic_ce(head.forward(out.context), targets, fg);
+                semantic = Some(ce.mul_scalar(train.image_semantic_weight));
+            }
+            (out.logits, out.depth, None)
         }
         Stage::Forecast => {
             let out = model.forward(&batch.input, ForwardMode::Train);
@@ -425,14 +446,19 @@ pub fn compute_losses(
         None => zero(),
     };
     let fsa = fsa.unwrap_or_else(zero);
+    let loss_semantic = semantic.as_ref().map(to_f32);
     let parts = LossParts {
         loss: 0.0,
         loss_fsa: to_f32(&fsa),
         loss_occ: to_f32(&occ),
         loss_depth: to_f32(&depth),
+        loss_semantic,
         fsa_target_rms: target_rms,
     };
-    let total = occ + depth + fsa;
+    let total = match semantic {
+        Some(sem) => occ + depth + fsa + sem,
+        None => occ + depth + fsa,
+    };
     let parts = LossParts {
         loss: to_f32(&total),
         ..parts

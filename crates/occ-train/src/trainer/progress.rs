@@ -114,8 +114,13 @@ impl TrainProgress for BarProgress {
     }
     fn step(&self, r: &StepRecord) {
         self.bar.set_position(r.step);
+        let semantic = r
+            .losses
+            .loss_semantic
+            .map(|v| format!(" semantic {v:.4}"))
+            .unwrap_or_default();
         self.bar.set_message(format!(
-            "loss {:.4} (occ {:.4} fsa {:.4} depth {:.4}) lr {:.2e} {:.2} samples/s",
+            "loss {:.4} (occ {:.4} fsa {:.4} depth {:.4}{semantic}) lr {:.2e} {:.2} samples/s",
             r.losses.loss,
             r.losses.loss_occ,
             r.losses.loss_fsa,

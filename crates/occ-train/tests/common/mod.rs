@@ -55,6 +55,7 @@ pub fn tiny_sample(cfg: &ForecastOccConfig, k: u64) -> Sample {
         geometry: geom,
         labels,
         depth,
+        semantics: Vec::new(),
     }
 }
 
