@@ -30,7 +30,7 @@
 //! The nuScenes stage 1 also trains the preset's image semantic head
 //! ([`TrainConfig::image_semantic_weight`] 1.0, not official): each camera's context features
 //! are asked for the classes of the LiDAR points that land in them, a direct signal to the
-//! from-scratch image encoder (+0.49 to +0.69 val mIoU at 600 steps over two seeds).
+//! from-scratch image encoder (+0.52 +- 0.16 val mIoU at 600 steps over three seeds).
 //!
 //! The image encoder is trained in stage 1 and frozen (eval mode) in the two stage-2 runs, as
 //! `train` does by default ([`TrainConfig::train_image_encoder`] unset) and as the official
@@ -176,7 +176,7 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig 
             ClassWeighting::None
         },
         // nuScenes stage 1: the image semantic loss (the LiDAR points' Occ3D classes on the
-        // context features; not official), +0.69 / +0.49 val mIoU at 600 steps over seeds 0 / 1
+        // context features; not official), +0.69 / +0.49 / +0.37 val mIoU at 600 steps, seeds 0-2
         // (README, "The demo's recipe")
         image_semantic_weight: if kind == DemoRunKind::Stage1 {
             1.0
