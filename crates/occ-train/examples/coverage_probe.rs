@@ -31,7 +31,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Split::Val,
         SourceMode {
             with_labels: true,
-            with_semantics: false,
             ..SourceMode::INFERENCE
         },
     )?;

@@ -31,7 +31,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mode = SourceMode {
         with_depth: true,
         with_labels: true,
-        with_semantics: false,
         ..SourceMode::INFERENCE
     };
     let source = WindowSource::open(&cfg, &DataConfig::default(), data, Split::Val, mode)?;

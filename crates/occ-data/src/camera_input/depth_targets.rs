@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 use super::NUM_CAMS;
 use super::window_inputs::WindowInputs;
-use crate::nuscenes::{CAMS_FORECASTOCC, LIDAR_TOP, NuScenes, read_lidar_points};
+use crate::nuscenes::{CAMS_FORECASTOCC, LIDAR_POINT_DIM, LIDAR_TOP, NuScenes, read_lidar_points};
 use crate::window::Window;
 use crate::{OccDataError, Result};
 
@@ -49,8 +49,13 @@ pub fn depth_map_in_range<const N: usize>(
 ) -> Vec<f32> {
     nearest_points(points, lidar2img, post_rot, post_tran, size, range)
         .into_iter()
-        .map(|hit| hit.map_or(0.0, |(z, _)| z))
+        .map(hit_depth)
         .collect()
+}
+
+/// A pixel's depth target from its nearest point: its depth, or 0 (empty) without one.
+fn hit_depth(hit: Option<(f32, usize)>) -> f32 {
+    hit.map_or(0.0, |(z, _)| z)
 }
 
 /// The projection of [`depth_map_in_range`]: per pixel (`[height, width]` row-major) the
@@ -134,20 +139,39 @@ pub fn depth_targets(
     let lidar = nusc.keyframe(sample_token, LIDAR_TOP)?;
     let points = read_lidar_points(nusc.file_path(&lidar.token)?)?;
     let mut out = Vec::with_capacity(NUM_CAMS * inputs.height * inputs.width);
-    for (cam, channel) in CAMS_FORECASTOCC.iter().enumerate() {
-        let camera = nusc.keyframe(sample_token, channel)?;
-        let i = inputs.geometry_index(0, cam);
-        let m = lidar2img(nusc, &lidar.token, &camera.token, &inputs.intrins[i])?;
-        out.extend(depth_map(
-            &points,
-            &m,
-            &inputs.post_rots[i],
-            &inputs.post_trans[i],
-            inputs.height,
-            inputs.width,
-        ));
+    for cam in 0..CAMS_FORECASTOCC.len() {
+        let hits = camera_nearest_points(nusc, sample_token, &lidar.token, cam, inputs, &points)?;
+        out.extend(hits.into_iter().map(hit_depth));
     }
     Ok(out)
+}
+
+/// For each pixel of camera `cam`'s (official index, [`CAMS_FORECASTOCC`]) augmented image
+/// of `inputs` (frame 0), the nearest of `points` (keyframe `sample_token`'s LIDAR_TOP file
+/// `lidar_token`) within [`DEPTH_RANGE_M`] ([`nearest_points`]): the projection that the
+/// depth targets and the semantic targets share.
+///
+/// # Errors
+/// A missing camera keyframe or pose.
+pub(crate) fn camera_nearest_points(
+    nusc: &NuScenes,
+    sample_token: &str,
+    lidar_token: &str,
+    cam: usize,
+    inputs: &WindowInputs,
+    points: &[[f32; LIDAR_POINT_DIM]],
+) -> Result<Vec<Option<(f32, usize)>>> {
+    let camera = nusc.keyframe(sample_token, CAMS_FORECASTOCC[cam])?;
+    let i = inputs.geometry_index(0, cam);
+    let m = lidar2img(nusc, lidar_token, &camera.token, &inputs.intrins[i])?;
+    Ok(nearest_points(
+        points,
+        &m,
+        &inputs.post_rots[i],
+        &inputs.post_trans[i],
+        [inputs.height, inputs.width],
+        DEPTH_RANGE_M,
+    ))
 }
 
 /// Depth targets of a training window: `[current, +1 s, +2 s, +3 s]`, each `[N, h, w]`.

@@ -10,7 +10,7 @@ use occ_core::VoxelGridSpec;
 use occ_core::classes::OCC3D_FREE;
 
 use super::NUM_CAMS;
-use super::depth_targets::{DEPTH_RANGE_M, lidar2img, nearest_points};
+use super::depth_targets::camera_nearest_points;
 use super::window_inputs::WindowInputs;
 use crate::Result;
 use crate::nuscenes::{CAMS_FORECASTOCC, LIDAR_TOP, NuScenes, read_lidar_points};
@@ -76,21 +76,10 @@ pub fn semantic_targets(
         })
         .collect();
     let mut out = Vec::with_capacity(NUM_CAMS * inputs.height * inputs.width);
-    for (cam, channel) in CAMS_FORECASTOCC.iter().enumerate() {
-        let camera = nusc.keyframe(sample_token, channel)?;
-        let i = inputs.geometry_index(0, cam);
-        let m = lidar2img(nusc, &lidar.token, &camera.token, &inputs.intrins[i])?;
-        let nearest = nearest_points(
-            &points,
-            &m,
-            &inputs.post_rots[i],
-            &inputs.post_trans[i],
-            [inputs.height, inputs.width],
-            DEPTH_RANGE_M,
-        );
+    for cam in 0..CAMS_FORECASTOCC.len() {
+        let hits = camera_nearest_points(nusc, sample_token, &lidar.token, cam, inputs, &points)?;
         out.extend(
-            nearest
-                .into_iter()
+            hits.into_iter()
                 .map(|hit| hit.map_or(NO_LABEL, |(_, index)| classes[index])),
         );
     }
