@@ -15,6 +15,16 @@ pub enum SynthFormat {
     Kitti,
 }
 
+/// The sensor rig `synth` writes (nuScenes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SynthRig {
+    /// A level ego and the nominal camera mounting (the demo's world).
+    Level,
+    /// As real cars have it: the ego pitches and rolls with its motion (up to 1.5°), each
+    /// scene's cameras are mounted up to 1° and 1 cm off, and the images carry sensor noise.
+    Realistic,
+}
+
 /// Arguments of `forecastocc synth`.
 #[derive(Debug, Args)]
 pub struct SynthArgs {
@@ -26,6 +36,14 @@ pub struct SynthArgs {
     /// first N-1 official training sequences plus validation sequence 08 (at most 11).
     #[arg(long, default_value_t = 10)]
     pub scenes: usize,
+    /// nuScenes: how many of the scenes are val scenes, written last (default: a fifth, at
+    /// least one; 2 in v1.0-mini). `--val-scenes N --scenes N` writes a val-only set, such as
+    /// a held-out benchmark under a seed that no training set uses.
+    #[arg(long)]
+    pub val_scenes: Option<usize>,
+    /// nuScenes: the sensor rig.
+    #[arg(long, value_enum, default_value_t = SynthRig::Level)]
+    pub rig: SynthRig,
     /// Output folder (the dataset root).
     #[arg(long)]
     pub out: PathBuf,
@@ -100,6 +118,8 @@ pub fn write_synth(args: &SynthArgs) -> anyhow::Result<occ_synth::SynthSummary> 
             let mut config = occ_synth::NuScenesSynthConfig {
                 seed: args.seed,
                 num_scenes: args.scenes,
+                val_scenes: args.val_scenes,
+                realistic_rig: args.rig == SynthRig::Realistic,
                 ..Default::default()
             };
             if let Some(size) = args.image_size {
@@ -111,6 +131,14 @@ pub fn write_synth(args: &SynthArgs) -> anyhow::Result<occ_synth::SynthSummary> 
             occ_synth::write_nuscenes(&config, &args.out, &bar)
         }
         SynthFormat::Kitti => {
+            if args.val_scenes.is_some() {
+                anyhow::bail!(
+                    "--val-scenes is for --format nuscenes; a KITTI set's val sequence is always 08"
+                );
+            }
+            if args.rig != SynthRig::Level {
+                anyhow::bail!("--rig realistic is for --format nuscenes");
+            }
             let mut config = occ_synth::KittiSynthConfig {
                 seed: args.seed,
                 num_sequences: args.scenes,

@@ -123,6 +123,8 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
                 seed: args.seed,
                 image_size: None,
                 keyframes: Some(keyframes),
+                val_scenes: None,
+                rig: crate::commands::SynthRig::Level,
             });
             let summary = match summary {
                 Ok(s) => s,

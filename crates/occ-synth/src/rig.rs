@@ -14,6 +14,8 @@
 use glam::{DMat3, DMat4, DQuat, DVec3, DVec4};
 use occ_core::{PinholeCamera, Pose};
 
+use crate::noise::{mix64, unit_f32};
+
 /// nuScenes full image size.
 pub const NUSCENES_IMAGE_SIZE: [u32; 2] = [1600, 900];
 
@@ -162,6 +164,28 @@ impl NuScenesRig {
     pub fn with_image_size(mut self, width: u32, height: u32) -> Self {
         for c in &mut self.cameras {
             c.intrinsics = resize_intrinsics(&c.intrinsics, width, height);
+        }
+        self
+    }
+
+    /// The same rig as one car's calibration has it: each camera mounted off its nominal pose
+    /// by a rotation about each of its own axes, uniform in `±max_deg`, and a translation of
+    /// up to 1 cm per axis, all derived from `seed` (real calibrations differ from the
+    /// drawing by about a degree, which gives the cameras pitch and roll).
+    pub fn with_mounting_deviations(mut self, seed: u64, max_deg: f64) -> Self {
+        let uniform = |k: u64| f64::from(unit_f32(mix64(seed ^ mix64(k)))) * 2.0 - 1.0;
+        for (i, c) in self.cameras.iter_mut().enumerate() {
+            let k = 8 * i as u64;
+            let r = max_deg.to_radians();
+            let off = DQuat::from_euler(
+                glam::EulerRot::XYZ,
+                r * uniform(k),
+                r * uniform(k + 1),
+                r * uniform(k + 2),
+            );
+            c.ego_from_cam.rotation = (c.ego_from_cam.rotation * off).normalize();
+            c.ego_from_cam.translation +=
+                0.01 * DVec3::new(uniform(k + 3), uniform(k + 4), uniform(k + 5));
         }
         self
     }

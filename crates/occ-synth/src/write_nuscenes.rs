@@ -26,6 +26,7 @@ use occ_data::{OccDataError, Result};
 
 use crate::camera::render_camera;
 use crate::lidar::{LidarSpec, cast_lidar};
+use crate::noise::mix64;
 use crate::rig::{NuScenesRig, resize_intrinsics};
 use crate::tokens::TokenGen;
 use crate::voxelize::{
@@ -70,12 +71,22 @@ pub struct NuScenesSynthConfig {
     /// Number of scenes. Up to 10 are written as `v1.0-mini` with the official mini scene names
     /// (8 train, 2 val), more as `v1.0-trainval` with names from the official train/val lists.
     pub num_scenes: usize,
+    /// How many of the scenes are val scenes (written last). `None`: a fifth (at least one,
+    /// at most 2 in `v1.0-mini`). `Some(num_scenes)` writes a val-only set, such as the
+    /// held-out benchmark whose seed no training set uses.
+    pub val_scenes: Option<usize>,
     /// Keyframes per scene (2 Hz). At least 7 give a +3 s forecasting window.
     pub keyframes_per_scene: usize,
     /// Written image size (width, height); the intrinsics are scaled from 1600x900.
     pub image_size: (u32, u32),
     /// JPEG quality (1..=100).
     pub jpeg_quality: u8,
+    /// A rig as real cars have it: the ego pitches and rolls with its motion and the road
+    /// ([`WorldConfig::ego_tilt`]), each scene's cameras are mounted up to 1° and 1 cm off
+    /// their nominal pose ([`NuScenesRig::with_mounting_deviations`]), and the images carry
+    /// sensor noise ([`add_sensor_noise`]). Off: a level ego and the nominal rig, the world the
+    /// demo and the committed results were made in.
+    pub realistic_rig: bool,
     /// World options; the seed is replaced per scene.
     pub world: WorldConfig,
 }
@@ -85,9 +96,11 @@ impl Default for NuScenesSynthConfig {
         Self {
             seed: 0,
             num_scenes: 10,
+            val_scenes: None,
             keyframes_per_scene: 20,
             image_size: (400, 225),
             jpeg_quality: 90,
+            realistic_rig: false,
             world: WorldConfig::default(),
         }
     }
@@ -110,11 +123,49 @@ pub struct SynthSummary {
     pub elapsed_secs: f64,
 }
 
-/// The version and the official scene names a synthetic set of `n` scenes uses, val last.
-pub fn plan_scenes(n: usize) -> (Version, Vec<&'static str>) {
-    let val = if n >= 2 { (n / 5).max(1) } else { 0 };
-    if n <= 10 {
-        let val = val.min(2);
+/// The version and the official scene names a synthetic set of `n` scenes uses, val last:
+/// `val` of them (default a fifth, at least one) from the official val list.
+///
+/// # Errors
+/// More val scenes than `n`, or than the official list of that version holds.
+pub fn plan_scenes(
+    n: usize,
+    val: Option<usize>,
+) -> std::result::Result<(Version, Vec<&'static str>), String> {
+    let (mini, val) = match val {
+        None => {
+            let v = if n >= 2 { (n / 5).max(1) } else { 0 };
+            if n <= 10 {
+                (true, v.min(2))
+            } else {
+                (false, v)
+            }
+        }
+        Some(v) if v > n => return Err(format!("val_scenes {v} exceeds num_scenes {n}")),
+        Some(v) => (
+            n - v <= nuscenes::splits::mini_train().len()
+                && v <= nuscenes::splits::mini_val().len(),
+            v,
+        ),
+    };
+    let (train_listed, val_listed) = if mini {
+        (
+            nuscenes::splits::mini_train().len(),
+            nuscenes::splits::mini_val().len(),
+        )
+    } else {
+        (
+            nuscenes::splits::train().len(),
+            nuscenes::splits::val().len(),
+        )
+    };
+    if val > val_listed || n - val > train_listed {
+        return Err(format!(
+            "{} train + {val} val scenes: the official lists hold {train_listed} + {val_listed}",
+            n - val
+        ));
+    }
+    Ok(if mini {
         let mut names: Vec<&str> = nuscenes::splits::mini_train()
             .into_iter()
             .take(n - val)
@@ -128,7 +179,7 @@ pub fn plan_scenes(n: usize) -> (Version, Vec<&'static str>) {
             .collect();
         names.extend(nuscenes::splits::val().into_iter().take(val));
         (Version::Trainval, names)
-    }
+    })
 }
 
 /// Writes a synthetic nuScenes v1.0 + Occ3D dataset to `out` (the dataroot).
@@ -150,8 +201,9 @@ pub fn write_nuscenes(
             "keyframes_per_scene must be at least 2",
         ));
     }
-    let (version, names) = plan_scenes(config.num_scenes);
-    let rig = NuScenesRig::nuscenes();
+    let (version, names) = plan_scenes(config.num_scenes, config.val_scenes)
+        .map_err(|e| OccDataError::invalid(out, e))?;
+    let base_rig = NuScenesRig::nuscenes();
     let (width, height) = config.image_size;
     if width < 16 || height < 16 {
         return Err(OccDataError::invalid(
@@ -166,7 +218,7 @@ pub fn write_nuscenes(
 
     // Sensors: one record per channel.
     let mut sensor_tokens = Vec::new();
-    for cam in &rig.cameras {
+    for cam in &base_rig.cameras {
         let token = tokens.next();
         tables.sensor.push(Sensor {
             token: token.clone(),
@@ -190,7 +242,15 @@ pub fn write_nuscenes(
         let world_config = WorldConfig {
             seed: scene_seed(config.seed, scene_index),
             duration_secs: config.keyframes_per_scene as f64 * 0.5 + 1.0,
+            ego_tilt: config.world.ego_tilt || config.realistic_rig,
             ..config.world.clone()
+        };
+        let rig = if config.realistic_rig {
+            base_rig
+                .clone()
+                .with_mounting_deviations(mix64(world_config.seed ^ MOUNTING_SEED), 1.0)
+        } else {
+            base_rig.clone()
         };
         let world = World::generate(&world_config);
         let location = if world.drive_on_left() {
@@ -329,7 +389,10 @@ pub fn write_nuscenes(
                 let t_cam = (cam_us - base_us) as f64 * 1e-6;
                 let global_from_ego_cam = world.global_from_ego(t_cam);
                 let global_from_cam = global_from_ego_cam * cam.ego_from_cam;
-                let image = render_camera(&world, t_cam, &global_from_cam, &scaled[i]);
+                let mut image = render_camera(&world, t_cam, &global_from_cam, &scaled[i]);
+                if config.realistic_rig {
+                    add_sensor_noise(&mut image, mix64(world_config.seed ^ cam_us as u64));
+                }
                 let file = format!(
                     "samples/{ch}/{logfile}__{ch}__{cam_us}.jpg",
                     ch = cam.channel
@@ -454,9 +517,29 @@ fn push_sample_data(tables: &mut NuScenesTables, sd: SampleData, global_from_ego
     tables.sample_data.push(sd);
 }
 
+/// Salt of the per-scene mounting deviations of a realistic rig.
+const MOUNTING_SEED: u64 = 0x6D6F_756E_7473;
+/// Standard deviation of a realistic rig's sensor noise, in 8-bit grey levels.
+const SENSOR_NOISE_SIGMA: f32 = 2.5;
+
+/// Sensor noise on a rendered image: independent per pixel and channel, roughly Gaussian (the
+/// sum of four uniform hashes) with [`SENSOR_NOISE_SIGMA`] grey levels, a pure function of
+/// `seed` and the pixel.
+pub fn add_sensor_noise(image: &mut RgbImage, seed: u64) {
+    // four uniforms on [-0.5, 0.5) sum to a variance of 1/3
+    let scale = SENSOR_NOISE_SIGMA * 3f32.sqrt();
+    for (i, v) in image.as_mut().iter_mut().enumerate() {
+        let h = mix64(seed ^ mix64(i as u64));
+        let n: f32 = (0..4)
+            .map(|k| ((h >> (16 * k)) & 0xFFFF) as f32 / 65536.0 - 0.5)
+            .sum();
+        *v = (f32::from(*v) + scale * n).round().clamp(0.0, 255.0) as u8;
+    }
+}
+
 /// A per-scene seed derived from the dataset seed.
 pub(crate) fn scene_seed(seed: u64, index: usize) -> u64 {
-    crate::noise::mix64(seed ^ crate::noise::mix64(index as u64 + 1))
+    mix64(seed ^ mix64(index as u64 + 1))
 }
 
 /// A log file name in the real pattern (`n015-2018-07-24-11-22-45+0800`): local time of the
@@ -527,12 +610,12 @@ mod tests {
 
     #[test]
     fn scene_plan_uses_official_names_with_val_last() {
-        let (v, names) = plan_scenes(10);
+        let (v, names) = plan_scenes(10, None).unwrap();
         assert_eq!(v, Version::Mini);
         assert_eq!(names.len(), 10);
         assert_eq!(nuscenes::split_of(v, names[0]), Split::Train);
         assert_eq!(nuscenes::split_of(v, names[9]), Split::Val);
-        let (v, names) = plan_scenes(3);
+        let (v, names) = plan_scenes(3, None).unwrap();
         assert_eq!(
             names
                 .iter()
@@ -540,7 +623,7 @@ mod tests {
                 .count(),
             1
         );
-        let (v, names) = plan_scenes(20);
+        let (v, names) = plan_scenes(20, None).unwrap();
         assert_eq!(v, Version::Trainval);
         assert_eq!(
             names
@@ -549,6 +632,16 @@ mod tests {
                 .count(),
             4
         );
+        // a val-only set (the held-out benchmark) and the limits of the official lists
+        let (v, names) = plan_scenes(20, Some(20)).unwrap();
+        assert_eq!(v, Version::Trainval);
+        assert!(names.iter().all(|n| nuscenes::split_of(v, n) == Split::Val));
+        let (v, names) = plan_scenes(2, Some(2)).unwrap();
+        assert_eq!(v, Version::Mini);
+        assert!(names.iter().all(|n| nuscenes::split_of(v, n) == Split::Val));
+        assert!(plan_scenes(4, Some(5)).is_err());
+        assert!(plan_scenes(200, Some(151)).is_err());
+        assert!(plan_scenes(850, Some(0)).is_err());
     }
 
     #[test]

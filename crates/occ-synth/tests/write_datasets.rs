@@ -82,6 +82,80 @@ fn nuscenes_set_is_deterministic_loads_cleanly_and_has_windows() {
     assert_eq!((train.len(), val.len()), (2, 2));
 }
 
+/// The tilt of a `[w, x, y, z]` rotation's z axis from the vertical, in degrees.
+fn tilt_deg(q: [f64; 4]) -> f64 {
+    let pose = occ_core::Pose::from_nuscenes(q, [0.0; 3]);
+    pose.transform_vector(DVec3::Z)
+        .z
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+#[test]
+fn a_realistic_rig_pitches_rolls_and_still_loads_cleanly() {
+    let hidden = ProgressBar::hidden();
+    let realistic = |seed| NuScenesSynthConfig {
+        realistic_rig: true,
+        ..small_nuscenes(seed)
+    };
+    let (a, b, level) = (
+        tempfile::tempdir().expect("tempdir"),
+        tempfile::tempdir().expect("tempdir"),
+        tempfile::tempdir().expect("tempdir"),
+    );
+    write_nuscenes(&realistic(5), a.path(), &hidden).expect("write a");
+    write_nuscenes(&realistic(5), b.path(), &hidden).expect("write b");
+    write_nuscenes(&small_nuscenes(5), level.path(), &hidden).expect("write level");
+    assert!(
+        tree(a.path()) == tree(b.path()),
+        "a realistic rig is deterministic too"
+    );
+    let report = occ_data::inspect::inspect(a.path()).expect("inspect");
+    assert!(report.inconsistencies().is_empty(), "{report}");
+
+    let real = NuScenes::load(a.path(), "v1.0-mini")
+        .expect("load")
+        .into_tables();
+    let flat = NuScenes::load(level.path(), "v1.0-mini")
+        .expect("load")
+        .into_tables();
+    // the level world's ego never tilts; the realistic one does, by up to 1.5°
+    assert!(flat.ego_pose.iter().all(|e| tilt_deg(e.rotation) < 1e-9));
+    let tilts: Vec<f64> = real.ego_pose.iter().map(|e| tilt_deg(e.rotation)).collect();
+    let max = tilts.iter().copied().fold(0.0, f64::max);
+    assert!(
+        max > 0.2 && max <= 1.5 * 2f64.sqrt() + 1e-9,
+        "ego tilt up to {max}°"
+    );
+    assert!(tilts.iter().filter(|&&t| t > 0.02).count() > tilts.len() / 2);
+    // every camera sits off its nominal mounting by a fraction of a degree to about a degree
+    let cams = |t: &occ_data::nuscenes::NuScenesTables| -> Vec<[f64; 4]> {
+        t.calibrated_sensor
+            .iter()
+            .filter(|c| !c.camera_intrinsic.is_empty())
+            .map(|c| c.rotation)
+            .collect()
+    };
+    let (rc, fc) = (cams(&real), cams(&flat));
+    assert_eq!(rc.len(), fc.len());
+    for (r, f) in rc.iter().zip(&fc) {
+        let (qr, qf) = (
+            occ_core::Pose::from_nuscenes(*r, [0.0; 3]).rotation,
+            occ_core::Pose::from_nuscenes(*f, [0.0; 3]).rotation,
+        );
+        let angle = qr.angle_between(qf).to_degrees();
+        assert!(angle > 0.01 && angle < 1.8, "mounting deviation {angle}°");
+    }
+    // and the images carry sensor noise on top of the same scene
+    let (ta, tl) = (tree(a.path()), tree(level.path()));
+    let jpeg = ta
+        .keys()
+        .find(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .expect("a jpg");
+    assert!(ta[jpeg] != tl[jpeg]);
+}
+
 #[test]
 fn labelled_voxels_seen_by_a_camera_have_mask_camera_set() {
     let dir = tempfile::tempdir().expect("tempdir");

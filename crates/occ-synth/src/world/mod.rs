@@ -70,6 +70,12 @@ pub struct WorldConfig {
     /// Left-hand traffic (Singapore) when `Some(true)`, right-hand (Boston) when `Some(false)`,
     /// chosen from the seed when `None`.
     pub drive_on_left: Option<bool>,
+    /// The ego body pitches and rolls on its suspension ([`World::ego_tilt_rad`]) instead of
+    /// staying level. The ground stays the plane z = 0 and the Occ3D grid stays level (the
+    /// voxeliser's frame), so with a tilt of at most 1.5° a label at 40 m sits up to 1 m
+    /// off the tilted ego frame's height: fine for testing geometry, a small label noise for
+    /// training.
+    pub ego_tilt: bool,
 }
 
 impl Default for WorldConfig {
@@ -85,6 +91,7 @@ impl Default for WorldConfig {
             static_density: 1.0,
             turn_probability: 0.5,
             drive_on_left: None,
+            ego_tilt: false,
         }
     }
 }
@@ -301,10 +308,43 @@ impl World {
         self.network.sample(DVec2::new(x, y), true)
     }
 
-    /// The ego pose `global_from_ego` at time `t` (z = 0, yaw only).
+    /// The ego pose `global_from_ego` at time `t`: z = 0, the track's yaw, and with
+    /// [`WorldConfig::ego_tilt`] the pitch and roll of [`World::ego_tilt_rad`].
     pub fn global_from_ego(&self, t_secs: f64) -> Pose {
         let (p, yaw) = self.ego.pose_at(t_secs, 0.0).unwrap_or((DVec3::ZERO, 0.0));
-        Pose::new(DQuat::from_rotation_z(yaw), DVec3::new(p.x, p.y, 0.0))
+        let mut rotation = DQuat::from_rotation_z(yaw);
+        if self.config.ego_tilt {
+            let (pitch, roll) = self.ego_tilt_rad(t_secs);
+            rotation = (rotation * DQuat::from_rotation_y(pitch) * DQuat::from_rotation_x(roll))
+                .normalize();
+        }
+        Pose::new(rotation, DVec3::new(p.x, p.y, 0.0))
+    }
+
+    /// `(pitch, roll)` of the ego body at time `t` (radians, about ego y and x; positive pitch
+    /// lowers the nose, positive roll lowers the right side), each within ±1.5°: the nose dips
+    /// 0.35° per m/s² of braking and rises under acceleration, the body rolls out of a turn by
+    /// 0.45° per m/s² of lateral acceleration, and the road's unevenness adds two slow waves
+    /// (0.25° of pitch over 6.1 s, 0.17° of roll over 4.3 s) whose phases come from the seed.
+    pub fn ego_tilt_rad(&self, t_secs: f64) -> (f64, f64) {
+        const H: f64 = 0.25;
+        let planar = |t: f64| self.ego.pose_at(t, 0.0).unwrap_or((DVec3::ZERO, 0.0));
+        let ((p0, y0), (p1, _), (p2, y2)) =
+            (planar(t_secs - H), planar(t_secs), planar(t_secs + H));
+        let speed_before = (p1 - p0).truncate().length() / H;
+        let speed_after = (p2 - p1).truncate().length() / H;
+        let accel = (speed_after - speed_before) / H;
+        let speed = (p2 - p0).truncate().length() / (2.0 * H);
+        let lateral = speed * wrap_angle(y2 - y0) / (2.0 * H);
+        let phase = f64::from(crate::noise::unit_f32(crate::noise::mix64(
+            self.config.seed ^ 0x7117,
+        ))) * TAU;
+        let limit = 1.5f64.to_radians();
+        let pitch = -0.35f64.to_radians() * accel
+            + 0.25f64.to_radians() * (TAU * t_secs / 6.1 + phase).sin();
+        let roll = 0.45f64.to_radians() * lateral
+            + 0.17f64.to_radians() * (TAU * t_secs / 4.3 + 2.0 * phase).sin();
+        (pitch.clamp(-limit, limit), roll.clamp(-limit, limit))
     }
 
     /// The ego velocity (global m/s) at time `t` (central difference over one track step).
