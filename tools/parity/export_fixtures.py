@@ -1021,6 +1021,98 @@ def case_geometry_f32():
     print(f'geometry_f32: {n_neg} neg, {n_out} outside, {moved} voxels moved fp32 vs fp64')
 
 
+def case_prepare_inputs():
+    """`sensor2keyego` and `curr2adjsensor` of the official `prepare_inputs` (official-spec.md
+    §1.5) on a rig with pitch and roll: 4 frames x 6 cameras, each with its own ego pose (pitch
+    and roll up to 1.5 deg, yaw anywhere, global translations of a few hundred metres as in
+    real logs) and camera mounting (a nuScenes-like ring, each camera up to 1 deg off in every
+    axis). The poses are stored as nuScenes records ([w, x, y, z] quaternions and translations,
+    float64), then as `get_sensor_transforms` builds them (pyquaternion's `rotation_matrix` in a
+    float32 `torch.Tensor`), and the transforms as `prepare_inputs` computes them: float64,
+    `torch.inverse`, `global2keyego @ ego2globals @ sensor2egos` and
+    `inverse(ego2globals_adj @ sensor2egos_adj) @ ego2globals_curr @ sensor2egos_curr`, cast to
+    float32. Read by crates/occ-train/tests/geometry.rs, which must reproduce the float32
+    transforms bit for bit; `rigid_differs` counts the entries a transpose inverse gets wrong."""
+    from pyquaternion import Quaternion
+    seed()
+    rng = np.random.default_rng(0)
+    frames, n_cams = 4, 6
+    deg = math.pi / 180.0
+
+    def quat(yaw, pitch, roll):
+        q = (Quaternion(axis=[0, 0, 1], angle=yaw) * Quaternion(axis=[0, 1, 0], angle=pitch)
+             * Quaternion(axis=[1, 0, 0], angle=roll))
+        return np.array([q.w, q.x, q.y, q.z])
+
+    base = Quaternion(matrix=np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
+    yaws = [0.96, 0.0, -0.96, 1.94, math.pi, -1.94]
+    cam_q, cam_t = [], []
+    for y in yaws:
+        off = quat(*(rng.uniform(-1.0, 1.0, 3) * deg))
+        q = Quaternion(quat(y, 0.0, 0.0)) * base * Quaternion(off)
+        cam_q.append(np.array([q.w, q.x, q.y, q.z]))
+        cam_t.append(np.array([1.5 * math.cos(y), 0.5 * math.sin(y), 1.55]) + rng.uniform(-0.01, 0.01, 3))
+    ego_q = np.zeros((frames, n_cams, 4))
+    ego_t = np.zeros((frames, n_cams, 3))
+    start = rng.uniform(300.0, 1800.0, 2)
+    for f in range(frames):
+        for c in range(n_cams):
+            t = -0.5 * f + 0.008 * c  # older frames first back; cameras trigger in turn
+            yaw = 2.3 + 0.05 * t + rng.uniform(-0.002, 0.002)
+            pitch, roll = rng.uniform(-1.5, 1.5, 2) * deg
+            ego_q[f, c] = quat(yaw, pitch, roll)
+            ego_t[f, c] = [start[0] + 8.0 * t * math.cos(2.3), start[1] + 8.0 * t * math.sin(2.3), 0.0]
+
+    def transform(q, t):
+        # get_sensor_transforms: torch.Tensor of pyquaternion's matrix, float32
+        m = torch.zeros(4, 4)
+        m[3, 3] = 1
+        m[:3, :3] = torch.Tensor(Quaternion(*q).rotation_matrix)
+        m[:3, -1] = torch.Tensor(t)
+        return m
+
+    sensor2egos = torch.stack([torch.stack([transform(cam_q[c], cam_t[c]) for c in range(n_cams)])
+                               for _ in range(frames)])[None]  # (B, F, N, 4, 4)
+    ego2globals = torch.stack([torch.stack([transform(ego_q[f, c], ego_t[f, c])
+                                            for c in range(n_cams)]) for f in range(frames)])[None]
+    # prepare_inputs (BEVDet4D / BEVStereo4D), B = 1
+    keyego2global = ego2globals[:, 0, 0, ...].unsqueeze(1).unsqueeze(1)
+    global2keyego = torch.inverse(keyego2global.double())
+    sensor2keyegos = (global2keyego @ ego2globals.double() @ sensor2egos.double()).float()
+    temporal = frames - 1
+    curr = ego2globals[:, :temporal].double() @ sensor2egos[:, :temporal].double()
+    adj_e, adj_s = ego2globals[:, 1:temporal + 1].double(), sensor2egos[:, 1:temporal + 1].double()
+    curr2adj = (torch.inverse(adj_e @ adj_s) @ ego2globals[:, :temporal].double()
+                @ sensor2egos[:, :temporal].double()).float()
+    del curr
+
+    # what a rigid (transpose) inverse would have given, to show the fixture can tell them apart
+    def rigid_inv(m):
+        r = m[..., :3, :3].transpose(-1, -2)
+        out = torch.zeros_like(m)
+        out[..., :3, :3] = r
+        out[..., :3, 3] = -(r @ m[..., :3, 3:])[..., 0]
+        out[..., 3, 3] = 1
+        return out
+
+    s2k_rigid = (rigid_inv(keyego2global.double()) @ ego2globals.double()
+                 @ sensor2egos.double()).float()
+    c2a_rigid = (rigid_inv(adj_e @ adj_s) @ ego2globals[:, :temporal].double()
+                 @ sensor2egos[:, :temporal].double()).float()
+    differs = int((s2k_rigid != sensor2keyegos).sum() + (c2a_rigid != curr2adj).sum())
+    io = {'cam_rotation': torch.from_numpy(np.stack(cam_q)),
+          'cam_translation': torch.from_numpy(np.stack(cam_t)),
+          'ego_rotation': torch.from_numpy(ego_q), 'ego_translation': torch.from_numpy(ego_t),
+          'sensor2egos': sensor2egos[0], 'ego2globals': ego2globals[0],
+          'sensor2keyego': sensor2keyegos[0], 'curr2adj': curr2adj[0],
+          'rigid_differs': torch.tensor([differs], dtype=torch.int64)}
+    save('prepare_inputs', {}, io,
+         f'prepare_inputs transforms on a rig with pitch and roll: {frames} frames x {n_cams} '
+         f'cameras; a rigid (transpose) inverse gets {differs} of the '
+         f'{sensor2keyegos.numel() + curr2adj.numel()} float32 entries wrong.')
+    print(f'prepare_inputs: rigid inverse differs in {differs} entries')
+
+
 CASES = {
     'efficientnet': case_efficientnet,
     'efficientnet_full_depth': case_efficientnet_full_depth,
@@ -1041,6 +1133,7 @@ CASES = {
     'import': case_import,
     'tiny_pth': case_tiny_pth,
     'geometry_f32': case_geometry_f32,
+    'prepare_inputs': case_prepare_inputs,
 }
 
 if __name__ == '__main__':

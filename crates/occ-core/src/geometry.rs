@@ -124,17 +124,10 @@ pub fn mat4_rows(m: &DMat4) -> [[f64; 4]; 4] {
     m.transpose().to_cols_array_2d()
 }
 
-/// The inverse of a rigid transform `[R t; 0 1]`: `[R^T, -R^T t; 0 1]` (exact transposition,
-/// no general inversion; the upper-left block must be a rotation).
-pub fn rigid_inverse(m: &DMat4) -> DMat4 {
-    let rt = DMat3::from_mat4(*m).transpose();
-    let t = -(rt * m.w_axis.truncate());
-    DMat4::from_cols(
-        rt.x_axis.extend(0.0),
-        rt.y_axis.extend(0.0),
-        rt.z_axis.extend(0.0),
-        t.extend(1.0),
-    )
+/// `torch.inverse` of a float64 4x4 ([`crate::lu::lu_inverse`]): what the official code uses
+/// for every transform it inverts (official-spec.md §1.5).
+pub fn torch_inverse(m: &DMat4) -> DMat4 {
+    mat4_from_rows(&crate::lu::lu_inverse(&mat4_rows(m)))
 }
 
 impl std::ops::Mul for Pose {
@@ -618,12 +611,12 @@ mod tests {
     }
 
     #[test]
-    fn rigid_inverse_undoes_a_pose_and_rows_round_trip() {
+    fn torch_inverse_undoes_a_pose_and_rows_round_trip() {
         let p = Pose::from_nuscenes([0.9, 0.1, -0.3, 0.2], [4.0, -2.0, 1.5]);
         let m = p.matrix();
-        let back = rigid_inverse(&m) * m;
+        let back = torch_inverse(&m) * m;
         assert!(back.abs_diff_eq(DMat4::IDENTITY, 1e-12), "{back}");
-        assert!(rigid_inverse(&m).abs_diff_eq(p.inverse().matrix(), 1e-12));
+        assert!(torch_inverse(&m).abs_diff_eq(p.inverse().matrix(), 1e-12));
         let rows = mat4_rows(&m);
         assert_eq!(rows[0][3], 4.0, "row-major: translation in the last column");
         assert_eq!(mat4_from_rows(&rows), m);

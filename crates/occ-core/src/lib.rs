@@ -8,6 +8,7 @@
 pub mod classes;
 pub mod geometry;
 pub mod grid;
+pub mod lu;
 
 pub use geometry::{GeometryError, PinholeCamera, Pose};
 pub use grid::VoxelGridSpec;

@@ -19,7 +19,7 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 use glam::DMat4;
-use occ_core::geometry::{mat4_from_rows, mat4_rows, rigid_inverse};
+use occ_core::geometry::{mat4_from_rows, mat4_rows, torch_inverse};
 use occ_core::grid::VoxelGridSpec;
 use occ_data::camera_input::{
     AugMode, CameraInputConfig, FrameSelection, ImageAugConfig, NUM_CAMS, WindowInputs,
@@ -315,30 +315,63 @@ fn m4(rows: &[[f32; 4]; 4]) -> DMat4 {
     mat4_from_rows(&rows.map(|r| r.map(f64::from)))
 }
 
-/// Model geometry of a window: `sensor2keyego[f][n] = inv(keyego2global) · ego2global[f][n] ·
-/// sensor2ego[f][n]` with the key ego = frame 0, official camera 0 (CAM_FRONT_LEFT);
-/// `curr2adj[f][n] = inv(sensor2global[f+1][n]) · sensor2global[f][n]` for `f + 1 < frames`
-/// (identity for the last). `cams` selects official camera indices.
+/// The two transforms of `prepare_inputs` (official-spec.md §1.5) in float64, as the official
+/// code evaluates them: `sensor2keyego = (inv(keyego2global) · ego2global) · sensor2ego` and
+/// `curr2adj = (inv(ego2global_adj · sensor2ego_adj) · ego2global) · sensor2ego`, each `·` a
+/// sequential 4-term sum (`bmm`'s small-matrix kernel, as glam's products are), each `inv`
+/// `torch.inverse` ([`torch_inverse`]), never a transposition.
+#[derive(Debug, Clone, Copy)]
+pub struct OfficialTransforms {
+    /// `inv(keyego2global)`.
+    global2keyego: DMat4,
+}
+
+impl OfficialTransforms {
+    /// For the key ego pose (frame 0, camera 0).
+    pub fn new(keyego2global: &DMat4) -> Self {
+        Self {
+            global2keyego: torch_inverse(keyego2global),
+        }
+    }
+
+    /// `sensor2keyego` of a camera with these poses.
+    pub fn sensor2keyego(&self, ego2global: &DMat4, sensor2ego: &DMat4) -> DMat4 {
+        self.global2keyego * *ego2global * *sensor2ego
+    }
+
+    /// `curr2adjsensor`: from camera `(ego2global, sensor2ego)` to the same camera of the
+    /// adjacent (older) frame.
+    pub fn curr2adj(
+        (ego2global, sensor2ego): (&DMat4, &DMat4),
+        (ego2global_adj, sensor2ego_adj): (&DMat4, &DMat4),
+    ) -> DMat4 {
+        torch_inverse(&(*ego2global_adj * *sensor2ego_adj)) * *ego2global * *sensor2ego
+    }
+}
+
+/// Model geometry of a window: `sensor2keyego[f][n]` and `curr2adj[f][n]` as
+/// [`OfficialTransforms`] computes them, with the key ego = frame 0, official camera 0
+/// (CAM_FRONT_LEFT), from the float32 poses of the camera inputs (the official loader's
+/// `torch.Tensor`s) taken to float64; `curr2adj` is the identity for the last frame. `cams`
+/// selects official camera indices.
 pub fn window_geometry(
     inputs: &WindowInputs,
     cams: &[usize],
     num_context: usize,
 ) -> SampleGeometry {
-    let key = rigid_inverse(&m4(&inputs.ego2globals[inputs.geometry_index(0, 0)]));
-    let s2g = |f: usize, c: usize| {
+    let transforms = OfficialTransforms::new(&m4(&inputs.ego2globals[inputs.geometry_index(0, 0)]));
+    let poses = |f: usize, c: usize| {
         let i = inputs.geometry_index(f, c);
-        m4(&inputs.ego2globals[i]) * m4(&inputs.sensor2egos[i])
+        (m4(&inputs.ego2globals[i]), m4(&inputs.sensor2egos[i]))
     };
     let cam_geom = |f: usize, c: usize| {
         let i = inputs.geometry_index(f, c);
+        let (e2g, s2e) = poses(f, c);
         CameraGeometry {
             intrins: inputs.intrins[i].map(|r| r.map(f64::from)),
             post_rot: inputs.post_rots[i].map(|r| r.map(f64::from)),
             post_tran: inputs.post_trans[i].map(f64::from),
-            // (global2keyego · ego2global) · sensor2ego, the official association.
-            sensor2keyego: mat4_rows(
-                &(key * m4(&inputs.ego2globals[i]) * m4(&inputs.sensor2egos[i])),
-            ),
+            sensor2keyego: mat4_rows(&transforms.sensor2keyego(&e2g, &s2e)),
         }
     };
     SampleGeometry {
@@ -350,7 +383,9 @@ pub fn window_geometry(
                 cams.iter()
                     .map(|&c| {
                         let adj = if f + 1 < num_context {
-                            rigid_inverse(&s2g(f + 1, c)) * s2g(f, c)
+                            let (e, s) = poses(f, c);
+                            let (ea, sa) = poses(f + 1, c);
+                            OfficialTransforms::curr2adj((&e, &s), (&ea, &sa))
                         } else {
                             DMat4::IDENTITY
                         };

@@ -44,7 +44,7 @@ use occ_data::kitti::{
 use occ_model::{CameraGeometry, ForecastOccConfig, SampleGeometry};
 use rayon::prelude::*;
 
-use crate::data::{Sample, SampleSource, SourceMode, camera_config};
+use crate::data::{OfficialTransforms, Sample, SampleSource, SourceMode, camera_config};
 use crate::{OccTrainError, Result};
 
 /// Calibration and velodyne poses of one sequence.
@@ -232,10 +232,10 @@ impl KittiSource {
     /// The geometry of sample `s` (context frames only).
     fn geometry(&self, s: &KittiSample, post: ([[f32; 3]; 3], [f32; 3])) -> SampleGeometry {
         let seq = &self.sequences[&s.sequence];
+        // The official nuScenes transforms (no KITTI code was released): the velodyne pose of
+        // a frame is its ego2global, velodyne -> camera 2 its sensor2ego.
         let pose = |f: u32| seq.velo_poses[f as usize];
-        let key = pose(s.frame).inverse();
-        // camera at frame f in the velodyne frame of frame 0
-        let cam = |f: u32| pose(f) * seq.velo_from_cam2;
+        let transforms = OfficialTransforms::new(&pose(s.frame));
         let frames = &s.context_frames[..self.num_context];
         let identity = mat4_rows(&DMat4::IDENTITY);
         SampleGeometry {
@@ -246,14 +246,19 @@ impl KittiSource {
                         intrins: seq.intrins,
                         post_rot: post.0.map(|r| r.map(f64::from)),
                         post_tran: post.1.map(f64::from),
-                        sensor2keyego: mat4_rows(&(key * cam(f))),
+                        sensor2keyego: mat4_rows(
+                            &transforms.sensor2keyego(&pose(f), &seq.velo_from_cam2),
+                        ),
                     }]
                 })
                 .collect(),
             curr2adj: (0..frames.len())
                 .map(|k| {
                     vec![match frames.get(k + 1) {
-                        Some(&older) => mat4_rows(&(cam(older).inverse() * cam(frames[k]))),
+                        Some(&older) => mat4_rows(&OfficialTransforms::curr2adj(
+                            (&pose(frames[k]), &seq.velo_from_cam2),
+                            (&pose(older), &seq.velo_from_cam2),
+                        )),
                         None => identity,
                     }]
                 })

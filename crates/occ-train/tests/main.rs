@@ -6,6 +6,7 @@
 #[cfg(feature = "gpu")]
 mod backend_parity;
 mod common;
+mod geometry;
 mod kitti;
 mod loss_parity;
 mod optim_parity;

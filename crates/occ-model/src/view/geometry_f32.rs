@@ -67,57 +67,11 @@ pub fn matmul(a: &Mat3, b: &Mat3) -> Mat3 {
     })
 }
 
-/// `torch.inverse` of a float32 3x3 (LU with partial pivoting, reciprocal pivots). A singular
-/// matrix gives non-finite entries, as in PyTorch's `inverse` of such a matrix on a GPU.
-// Index loops on purpose: the order of every update is LAPACK's, which the rounding depends on.
-#[allow(clippy::needless_range_loop)]
+/// `torch.inverse` of a float32 3x3 (LU with partial pivoting, reciprocal pivots:
+/// [`occ_core::lu::lu_inverse`]). A singular matrix gives non-finite entries, as in PyTorch's
+/// `inverse` of such a matrix on a GPU.
 pub fn inverse(m: &Mat3) -> Mat3 {
-    let mut a = *m;
-    let mut perm = [0usize, 1, 2];
-    for k in 0..3 {
-        let mut p = k;
-        for i in k + 1..3 {
-            if a[i][k].abs() > a[p][k].abs() {
-                p = i;
-            }
-        }
-        if p != k {
-            a.swap(p, k);
-            perm.swap(p, k);
-        }
-        let r = 1.0 / a[k][k];
-        for i in k + 1..3 {
-            a[i][k] *= r;
-        }
-        for i in k + 1..3 {
-            for j in k + 1..3 {
-                a[i][j] -= a[i][k] * a[k][j];
-            }
-        }
-    }
-    // B = P I, then L (unit lower) and U solves, column by column.
-    let mut b = [[0.0f32; 3]; 3];
-    for (row, &src) in perm.iter().enumerate() {
-        b[row][src] = 1.0;
-    }
-    for j in 0..3 {
-        for k in 0..3 {
-            if b[k][j] != 0.0 {
-                for i in k + 1..3 {
-                    b[i][j] -= b[k][j] * a[i][k];
-                }
-            }
-        }
-        for k in (0..3).rev() {
-            if b[k][j] != 0.0 {
-                b[k][j] *= 1.0 / a[k][k];
-                for i in 0..k {
-                    b[i][j] -= b[k][j] * a[i][k];
-                }
-            }
-        }
-    }
-    b
+    occ_core::lu::lu_inverse(m)
 }
 
 /// A float64 3x3 cast to float32 (`.float()`).
