@@ -2,7 +2,9 @@
 //! total loss and its terms (occupancy CE, alignment, depth BCE; each as it enters the total,
 //! i.e. weighted) against the optimizer step, raw values light and a 20-step moving average
 //! dark, on a logarithmic loss axis (the terms differ by orders of magnitude) with ticks, axis
-//! titles, a legend and a title. SVG, so the text needs no font here: the viewer draws it.
+//! titles, a legend and a title. The legend has its own panel right of the plot, so it never
+//! covers a curve; tick labels are short decimals (steps as integers). SVG, so the text needs no
+//! font here: the viewer draws it.
 
 use std::path::Path;
 
@@ -10,8 +12,10 @@ use plotters::prelude::*;
 
 use crate::{OccTrainError, Result};
 
-const W: u32 = 900;
+const W: u32 = 1100;
 const H: u32 = 480;
+/// Width of the legend panel right of the plot.
+const LEGEND_W: u32 = 270;
 
 /// Moving-average window (steps).
 pub const SMOOTHING: usize = 20;
@@ -52,6 +56,21 @@ pub fn plot_metrics(metrics: &Path, svg: &Path, title: &str) -> Result<()> {
         .filter(|s: &Series| !s.1.is_empty())
         .collect();
     plot_series(&series, svg, title)
+}
+
+/// A loss-axis tick label: at most three significant digits, without float noise
+/// (`0.30000000000000004` is "0.3", `1000` is "1000").
+fn tick_label(v: f64) -> String {
+    if !v.is_finite() || v == 0.0 {
+        return format!("{v}");
+    }
+    let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{v:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_owned()
+    } else {
+        s
+    }
 }
 
 /// Trailing moving average over [`SMOOTHING`] points.
@@ -105,21 +124,26 @@ pub fn plot_series(series: &[Series], svg: &Path, title: &str) -> Result<()> {
     {
         let root = SVGBackend::with_string(&mut text, (W, H)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| draw_err(e.to_string()))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 20))
+        let root = root
+            .titled(title, ("sans-serif", 20))
+            .map_err(|e| draw_err(e.to_string()))?;
+        let (plot_area, legend_area) = root.split_horizontally((W - LEGEND_W) as i32);
+        let mut chart = ChartBuilder::on(&plot_area)
             .margin(12)
             .x_label_area_size(42)
-            .y_label_area_size(64)
+            .y_label_area_size(72)
             .build_cartesian_2d(x_lo..x_hi, (y_lo..y_hi).log_scale())
             .map_err(|e| draw_err(e.to_string()))?;
         chart
             .configure_mesh()
             .x_desc("optimizer step")
             .y_desc("loss (log scale)")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| tick_label(*y))
             .light_line_style(RGBColor(235, 235, 235))
             .draw()
             .map_err(|e| draw_err(e.to_string()))?;
-        for (label, pts, c) in series {
+        for (i, (label, pts, c)) in series.iter().enumerate() {
             let dark = RGBColor(c[0], c[1], c[2]);
             let light = RGBColor(
                 255 - (255 - c[0]) / 3,
@@ -131,17 +155,23 @@ pub fn plot_series(series: &[Series], svg: &Path, title: &str) -> Result<()> {
                 .map_err(|e| draw_err(e.to_string()))?;
             chart
                 .draw_series(LineSeries::new(moving_average(pts), dark.stroke_width(2)))
-                .map_err(|e| draw_err(e.to_string()))?
-                .label(format!("{label} ({SMOOTHING}-step mean)"))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], dark));
+                .map_err(|e| draw_err(e.to_string()))?;
+            // the legend, one row per series, in its own panel
+            let y = 24 + 22 * i as i32;
+            legend_area
+                .draw(&PathElement::new(
+                    vec![(8, y), (36, y)],
+                    dark.stroke_width(2),
+                ))
+                .map_err(|e| draw_err(e.to_string()))?;
+            legend_area
+                .draw(&Text::new(
+                    format!("{label} ({SMOOTHING}-step mean)"),
+                    (42, y - 7),
+                    ("sans-serif", 13),
+                ))
+                .map_err(|e| draw_err(e.to_string()))?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| draw_err(e.to_string()))?;
         root.present().map_err(|e| draw_err(e.to_string()))?;
     }
     occ_data::atomic::write_atomic(svg, text.as_bytes())?;
@@ -183,6 +213,32 @@ mod tests {
         // the total curve is drawn in its colour
         assert!(text.contains("#000000"));
         assert!(text.contains("#1E5ADC"), "occupancy colour");
+    }
+
+    #[test]
+    fn tick_labels_are_short_decimals() {
+        assert_eq!(tick_label(0.7000000000000001), "0.7");
+        assert_eq!(tick_label(0.30000000000000004), "0.3");
+        assert_eq!(tick_label(0.05), "0.05");
+        assert_eq!(tick_label(1.0), "1");
+        assert_eq!(tick_label(20.0), "20");
+        assert_eq!(tick_label(1000.0), "1000");
+        assert_eq!(tick_label(0.00123456), "0.00123");
+    }
+
+    #[test]
+    fn step_ticks_are_integers() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let m = dir.path().join("metrics.jsonl");
+        let lines: String = (1..=300)
+            .map(|s| format!("{{\"step\":{s},\"loss\":{}}}\n", 0.3 + 1.0 / f64::from(s)))
+            .collect();
+        std::fs::write(&m, lines).expect("write");
+        let svg = dir.path().join("loss.svg");
+        plot_metrics(&m, &svg, "t").expect("plot");
+        let text = std::fs::read_to_string(&svg).expect("svg");
+        assert!(!text.contains(".0<"), "a step tick with a decimal point");
+        assert!(!text.contains("0000000"), "float noise in a tick label");
     }
 
     #[test]
