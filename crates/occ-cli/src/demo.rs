@@ -20,7 +20,7 @@ use std::time::Instant;
 
 use anyhow::Context as _;
 use clap::Args;
-use occ_eval::report::{Block, Report};
+use occ_eval::report::{Block, Report, markdown_blocks};
 
 use crate::commands::{SynthArgs, SynthFormat, write_synth};
 
@@ -329,6 +329,10 @@ fn train_and_evaluate(
         .map(|(n, r, f)| (n.as_str(), r, *f))
         .collect();
     let official = occ_eval::evaluate::table_markdown_metric(&table, Metric::Official);
+    let comparisons = forecast_comparisons(&results)?;
+    let comparison_rows: Vec<(&str, &occ_eval::bootstrap::PairedBootstrap)> =
+        comparisons.iter().map(|(l, b)| (l.as_str(), b)).collect();
+    let bootstrap_md = occ_eval::bootstrap::bootstrap_markdown(&comparison_rows);
     let occ3d = occ_eval::evaluate::table_markdown_metric(&table, Metric::Occ3d);
     let current_md = current_table_markdown(&current_rows);
     let per_class: Vec<(&str, &EvalResult)> = table.iter().map(|(n, r, _)| (*n, *r)).collect();
@@ -350,10 +354,18 @@ fn train_and_evaluate(
         kitti_table.iter().map(|(n, r, _)| (*n, *r)).collect();
     let ssc_classes = occ_eval::evaluate::class_table_markdown(&kitti_per_class, Metric::Ssc);
     let markdown = format!(
-        "{current_md}\n{official}\n{occ3d}\n{current_class_md}\n{classes}\n{ssc}\n{ssc_classes}"
+        "{current_md}\n{official}\n{bootstrap_md}\n{occ3d}\n{current_class_md}\n{classes}\n\
+         {ssc}\n{ssc_classes}"
     );
     occ_data::atomic::write_atomic(&report_dir.join("metrics.md"), markdown.as_bytes())?;
-    write_metrics_json(report_dir, &training, &current_rows, &results, &kitti)?;
+    write_metrics_json(
+        report_dir,
+        &training,
+        &current_rows,
+        &results,
+        &comparisons,
+        &kitti,
+    )?;
     println!("{current_md}\n{official}\n{occ3d}\n{ssc}");
 
     report.push(Block::Heading(
@@ -361,7 +373,9 @@ fn train_and_evaluate(
     ));
     report.push(Block::Text(format!(
         "Trained here from scratch with seed {} for {} + {} + {} + {} optimizer steps (stage 1, \
-         ForecastOcc, Naive, {}), the same on any machine. The current-frame table scores each \
+         ForecastOcc, Naive, {}): a rerun on this machine repeats every number bit for bit, \
+         while another CPU may round differently and land elsewhere within the seed spread. \
+         The current-frame table scores each \
          model's prediction of the present against the labels at t (the stage-1 task); the \
          forecast tables score +1/+2/+3 s. FPS is the model forward alone on this machine's {} \
          (demo preset). The copy-current-GT row repeats the current frame's ground truth: an \
@@ -375,7 +389,9 @@ fn train_and_evaluate(
         occ_model::forecast::PDCAST_NAME,
         device_label(args.device)
     )));
-    report.push(Block::Pre(format!("{current_md}\n{official}")));
+    report.blocks.extend(markdown_blocks(&format!(
+        "{current_md}\n{official}\n{bootstrap_md}"
+    )));
 
     // Side-by-side pictures of val windows: GT and each method per horizon.
     let nusc = crate::open_nuscenes(nuscenes_root)?
@@ -415,7 +431,7 @@ fn train_and_evaluate(
     report.push(Block::Heading(
         "Per-class IoU and the Occ3D convention".into(),
     ));
-    report.push(Block::Pre(format!(
+    report.blocks.extend(markdown_blocks(&format!(
         "{current_class_md}\n{classes}\n{occ3d}"
     )));
 
@@ -431,7 +447,9 @@ fn train_and_evaluate(
          f+20, f+30), mapped to the 256x256x32 SSC grid.",
         kitti.training.stage1.steps, kitti.training.forecastocc.steps, kitti.samples
     )));
-    report.push(Block::Pre(format!("{ssc}\n{ssc_classes}")));
+    report
+        .blocks
+        .extend(markdown_blocks(&format!("{ssc}\n{ssc_classes}")));
 
     report.push(Block::Heading(format!(
         "Training (demo preset: six cameras, 40x40x4 grid of 2 m voxels; kitti_mono_tiny; {})",
@@ -634,6 +652,7 @@ fn write_metrics_json(
     training: &occ_train::DemoTraining,
     current: &[(String, occ_eval::evaluate::EvalResult)],
     results: &[(String, occ_eval::evaluate::EvalResult, Option<f64>)],
+    comparisons: &[(String, occ_eval::bootstrap::PairedBootstrap)],
     kitti: &KittiOutcome,
 ) -> anyhow::Result<()> {
     let mut methods = serde_json::Map::new();
@@ -658,6 +677,10 @@ fn write_metrics_json(
         "steps": steps,
         "current_frame": current_frame,
         "forecast": methods,
+        "forecast_comparisons": comparisons
+            .iter()
+            .map(|(label, b)| serde_json::json!({ "comparison": label, "paired_bootstrap": b }))
+            .collect::<Vec<_>>(),
         "monocular_semantickitti": monocular,
     });
     let text = serde_json::to_vec_pretty(&json)?;
@@ -665,6 +688,34 @@ fn write_metrics_json(
         .with_context(|| format!("creating {}", report_dir.display()))?;
     occ_data::atomic::write_atomic(&report_dir.join("metrics.json"), &text)?;
     Ok(())
+}
+
+/// The paired bootstraps (official convention, over the val windows) of ForecastOcc minus
+/// Naive and ForecastOcc minus copy-current.
+fn forecast_comparisons(
+    results: &[(String, occ_eval::evaluate::EvalResult, Option<f64>)],
+) -> anyhow::Result<Vec<(String, occ_eval::bootstrap::PairedBootstrap)>> {
+    let find = |name: &str| {
+        results
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .map(|(_, r, _)| r)
+            .with_context(|| format!("no {name} result"))
+    };
+    let forecastocc = find("ForecastOcc")?;
+    ["Naive", "copy-current"]
+        .into_iter()
+        .map(|other| {
+            let boot = occ_eval::bootstrap::paired_bootstrap(
+                forecastocc,
+                find(other)?,
+                occ_eval::evaluate::Metric::Official,
+                occ_eval::bootstrap::DEFAULT_RESAMPLES,
+                occ_eval::bootstrap::DEFAULT_SEED,
+            )?;
+            Ok((format!("ForecastOcc - {other}"), boot))
+        })
+        .collect()
 }
 
 /// The report's forecast figure of one window: cameras, GT and every method per horizon

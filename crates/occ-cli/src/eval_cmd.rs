@@ -103,6 +103,24 @@ pub struct EvalArgs {
     /// current-frame (Occ3D-task) score. nuScenes only.
     #[arg(long)]
     pub current_frame: bool,
+    /// A second prediction folder (method B) to compare with: it is scored the same way, and a
+    /// paired bootstrap over the windows gives, per horizon, the difference PRED - B in mIoU
+    /// and geometric IoU with its 95 % interval (Markdown table and `comparison` in
+    /// metrics.json). An interval above zero means PRED is better beyond resampling noise.
+    #[arg(long, value_name = "B")]
+    pub against: Option<PathBuf>,
+    /// Method B's name in the comparison (default: its folder's name).
+    #[arg(long, requires = "against")]
+    pub against_name: Option<String>,
+    /// Bootstrap resamples for --against.
+    #[arg(long, default_value_t = occ_eval::bootstrap::DEFAULT_RESAMPLES, requires = "against")]
+    pub resamples: usize,
+}
+
+/// The folder's name, for tables.
+fn folder_name(dir: &Path) -> String {
+    dir.file_name()
+        .map_or_else(|| "method".into(), |n| n.to_string_lossy().into_owned())
 }
 
 /// Runs `forecastocc eval`: scores, prints the tables, writes metrics.json and the .md.
@@ -131,11 +149,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     if let Some(w) = warning {
         eprintln!("warning: {w}");
     }
-    let mut name = args.name.clone().unwrap_or_else(|| {
-        args.pred
-            .file_name()
-            .map_or_else(|| "method".into(), |n| n.to_string_lossy().into_owned())
-    });
+    let mut name = args.name.clone().unwrap_or_else(|| folder_name(&args.pred));
     if recorded.official_compat() {
         // the released numbers' behaviour (official-spec.md §1.7), not our default
         name.push_str(" (official-compat lifting)");
@@ -143,10 +157,52 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     let fps = args.fps.or(recorded.fps);
     let mut result = result;
     result.provenance = recorded;
-    let markdown = format!("{}\n{}", markdown(&name, &result, fps), card_text(&result));
+    let mut markdown = format!("{}\n{}", markdown(&name, &result, fps), card_text(&result));
+    let mut json = result.to_json();
+    if let Some(b_dir) = &args.against {
+        let b = evaluate_against(
+            &args.data,
+            b_dir,
+            args.split,
+            args.convention.into(),
+            policy,
+            args.current_frame,
+        )?;
+        let b_name = args
+            .against_name
+            .clone()
+            .unwrap_or_else(|| folder_name(b_dir));
+        let metric = result
+            .headline()
+            .map(|m| m.metric)
+            .context("nothing was scored")?;
+        let boot = occ_eval::bootstrap::paired_bootstrap(
+            &result,
+            &b,
+            metric,
+            args.resamples,
+            occ_eval::bootstrap::DEFAULT_SEED,
+        )
+        .with_context(|| format!("comparing {} with {}", args.pred.display(), b_dir.display()))?;
+        markdown.push('\n');
+        markdown.push_str(&table_markdown_metric(
+            &[(&name, &result, fps), (&b_name, &b, None)],
+            metric,
+        ));
+        markdown.push('\n');
+        let label = format!("{name} - {b_name}");
+        markdown.push_str(&occ_eval::bootstrap::bootstrap_markdown(&[(&label, &boot)]));
+        json["comparison"] = serde_json::json!({
+            "a": name,
+            "b": b_name,
+            "b_pred": b_dir.display().to_string(),
+            "paired_bootstrap": boot,
+        });
+    }
     // Files first, so a closed stdout (`| head`) cannot lose them.
-    result
-        .write_json(&args.out)
+    let mut text = serde_json::to_string_pretty(&json).context("metrics.json")?;
+    text.push('\n');
+    occ_data::atomic::write_atomic(&args.out, text.as_bytes())
         .with_context(|| format!("writing {}", args.out.display()))?;
     let md = args.out.with_extension("md");
     occ_data::atomic::write_atomic(&md, markdown.as_bytes())

@@ -18,8 +18,11 @@
 //! `metrics.json`: the headline convention (ForecastOcc for nuScenes, SSC for KITTI) at the top
 //! level with the official key names `+1s_miou`, `+1s_iou`, `+1s_precision`, `+1s_recall`,
 //! `+1s_iou_<class>`, ... (values in %), an `occ3d` object with the same keys (`null` where
-//! Occ3D leaves a class undefined), `meta`, the raw `confusion` matrices and the metric `card`
-//! (`crate::card`: convention, horizons, lifting, model and weights hash, split and windows).
+//! Occ3D leaves a class undefined), `meta`, the raw `confusion` matrices, `windows` (each
+//! window's key and its own headline `miou` and `iou` per horizon, in split order) and the
+//! metric `card` (`crate::card`: convention, horizons, lifting, model and weights hash, split
+//! and windows). Each window's confusions stay in [`EvalResult::windows`] for the paired
+//! bootstrap of [`crate::bootstrap`].
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -326,7 +329,8 @@ impl Metric {
         range.map(move |c| (c, names[c]))
     }
 
-    fn scores(self, c: &Confusion) -> Scores {
+    /// The scores of a confusion in this convention.
+    pub fn scores(self, c: &Confusion) -> Scores {
         match self {
             Metric::Official => forecastocc_scores(c),
             Metric::Occ3d => occ3d_scores(c),
@@ -438,6 +442,28 @@ pub struct EvalResult {
     /// What `predict` recorded about the predictions, for the metric card (empty unless the
     /// caller reads it: [`Provenance::read`]).
     pub provenance: Provenance,
+    /// Each window's own confusions, in split order: what the paired bootstrap of
+    /// `crate::bootstrap` resamples.
+    pub windows: Vec<WindowConfusions>,
+}
+
+/// One window's (sample's) confusions per horizon, for each convention scored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WindowConfusions {
+    /// Sample token (nuScenes) or `SS/FFFFFF` (KITTI).
+    pub key: String,
+    /// Per convention scored: its three confusions.
+    pub confusions: Vec<(Metric, [Confusion; NUM_HORIZONS])>,
+}
+
+impl WindowConfusions {
+    /// The confusions of `metric`, if scored.
+    pub fn get(&self, metric: Metric) -> Option<&[Confusion; NUM_HORIZONS]> {
+        self.confusions
+            .iter()
+            .find(|(m, _)| *m == metric)
+            .map(|(_, c)| c)
+    }
 }
 
 impl EvalResult {
@@ -524,6 +550,25 @@ impl EvalResult {
             })
             .collect();
         root.insert("confusion".into(), Value::Object(confusion));
+        // each window's own headline scores, for tests of differences between methods
+        if let Some(metric) = headline.map(|h| h.metric) {
+            let windows: Vec<Value> = self
+                .windows
+                .iter()
+                .filter_map(|w| {
+                    let c = w.get(metric)?;
+                    let scores = c.each_ref().map(|c| metric.scores(c));
+                    Some(json!({
+                        "key": w.key,
+                        "miou": scores.each_ref().map(|s| json_number(s.miou)),
+                        "iou": scores.each_ref().map(|s| json_number(s.iou)),
+                    }))
+                })
+                .collect();
+            if !windows.is_empty() {
+                root.insert("windows".into(), Value::Array(windows));
+            }
+        }
         root.insert("card".into(), card_json(self));
         Value::Object(root)
     }
@@ -699,24 +744,37 @@ pub fn evaluate_windows(
     check_present(pred_dir, windows.iter().map(|w| w.current.clone()))?;
     let extra = check_extra(pred_dir, windows.iter().map(|w| w.current.as_str()), extra)?;
     progress.set_length(windows.len() as u64);
-    let total = par_accumulate(
-        windows,
-        || -> [[Confusion; NUM_HORIZONS]; 2] {
-            std::array::from_fn(|_| std::array::from_fn(|_| occ3d_confusion()))
-        },
-        |w| {
-            let r = score_window(occ_root, w, pred_dir, convention);
-            progress.inc(1);
-            r
-        },
-        |acc, part| {
-            for (a, p) in acc.iter_mut().zip(part) {
-                for (a, b) in a.iter_mut().zip(p) {
-                    a.merge(b);
-                }
+    let parts = par_score(windows, |w| {
+        let r = score_window(occ_root, w, pred_dir, convention);
+        progress.inc(1);
+        r
+    })?;
+    let mut total: [[Confusion; NUM_HORIZONS]; 2] =
+        std::array::from_fn(|_| std::array::from_fn(|_| occ3d_confusion()));
+    for part in &parts {
+        for (a, p) in total.iter_mut().zip(part) {
+            for (a, b) in a.iter_mut().zip(p) {
+                a.merge(b);
             }
-        },
-    )?;
+        }
+    }
+    let per_window = windows
+        .iter()
+        .zip(parts)
+        .map(|(w, [official, occ3d])| {
+            let mut confusions = Vec::new();
+            if convention.official() {
+                confusions.push((Metric::Official, official));
+            }
+            if convention.occ3d() {
+                confusions.push((Metric::Occ3d, occ3d));
+            }
+            WindowConfusions {
+                key: w.current.clone(),
+                confusions,
+            }
+        })
+        .collect();
     let [official, occ3d] = total;
     Ok(EvalResult {
         dataset: DatasetKind::Nuscenes,
@@ -732,35 +790,19 @@ pub fn evaluate_windows(
         extra,
         current_frame: false,
         provenance: Provenance::default(),
+        windows: per_window,
     })
 }
 
-/// Scores `items` in parallel and sums the parts with `merge` (integer sums, so the result does
-/// not depend on the schedule). On failure the error of the first failing item in `items`
-/// order is returned, whatever the schedule.
-fn par_accumulate<T: Sync, A: Send>(
+/// Scores `items` in parallel, each part kept in `items` order (the totals are integer sums,
+/// so they do not depend on the schedule). On failure the error of the first failing item in
+/// `items` order is returned, whatever the schedule.
+fn par_score<T: Sync, A: Send>(
     items: &[T],
-    identity: impl Fn() -> A + Sync + Send,
     score: impl Fn(&T) -> Result<A, EvalError> + Sync + Send,
-    merge: impl Fn(&mut A, &A) + Sync + Send,
-) -> Result<A, EvalError> {
-    type Acc<A> = Result<A, Box<(usize, EvalError)>>;
-    let combine = |a: Acc<A>, b: Acc<A>| -> Acc<A> {
-        match (a, b) {
-            (Ok(mut a), Ok(b)) => {
-                merge(&mut a, &b);
-                Ok(a)
-            }
-            (Err(a), Err(b)) => Err(if a.0 <= b.0 { a } else { b }),
-            (Err(e), Ok(_)) | (Ok(_), Err(e)) => Err(e),
-        }
-    };
-    items
-        .par_iter()
-        .enumerate()
-        .map(|(i, item)| score(item).map_err(|e| Box::new((i, e))))
-        .reduce(|| Ok(identity()), combine)
-        .map_err(|b| b.1)
+) -> Result<Vec<A>, EvalError> {
+    let parts: Vec<Result<A, EvalError>> = items.par_iter().map(score).collect();
+    parts.into_iter().collect()
 }
 
 /// Fails with [`EvalError::MissingPrediction`] if any `DIR/<key>.npz` is absent.
@@ -909,20 +951,25 @@ pub fn evaluate_kitti_with(
     check_present(pred_dir, keys.iter().cloned())?;
     let extra = check_extra(pred_dir, keys.iter().map(String::as_str), extra)?;
     progress.set_length(samples.len() as u64);
-    let total = par_accumulate(
-        &samples,
-        || -> [Confusion; NUM_HORIZONS] { std::array::from_fn(|_| ssc_confusion()) },
-        |s| {
-            let r = score_kitti_sample(&layout, s, pred_dir);
-            progress.inc(1);
-            r
-        },
-        |acc, part| {
-            for (a, b) in acc.iter_mut().zip(part) {
-                a.merge(b);
-            }
-        },
-    )?;
+    let parts = par_score(&samples, |s| {
+        let r = score_kitti_sample(&layout, s, pred_dir);
+        progress.inc(1);
+        r
+    })?;
+    let mut total: [Confusion; NUM_HORIZONS] = std::array::from_fn(|_| ssc_confusion());
+    for part in &parts {
+        for (a, b) in total.iter_mut().zip(part) {
+            a.merge(b);
+        }
+    }
+    let per_window = keys
+        .into_iter()
+        .zip(parts)
+        .map(|(key, c)| WindowConfusions {
+            key,
+            confusions: vec![(Metric::Ssc, c)],
+        })
+        .collect();
     Ok(EvalResult {
         dataset: DatasetKind::Kitti,
         split: kitti_split_name(split).to_string(),
@@ -933,6 +980,7 @@ pub fn evaluate_kitti_with(
         extra,
         current_frame: false,
         provenance: Provenance::default(),
+        windows: per_window,
     })
 }
 
@@ -1109,6 +1157,7 @@ mod tests {
             extra: ExtraFiles::default(),
             current_frame: false,
             provenance: Provenance::default(),
+            windows: Vec::new(),
         }
     }
 

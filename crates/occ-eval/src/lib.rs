@@ -5,6 +5,7 @@
 //! a self-contained 3D viewer of them (one HTML file).
 
 pub mod baselines;
+pub mod bootstrap;
 pub mod card;
 pub mod evaluate;
 pub mod figures;

@@ -150,9 +150,90 @@ impl Report {
     }
 }
 
+/// Blocks for the Markdown this crate writes (metrics.md): each run of `|`-rows becomes a
+/// [`Block::Table`] (the first row its header, the `|:--|--:|` rule dropped, `\|` unescaped),
+/// every other non-empty line a [`Block::Text`]. Emphasis markers around a whole line or cell
+/// (`_x_`) are dropped.
+pub fn markdown_blocks(md: &str) -> Vec<Block> {
+    fn plain(s: &str) -> String {
+        let s = s.trim();
+        s.strip_prefix('_')
+            .and_then(|t| t.strip_suffix('_'))
+            .unwrap_or(s)
+            .to_owned()
+    }
+    fn cells(line: &str) -> Vec<String> {
+        let inner = line.trim().trim_start_matches('|');
+        let inner = inner.strip_suffix('|').unwrap_or(inner);
+        let (mut out, mut cur) = (Vec::new(), String::new());
+        let mut chars = inner.chars().peekable();
+        while let Some(c) = chars.next() {
+            match c {
+                '\\' if chars.peek() == Some(&'|') => {
+                    chars.next();
+                    cur.push('|');
+                }
+                '|' => out.push(std::mem::take(&mut cur)),
+                c => cur.push(c),
+            }
+        }
+        out.push(cur);
+        out.iter().map(|c| plain(c)).collect()
+    }
+    let is_rule = |cs: &[String]| {
+        cs.iter()
+            .all(|c| !c.is_empty() && c.chars().all(|ch| matches!(ch, ':' | '-')))
+    };
+    let mut blocks = Vec::new();
+    let mut table: Vec<Vec<String>> = Vec::new();
+    let flush = |table: &mut Vec<Vec<String>>, blocks: &mut Vec<Block>| {
+        if !table.is_empty() {
+            let header = table.remove(0);
+            blocks.push(Block::Table {
+                header,
+                rows: std::mem::take(table),
+            });
+        }
+    };
+    for line in md.lines() {
+        if line.trim_start().starts_with('|') {
+            let cs = cells(line);
+            if !is_rule(&cs) {
+                table.push(cs);
+            }
+            continue;
+        }
+        flush(&mut table, &mut blocks);
+        if !line.trim().is_empty() {
+            blocks.push(Block::Text(plain(line)));
+        }
+    }
+    flush(&mut table, &mut blocks);
+    blocks
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn markdown_tables_become_table_blocks() {
+        let md = "_Official convention_\n\n| Method | mIoU 1s |\n|:--|--:|\n| a\\|b | 1.50 |\n\
+                  | _GT voxels (%)_ | _3.2_ |\n\nnext\n";
+        let blocks = markdown_blocks(md);
+        assert_eq!(blocks.len(), 3, "{blocks:?}");
+        assert!(matches!(&blocks[0], Block::Text(t) if t == "Official convention"));
+        match &blocks[1] {
+            Block::Table { header, rows } => {
+                assert_eq!(header, &["Method", "mIoU 1s"]);
+                assert_eq!(rows[0], ["a|b", "1.50"]);
+                assert_eq!(rows[1], ["GT voxels (%)", "3.2"]);
+                assert_eq!(rows.len(), 2);
+            }
+            b => panic!("not a table: {b:?}"),
+        }
+        assert!(matches!(&blocks[2], Block::Text(t) if t == "next"));
+    }
 
     #[test]
     fn html_escapes_text_and_lists_every_block() {
