@@ -4,7 +4,11 @@
 //!
 //! `cargo run --release -p occ-train --example stage1_probe -- DATA RUN PRESET_OR_TOML STEPS LR [TRAIN_JSON_OVERRIDES]`
 //!
-//! With `STAGE1_PROBE_TRAIN=1` it also scores the train split.
+//! With `STAGE1_PROBE_TRAIN=1` it also scores the train split; with
+//! `STAGE1_PROBE_HELDOUT=DIR` also the val split of another dataset, such as the held-out
+//! benchmark (`forecastocc synth --scenes 20 --val-scenes 20 --seed S`); with
+//! `STAGE1_PROBE_OWN_VAL=0` it skips DATA's own val split (a set written with `--val-scenes 0`
+//! has none).
 //!
 //! `TRAIN_JSON_OVERRIDES` is a JSON object merged into the training config (e.g.
 //! `{"class_weights":"inverse_log","warmup_iters":50}`).
@@ -56,18 +60,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let train_s = t.elapsed().as_secs_f64();
     let ckpt = summary.checkpoint.ok_or("no checkpoint")?;
     let hidden = ProgressBar::hidden();
-    let pred = run.join("pred_current");
-    let _ = std::fs::remove_dir_all(&pred);
-    occ_train::predict_copy_current(&ckpt, &data, Split::Val, &pred, &hidden)?;
-    report(
-        &data,
-        &pred,
-        "val",
-        Split::Val,
-        train_s,
-        summary.steps,
-        summary.mean_step_s,
-    )?;
+    if std::env::var("STAGE1_PROBE_OWN_VAL").map_or(true, |v| v != "0") {
+        let pred = run.join("pred_current");
+        let _ = std::fs::remove_dir_all(&pred);
+        occ_train::predict_copy_current(&ckpt, &data, Split::Val, &pred, &hidden)?;
+        report(
+            &data,
+            &pred,
+            "val",
+            Split::Val,
+            train_s,
+            summary.steps,
+            summary.mean_step_s,
+        )?;
+    }
+    if let Some(heldout) = std::env::var_os("STAGE1_PROBE_HELDOUT") {
+        let heldout = PathBuf::from(heldout);
+        let pred = run.join("pred_current_heldout");
+        let _ = std::fs::remove_dir_all(&pred);
+        occ_train::predict_copy_current(&ckpt, &heldout, Split::Val, &pred, &hidden)?;
+        report(
+            &heldout,
+            &pred,
+            "heldout",
+            Split::Val,
+            train_s,
+            summary.steps,
+            summary.mean_step_s,
+        )?;
+    }
     if std::env::var_os("STAGE1_PROBE_TRAIN").is_some() {
         // the same score on the training windows: separates underfitting from overfitting
         let pred = run.join("pred_current_train");
