@@ -240,6 +240,19 @@ fn nothing(_: &Ctx) -> String {
     String::new()
 }
 
+/// Every sample's timestamp mirrored, so each scene's times run against its prev/next chain.
+fn reverse_timestamps(ctx: &Ctx) -> String {
+    rewrite_text(&ctx.data.join("v1.0-mini/sample.json"), |t| {
+        let mut v: serde_json::Value = serde_json::from_str(&t).expect("sample.json");
+        for s in v.as_array_mut().expect("array") {
+            let ts = s["timestamp"].as_i64().expect("timestamp");
+            s["timestamp"] = serde_json::json!(3_000_000_000_000_000i64 - ts);
+        }
+        serde_json::to_string(&v).expect("json")
+    });
+    String::new()
+}
+
 fn truncate_jpeg(ctx: &Ctx) -> String {
     let jpg = cam_front(ctx);
     rewrite(&jpg, |b| b[..500.min(b.len() / 2)].to_vec());
@@ -402,6 +415,22 @@ fn rows() -> Vec<Row> {
             std::fs::remove_file(kitti_seq(ctx).join("image_2/000005.png")).expect("remove");
             String::new()
         }, INSPECT, Error("image_2/000005.png")),
+        row("LiDAR .pcd.bin of NaN points only: inspect", NuScenes, |ctx| {
+            let pcd = first_file(&ctx.data.join("samples/LIDAR_TOP"));
+            rewrite(&pcd, |b| b.chunks(4).flat_map(|_| f32::NAN.to_le_bytes()).collect());
+            file_name(&pcd)
+        }, INSPECT, Error("@M")),
+        row("KITTI voxel .bin of the wrong size: inspect", Kitti, |ctx| {
+            rewrite(&kitti_seq(ctx).join("voxels/000000.bin"), |b| b[..1000].to_vec());
+            String::new()
+        }, INSPECT, Error("000000.bin")),
+        row("sample timestamps that run backwards: inspect", NuScenes, reverse_timestamps,
+            INSPECT, Error("timestamp")),
+        row("sample timestamps that run backwards: predict", NuScenes, reverse_timestamps,
+            &["predict", "--checkpoint", "@RUN", "--data", "@D", "--out", "@W/pred"],
+            Error("sample.json")),
+        row("sample timestamps that run backwards: train", NuScenes, reverse_timestamps, TRAIN,
+            Error("sample.json")),
         // (3) geometry
         row("all-zero calibrated_sensor quaternion: inspect", NuScenes, |ctx| {
             rewrite_text(&ctx.data.join("v1.0-mini/calibrated_sensor.json"),

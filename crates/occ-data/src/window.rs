@@ -93,8 +93,22 @@ struct Info<'a> {
 /// frames).
 ///
 /// # Errors
-/// Only if a sample's scene cannot be found, which a validated [`NuScenes`] rules out.
+/// [`crate::OccDataError::Invalid`] naming `sample.json` when a scene of the split has
+/// repeated timestamps or timestamps out of its `prev`/`next` order (see `check_timeline`);
+/// otherwise only if a sample's scene cannot be found, which a validated [`NuScenes`] rules
+/// out.
 pub fn build_windows(nusc: &NuScenes, split: Split) -> Result<Vec<Window>> {
+    for scene in nusc.scenes() {
+        if split_of(nusc.version(), &scene.name) == split {
+            check_timeline(nusc, scene)?;
+        }
+    }
+    build_windows_unchecked(nusc, split)
+}
+
+/// [`build_windows`] without its timeline check: for `inspect`, which reports such scenes
+/// among its inconsistencies instead of stopping at the first.
+pub(crate) fn build_windows_unchecked(nusc: &NuScenes, split: Split) -> Result<Vec<Window>> {
     let mut raw = Vec::new();
     for sample in nusc.samples() {
         let scene = nusc.scene_of_sample(&sample.token)?;
@@ -112,6 +126,36 @@ pub fn build_windows(nusc: &NuScenes, split: Split) -> Result<Vec<Window>> {
     raw.sort_by_key(|&(timestamp, _)| timestamp); // stable, like Python's `sorted`
     let raw: Vec<Info> = raw.into_iter().map(|(_, info)| info).collect();
     Ok(windows_from_sorted(&raw))
+}
+
+/// The window rule orders samples by timestamp, as the official infos are; a scene whose
+/// timestamps repeat, or whose time order is not its `prev`/`next` chain (timestamps that run
+/// backwards), has no defined past and future, so it is refused, as `inspect` refuses it.
+fn check_timeline(nusc: &NuScenes, scene: &crate::nuscenes::Scene) -> Result<()> {
+    let samples = nusc.scene_samples(&scene.token)?;
+    for pair in samples.windows(2) {
+        let (a, b) = (pair[0], pair[1]);
+        let problem = if a.timestamp == b.timestamp {
+            Some(format!(
+                "samples {:?} and {:?} share timestamp {}",
+                a.token, b.token, a.timestamp
+            ))
+        } else if a.next != b.token {
+            Some(format!(
+                "in timestamp order sample {:?} ({}) comes before {:?} ({}), but its `next` is                  {:?}: the timestamps disagree with the prev/next chain (do they run backwards?)",
+                a.token, a.timestamp, b.token, b.timestamp, a.next
+            ))
+        } else {
+            None
+        };
+        if let Some(problem) = problem {
+            return Err(crate::OccDataError::invalid(
+                crate::nuscenes::table_path(nusc.dataroot(), nusc.version(), "sample"),
+                format!("scene `{}`: {problem}", scene.name),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn windows_from_sorted(raw: &[Info]) -> Vec<Window> {
@@ -153,6 +197,7 @@ fn windows_from_sorted(raw: &[Info]) -> Vec<Window> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nuscenes::NuScenesTables;
     use crate::nuscenes::testdata::{SceneSpec, tiny_tables};
 
     fn nusc(scenes: &[SceneSpec]) -> NuScenes {
@@ -218,6 +263,47 @@ mod tests {
         let current: Vec<_> = val.iter().map(|w| w.current.as_str()).collect();
         assert_eq!(current, ["s1_0", "s1_1", "s1_2"]);
         assert!(build_windows(&nusc, Split::Test).expect("test").is_empty());
+    }
+
+    #[test]
+    fn timestamps_that_run_backwards_or_repeat_are_refused() {
+        let spec = [SceneSpec {
+            name: "scene-0103",
+            num_samples: 9,
+        }];
+        let with = |edit: &dyn Fn(&mut NuScenesTables)| {
+            let mut tables = tiny_tables(&spec);
+            edit(&mut tables);
+            let nusc = NuScenes::from_tables("/data", "v1.0-mini", tables).expect("valid");
+            build_windows(&nusc, Split::Val)
+                .expect_err("refused")
+                .to_string()
+        };
+        // the chain runs s1_0 -> s1_8; the timestamps run the other way
+        let backwards = with(&|t| {
+            let n = t.sample.len() as i64;
+            for (i, s) in t.sample.iter_mut().enumerate() {
+                s.timestamp = 1_500_000_000_000_000 + (n - i as i64) * 500_000;
+            }
+        });
+        assert!(backwards.contains("run backwards"), "{backwards}");
+        assert!(backwards.contains("sample.json"), "{backwards}");
+        let repeated = with(&|t| {
+            t.sample[4].timestamp = t.sample[3].timestamp;
+        });
+        assert!(repeated.contains("share timestamp"), "{repeated}");
+        // a train split without that scene is not affected
+        let nusc = NuScenes::from_tables("/data", "v1.0-mini", {
+            let mut t = tiny_tables(&spec);
+            t.sample[4].timestamp = t.sample[3].timestamp;
+            t
+        })
+        .expect("valid");
+        assert!(
+            build_windows(&nusc, Split::Train)
+                .expect("train")
+                .is_empty()
+        );
     }
 
     #[test]

@@ -56,6 +56,10 @@ struct SequenceGeometry {
     velo_from_cam2: DMat4,
     /// Velodyne pose of every frame in the velodyne frame of frame 0.
     velo_poses: Vec<DMat4>,
+    /// `(width, height)` of the sequence's images (the most common among the frames its
+    /// samples use), the size `P2` was calibrated for: KITTI sequences differ (1241x376,
+    /// 1242x375, 1226x370), the images of one sequence do not.
+    image_wh: (u32, u32),
 }
 
 /// Samples of a SemanticKITTI split for a one-camera model.
@@ -155,12 +159,33 @@ impl KittiSource {
                 )
                 .into());
             }
+            let image_wh = {
+                let frames: std::collections::BTreeSet<u32> = found
+                    .iter()
+                    .flat_map(|s| s.context_frames.iter().chain(&s.target_frames))
+                    .copied()
+                    .collect();
+                let mut counts: std::collections::BTreeMap<(u32, u32), usize> =
+                    std::collections::BTreeMap::new();
+                for &f in &frames {
+                    // a missing image is reported when a sample needs it
+                    let path = layout.image_path(seq, f);
+                    if path.is_file() {
+                        *counts.entry(image_dimensions(&path)?).or_default() += 1;
+                    }
+                }
+                counts
+                    .into_iter()
+                    .max_by_key(|&(_, n)| n)
+                    .map_or((0, 0), |(wh, _)| wh)
+            };
             sequences.insert(
                 seq,
                 SequenceGeometry {
                     intrins,
                     velo_from_cam2,
                     velo_poses,
+                    image_wh,
                 },
             );
             samples.extend(found);
@@ -288,6 +313,21 @@ impl KittiSource {
         };
         let current = self.layout.image_path(s.sequence, s.frame);
         let (w, h) = image_dimensions(&current)?;
+        let expected = self.sequences[&s.sequence].image_wh;
+        let wrong_size = |path: &std::path::Path, got: (u32, u32)| {
+            OccDataError::invalid(
+                path,
+                format!(
+                    "image is {}x{}, but sequence {:02}'s images are {}x{}, the size its \
+                     calib.txt P2 belongs to (resizing it would use intrinsics meant for \
+                     the other size)",
+                    got.0, got.1, s.sequence, expected.0, expected.1
+                ),
+            )
+        };
+        if (w, h) != expected {
+            return Err(wrong_size(&current, (w, h)).into());
+        }
         let aug = mode.choose(&self.camera.aug, w, h);
         let (out_w, out_h) = aug.output_dims();
         if out_w == 0 || out_h == 0 {
@@ -300,7 +340,11 @@ impl KittiSource {
         let images = frames
             .par_iter()
             .map(|&f| {
-                let img = decode_image(&self.layout.image_path(s.sequence, f))?;
+                let path = self.layout.image_path(s.sequence, f);
+                let img = decode_image(&path)?;
+                if img.dimensions() != expected {
+                    return Err(wrong_size(&path, img.dimensions()));
+                }
                 Ok(self.camera.norm.apply(&aug.apply(&img)))
             })
             .collect::<occ_data::Result<Vec<_>>>()?;

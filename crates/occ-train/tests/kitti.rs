@@ -248,3 +248,38 @@ fn kitti_geometry_training_predict_and_eval() {
         .expect("the SSC evaluation reads the predictions");
     assert_eq!(result.num_samples, 2);
 }
+
+#[test]
+fn an_image_of_another_size_than_its_sequence_is_refused() {
+    let data = tempfile::tempdir().expect("tempdir");
+    let synth = KittiSynthConfig {
+        seed: 4,
+        num_sequences: 2,
+        labelled_frames: 8,
+        image_size: (248, 75),
+        ..Default::default()
+    };
+    write_kitti(&synth, data.path(), &ProgressBar::hidden()).expect("synth");
+    let model_cfg = occ_model::ForecastOccConfig::preset("kitti_mono_tiny").expect("preset");
+    // the val sample at frame 5 has frame 0 in its context: make frame 0 larger
+    let layout = occ_data::kitti::KittiLayout::new(data.path());
+    let path = layout.image_path(8, 0);
+    let img = image::open(&path).expect("open").to_rgb8();
+    image::imageops::resize(&img, 250, 76, image::imageops::FilterType::Triangle)
+        .save(&path)
+        .expect("save");
+    let source = KittiSource::open(
+        &model_cfg,
+        data.path(),
+        KittiSplit::Val,
+        SourceMode::INFERENCE,
+    )
+    .expect("open");
+    let err = source.get(1, 0).expect_err("refused").to_string();
+    assert!(err.contains("image is 250x76"), "{err}");
+    assert!(
+        err.contains("248x75") && err.contains("calib.txt P2"),
+        "{err}"
+    );
+    assert!(err.contains("000000.png"), "{err}");
+}

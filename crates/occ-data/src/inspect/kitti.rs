@@ -19,8 +19,9 @@ use crate::camera_input::decode_image;
 use crate::error::error_chain;
 use crate::kitti::velodyne::read_velodyne;
 use crate::kitti::{
-    KITTI_NUM_VOXELS, KittiCalib, KittiLayout, KittiSplit, VoxelFile, frame_name, kitti_samples,
-    read_bits, read_label, read_poses, read_times, sequence_name,
+    KITTI_NUM_VOXELS, KittiCalib, KittiLayout, KittiSplit, LABEL_FILE_BYTES, PACKED_FILE_BYTES,
+    VoxelFile, frame_name, kitti_samples, read_bits, read_label, read_poses, read_times,
+    sequence_name,
 };
 use crate::{OccDataError, Result};
 
@@ -415,6 +416,34 @@ fn inspect_sequence(
     }
     let no_frames = BTreeSet::new();
     let frames_of = |file: VoxelFile| with.get(file.extension()).unwrap_or(&no_frames);
+    // every voxel file present must be of the grid's size (the readers refuse others)
+    for file in VoxelFile::ALL {
+        let expected = match file {
+            VoxelFile::Label => LABEL_FILE_BYTES,
+            VoxelFile::Bin | VoxelFile::Invalid | VoxelFile::Occluded => PACKED_FILE_BYTES,
+        } as u64;
+        for &frame in frames_of(file) {
+            let path = layout.voxel_path(sequence, frame, file);
+            match std::fs::metadata(&path) {
+                Ok(m) if m.len() == expected => {}
+                Ok(m) => issues.push(Inconsistency::new(
+                    InconsistencyKind::VoxelFileSize,
+                    format!(
+                        "frame {} of sequence {name}: .{} file has {} bytes, expected {expected} \
+                         (the 256x256x32 grid): {}",
+                        frame_name(frame),
+                        file.extension(),
+                        m.len(),
+                        path.display()
+                    ),
+                )),
+                Err(e) => issues.push(Inconsistency::new(
+                    InconsistencyKind::UnreadableFile,
+                    format!("{}: {e}", path.display()),
+                )),
+            }
+        }
+    }
     let labelled: Vec<u32> = frames_of(VoxelFile::Label).iter().copied().collect();
     if labelled_split {
         let all: BTreeSet<u32> = with.values().flatten().copied().collect();
@@ -559,6 +588,9 @@ mod tests {
             &vec![false; KITTI_NUM_VOXELS],
         )
         .expect("bin");
+        // ... and a .bin of the wrong size
+        let short_bin = layout.voxel_path(11, 1, VoxelFile::Bin);
+        std::fs::write(&short_bin, [0u8; 1000]).expect("short bin");
         // Not a sequence folder.
         std::fs::create_dir_all(layout.root().join("sequences/notes")).expect("mkdir");
 
@@ -639,11 +671,21 @@ mod tests {
         let sizes = messages_of(&report, ImageSize);
         assert_eq!(sizes.len(), 1);
         assert!(sizes[0].contains("sequence 00") && sizes[0].contains("9x4 (1 image, 000007)"));
-        assert_eq!(report.inconsistencies().len(), 4, "{:?}", kinds(&report));
+        let voxel_sizes = messages_of(&report, VoxelFileSize);
+        assert_eq!(
+            voxel_sizes,
+            [format!(
+                "frame 000001 of sequence 11: .bin file has 1000 bytes, expected {} (the \
+                 256x256x32 grid): {}",
+                KITTI_NUM_VOXELS / 8,
+                short_bin.display()
+            )]
+        );
+        assert_eq!(report.inconsistencies().len(), 5, "{:?}", kinds(&report));
 
         let text = report.to_string();
         println!("{text}");
-        assert!(text.contains("SemanticKITTI: 4 inconsistencies"), "{text}");
+        assert!(text.contains("SemanticKITTI: 5 inconsistencies"), "{text}");
         assert!(text.contains("ignore (255)"), "{text}");
         let json = serde_json::to_value(&report).expect("json");
         assert_eq!(json["format"], "semantic_kitti");

@@ -17,7 +17,7 @@ use crate::camera_input::decode_image;
 use crate::error::error_chain;
 use crate::nuscenes::{NuScenes, Sample, SampleData, Scene, Split, Version, split_of};
 use crate::occ3d::{OCC3D_NUM_VOXELS, Occ3dLabels, gt_path};
-use crate::window::{FUTURE_OFFSETS, build_windows};
+use crate::window::{FUTURE_OFFSETS, build_windows_unchecked};
 use crate::{OccDataError, Result};
 
 /// Keyframes a scene needs for one official forecasting window (current + 6 ahead).
@@ -61,7 +61,7 @@ fn inspect_nuscenes_version(dataroot: &Path, version: Version) -> Result<NuScene
             split: split.as_str(),
             scenes: in_split.clone().count(),
             keyframes: in_split.map(|s| s.keyframes).sum(),
-            windows: build_windows(&nusc, split)?.len(),
+            windows: build_windows_unchecked(&nusc, split)?.len(),
         });
     }
 
@@ -314,6 +314,17 @@ fn check_lidar_file(
             ),
         ));
     }
+    // every value must be finite: the depth targets project each point
+    crate::nuscenes::read_lidar_points(path).map_err(|e| {
+        Inconsistency::new(
+            InconsistencyKind::LidarValues,
+            format!(
+                "{channel} file of sample_data {:?}: {}",
+                sd.token,
+                error_chain(&e)
+            ),
+        )
+    })?;
     Ok(len / LIDAR_POINT_BYTES)
 }
 
@@ -544,6 +555,10 @@ mod tests {
             .expect("jpeg");
         let lidar = image_path(root, &tables, "sd_LIDAR_TOP_1_0");
         std::fs::write(&lidar, [0u8; 42]).expect("truncate");
+        // ... and one of the right size whose points are all NaN
+        let nan_lidar = image_path(root, &tables, "sd_LIDAR_TOP_1_1");
+        let nan_points: Vec<u8> = (0..15).flat_map(|_| f32::NAN.to_le_bytes()).collect();
+        std::fs::write(&nan_lidar, nan_points).expect("nan");
 
         // mask_camera outside mask_lidar, a missing and a corrupt labels.npz.
         let mut bad_mask = labels();
@@ -575,7 +590,14 @@ mod tests {
         let lidar_msg = messages_of(&report, LidarSize);
         assert_eq!(lidar_msg.len(), 1);
         assert!(lidar_msg[0].contains("42 bytes"), "{lidar_msg:?}");
-        assert_eq!((v.lidar_files, v.lidar_points), (19, 57));
+        let nan_msg = messages_of(&report, LidarValues);
+        assert_eq!(nan_msg.len(), 1, "{nan_msg:?}");
+        assert!(
+            nan_msg[0].contains("LiDAR point 0 has a non-finite x")
+                && nan_msg[0].contains(&nan_lidar.display().to_string()),
+            "{nan_msg:?}"
+        );
+        assert_eq!((v.lidar_files, v.lidar_points), (18, 54));
 
         let masks = messages_of(&report, MaskCameraOutsideLidar);
         assert_eq!(masks.len(), 1);
@@ -607,11 +629,11 @@ mod tests {
             "{ts:?}"
         );
         assert_eq!(messages_of(&report, ShortScene).len(), 1);
-        assert_eq!(report.inconsistencies().len(), 8, "{:?}", kinds(&report));
+        assert_eq!(report.inconsistencies().len(), 9, "{:?}", kinds(&report));
 
         let text = report.to_string();
         println!("{text}");
-        assert!(text.contains("v1.0-mini: 8 inconsistencies"), "{text}");
+        assert!(text.contains("v1.0-mini: 9 inconsistencies"), "{text}");
         assert!(text.contains(&deleted.display().to_string()), "{text}");
     }
 

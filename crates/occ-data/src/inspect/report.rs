@@ -47,6 +47,8 @@ pub enum InconsistencyKind {
     ImageSize,
     /// A LIDAR_TOP file whose size is not a multiple of 20 bytes.
     LidarSize,
+    /// A LIDAR_TOP file holding a NaN or infinite value.
+    LidarValues,
     /// A keyframe without its Occ3D `labels.npz`.
     MissingLabels,
     /// A `labels.npz` that does not read as Occ3D ground truth.
@@ -63,6 +65,9 @@ pub enum InconsistencyKind {
     FrameCount,
     /// A labelled frame lacking one of `.bin`, `.label`, `.invalid`, `.occluded`.
     MissingVoxelFile,
+    /// A `voxels/` file whose size is not that of the 256x256x32 grid (bit-packed, or two
+    /// bytes per voxel for `.label`).
+    VoxelFileSize,
     /// A `.label` holding raw ids that `learning_map` does not know.
     UnknownRawId,
 }
@@ -75,6 +80,7 @@ impl InconsistencyKind {
             InconsistencyKind::UnreadableFile => "unreadable file",
             InconsistencyKind::ImageSize => "image size",
             InconsistencyKind::LidarSize => "LiDAR file size",
+            InconsistencyKind::LidarValues => "non-finite LiDAR values",
             InconsistencyKind::MissingLabels => "missing labels.npz",
             InconsistencyKind::BadLabels => "unreadable labels.npz",
             InconsistencyKind::MaskCameraOutsideLidar => "mask_camera not within mask_lidar",
@@ -83,6 +89,7 @@ impl InconsistencyKind {
             InconsistencyKind::SceneRecord => "scene record",
             InconsistencyKind::FrameCount => "poses/times line count",
             InconsistencyKind::MissingVoxelFile => "missing voxel file",
+            InconsistencyKind::VoxelFileSize => "voxel file size",
             InconsistencyKind::UnknownRawId => "raw id not in learning_map",
         }
     }
