@@ -261,6 +261,22 @@ mod tests {
     use crate::camera_input::tests::pattern;
 
     #[test]
+    fn a_noisy_jpeg_decodes_as_pillow_does() {
+        // tools/parity/jpeg_fixture.py: Pillow 13 (libjpeg-turbo) decodes it to these bytes;
+        // zune-jpeg 0.5.15 differed on 27 % of them, enough to move 17 % of the full-size
+        // model's voxels with calibrated BatchNorm statistics
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/jpeg/noisy.jpg");
+        let img = decode_image(&path).expect("decode");
+        assert_eq!(img.dimensions(), (128, 72));
+        let raw = img.as_raw();
+        assert_eq!(raw[..12], [0, 0, 130, 1, 1, 133, 3, 2, 138, 5, 3, 146]);
+        let checksum = raw.iter().enumerate().fold(0u32, |acc, (i, &b)| {
+            acc.wrapping_add((i as u32 + 1).wrapping_mul(u32::from(b)))
+        });
+        assert_eq!(checksum, 3_944_546_850);
+    }
+
+    #[test]
     fn corrupt_jpeg_names_the_file() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("samples/CAM_FRONT/broken.jpg");
