@@ -1,10 +1,11 @@
 """`forecastocc predict` against an independent rebuild of the official test pipeline, from the
-image files: the arg-max of both must agree on >= 99.9 % of the voxels.
+image files: the arg-max of both must agree on >= 99.95 % of the voxels at every horizon.
 
     TORCH=1 bash tools/setup_venv.sh                 # once: torch (CPU), nuscenes-devkit, opencv
     cargo build --release -p occ-cli                 # forecastocc
     .venv/bin/python tools/parity/official_pipeline_check.py [--work DIR] [--compat]
-        [--geometry f32|f64] [--scenes 2] [--keyframes 10]
+        [--geometry f32|f64] [--scenes 2] [--keyframes 10] [--rig realistic|level]
+        [--weights calibrated|random] [--noise-windows 2]
 
 Unlike fullsize_predict_check.py, which feeds the reference the tensors `predict` itself built,
 nothing here comes from the Rust code but the predictions. The Python side rebuilds the
@@ -27,10 +28,28 @@ official test pipeline (official-spec.md §8) with the official tools:
   (`get_lidar_coor`, `gen_grid`), on random official-layout weights (fullsize_check.py,
   seed 0) that `predict` reads from the same `.pth`.
 
+What makes the check sensitive (a level ego with yaw-only cameras and random BatchNorm
+statistics hid a wrong inverse that moved 0.3 % of the voxels):
+- the rig (`--rig realistic`, default): `synth --rig realistic`, whose ego pitches and rolls
+  and whose cameras are mounted up to 1 deg off, with sensor noise on the images; there a
+  transpose in place of `torch.inverse` changes half of the float32 transform entries;
+- the weights (`--weights calibrated`, default): random official-layout weights whose
+  BatchNorm running statistics are those of the first val window with real past frames (one
+  forward in training mode, momentum None, dropout off; at a scene start the stereo cost
+  volume degenerates and its statistics would blow up every other window) and whose
+  classifier bias is centred (the mean logit of each class over that window's voxels
+  subtracted), so the logits are not dominated by one class and the arg-max turns on small
+  differences; random statistics hid a JPEG decoder one grey level off Pillow's on 1 % of a
+  noisy image's values, which the calibrated ones show as 17 % of the voxels;
+- the margin: on `--noise-windows` windows the reference runs again on its images plus
+  N(0, 1e-6) noise, and the report states that self-agreement beside ours, with the median
+  top-2 margin of the voxels that disagree in each case.
+
 Steps, one process at a time (the reference forward peaks at ~18 GiB, predict at ~3 GiB):
-1. `forecastocc synth --image-size 1600x900` (default 2 scenes x 10 keyframes: the val
-   scene's windows include ones whose past frames are all real, not substituted).
-2. the random weights as an mmcv `.pth` (fullsize_predict_check.py's `weights` phase).
+1. `forecastocc synth --image-size 1600x900 --rig R` (default 2 scenes x 10 keyframes: the
+   val scene's windows include ones whose past frames are all real, not substituted).
+2. the random weights as an mmcv `.pth` (fullsize_predict_check.py's `weights` phase), then
+   with `--weights calibrated` the `calibrate` phase -> `forecastocc_calibrated.pth`.
 3. `forecastocc predict --weights ... --preset official_nuscenes` (`--compat`: the official
    horizon lifting), and `--config` a copy of the preset with `geometry = "f64"` when asked.
 4. this pipeline + the reference on every val window -> arg-max; agreement per horizon ->
@@ -38,6 +57,7 @@ Steps, one process at a time (the reference forward peaks at ~18 GiB, predict at
 """
 
 import argparse
+import glob
 import json
 import os
 import shutil
@@ -180,9 +200,10 @@ def window_inputs(cur, adj):
     s2k = (global2keyego @ e2g.double() @ s2e.double()).float()
     curr2adj = []
     for f in range(F_ - 1):
-        s2g_curr = e2g[f].double() @ s2e[f].double()
+        # `torch.inverse(ego2globals_adj @ sensor2egos_adj) @ ego2globals_curr @
+        # sensor2egos_curr`, evaluated left to right as Python does
         s2g_adj = e2g[f + 1].double() @ s2e[f + 1].double()
-        curr2adj.append((torch.inverse(s2g_adj) @ s2g_curr).float())
+        curr2adj.append((torch.inverse(s2g_adj) @ e2g[f].double() @ s2e[f].double()).float())
     curr2adj.append(torch.eye(4).expand(N, 4, 4))
     def rep(xs):  # the current frame's calibration, copied to every frame
         return torch.stack([torch.stack(xs)] * F_)
@@ -194,14 +215,77 @@ def window_inputs(cur, adj):
 # phases
 
 
-def phase_forward(work, data, compat):
+def load_weights(work, weights):
+    """The reference with the `.pth` of `--weights` loaded, in eval mode."""
+    import torch
+    m = load_reference(work)
+    if weights == 'calibrated':
+        sd = torch.load(os.path.join(work, 'forecastocc_calibrated.pth'), map_location='cpu')
+        m.load_state_dict(sd['state_dict'])
+    return m.eval()
+
+
+def phase_calibrate(work, data, compat):
+    """BatchNorm running statistics from the first val window with real past frames
+    (training-mode forward, momentum None: the statistics of that one batch; dropout kept off),
+    then the classifier bias centred on that window's logits -> forecastocc_calibrated.pth."""
+    import torch
+    from torch import nn
+    m = load_reference(work)
+    # the first window whose past frames are all real: at a scene start the past is the current
+    # frame repeated, the stereo cost volume degenerates, and statistics taken there would give
+    # its BatchNorms near-zero variances that blow up every real window
+    wins = windows(build_infos(data, 'val'))
+    cur, adj = next(((c, a) for c, a in wins if all(x is not c for x in a)), wins[0])
+    inputs = window_inputs(cur, adj)
+    bns = [mod for mod in m.modules() if isinstance(mod, nn.modules.batchnorm._BatchNorm)]
+    m.train()
+    for mod in m.modules():
+        if isinstance(mod, nn.Dropout):
+            mod.eval()
+    for bn in bns:
+        bn.reset_running_stats()
+        bn.momentum = None
+    t0 = time.time()
+    with torch.no_grad():
+        m(*inputs, lift_all=not compat)
+    m.eval()
+    untouched = [bn for bn in bns if int(bn.num_batches_tracked) == 0]
+    for bn in bns:
+        bn.momentum = 0.1
+        bn.num_batches_tracked.fill_(1000)
+    with torch.no_grad():
+        logits, _, _ = m(*inputs, lift_all=not compat)
+        mean = logits[1:].reshape(-1, logits.shape[-1]).mean(0)
+        before = np.bincount(logits[1:].argmax(-1).reshape(-1).numpy(), minlength=len(mean))
+        m.predicter[2].bias.sub_(mean)
+        after = np.bincount((logits[1:] - mean).argmax(-1).reshape(-1).numpy(), minlength=len(mean))
+    sd = m.state_dict()
+    ckpt = {'meta': {'note': 'random weights, BatchNorm statistics and classifier bias '
+                             'calibrated on the first val window with real past frames (official_pipeline_check.py)'},
+            'state_dict': sd, 'optimizer': {'state': {}, 'param_groups': []}}
+    torch.save(ckpt, os.path.join(work, 'forecastocc_calibrated.pth'))
+    info = {'calibrate_s': time.time() - t0, 'window': cur['token'],
+            'batchnorms': len(bns), 'batchnorms_not_reached': len(untouched),
+            'argmax_class_share_before': (before / before.sum()).round(4).tolist(),
+            'argmax_class_share_after': (after / after.sum()).round(4).tolist()}
+    with open(os.path.join(work, 'calibrate.json'), 'w') as f:
+        json.dump(info, f, indent=1)
+    print(json.dumps(info), flush=True)
+
+
+def phase_forward(work, data, compat, weights, noise_windows):
     import torch
     from fullsize_check import peak_rss_gib
-    m = load_reference(work)
+    m = load_weights(work, weights)
     out = os.path.join(work, 'official')
-    os.makedirs(out, exist_ok=True)
+    noisy_out = os.path.join(work, 'official_noise')
+    for d in (out, noisy_out):
+        shutil.rmtree(d, ignore_errors=True)
+        os.makedirs(d)
     times = []
-    for cur, adj in windows(build_infos(data, 'val')):
+    g = torch.Generator().manual_seed(0)
+    for i, (cur, adj) in enumerate(windows(build_infos(data, 'val'))):
         t0 = time.time()
         inputs = window_inputs(cur, adj)
         with torch.no_grad():
@@ -212,8 +296,30 @@ def phase_forward(work, data, compat):
                     past_substituted=np.array(substituted))
         print(f'official pipeline {cur["token"]}: {times[-1]:.0f} s, past substituted '
               f'{substituted}', flush=True)
+        if i < noise_windows:
+            noisy = (inputs[0] + 1e-6 * torch.randn(inputs[0].shape, generator=g),) + inputs[1:]
+            with torch.no_grad():
+                logits, _, _ = m(*noisy, lift_all=not compat)
+            save_argmax(os.path.join(noisy_out, cur['token'] + '.npz'), logits)
     with open(os.path.join(work, 'official.json'), 'w') as f:
-        json.dump({'forward_s': times, 'peak_rss_gib': peak_rss_gib(), 'compat': compat}, f)
+        json.dump({'forward_s': times, 'peak_rss_gib': peak_rss_gib(), 'compat': compat,
+                   'weights': weights}, f)
+
+
+def self_agreement(ref_dir, noisy_dir):
+    """The reference against itself on 1e-6 input noise: agreement per horizon over the noisy
+    windows, and the median top-2 margin of the voxels that moved."""
+    same, total, margins = np.zeros(3), np.zeros(3), []
+    for path in sorted(glob.glob(os.path.join(noisy_dir, '*.npz'))):
+        a = np.load(os.path.join(ref_dir, os.path.basename(path)))
+        b = np.load(path)
+        eq = (a['argmax'] == b['argmax']).reshape(3, -1)
+        same += eq.sum(1)
+        total += eq.shape[1]
+        margins.extend(a['margin'].reshape(3, -1)[~eq].tolist())
+    return {'windows': len(glob.glob(os.path.join(noisy_dir, '*.npz'))),
+            'agreement_per_horizon': (same / np.maximum(total, 1)).tolist(),
+            'disagreeing_margin_median': float(np.median(margins)) if margins else None}
 
 
 def main():
@@ -226,26 +332,46 @@ def main():
     p.add_argument('--keyframes', type=int, default=10)
     p.add_argument('--bin-dir', default=None, help='folder holding forecastocc '
                    '(default: $CARGO_TARGET_DIR/release or target/release)')
-    p.add_argument('--phase', choices=['all', 'forward'], default='all')
+    p.add_argument('--rig', choices=['realistic', 'level'], default='realistic',
+                   help="synth's --rig (default realistic: pitch, roll, mounting deviations)")
+    p.add_argument('--weights', choices=['calibrated', 'random'], default='calibrated',
+                   help='random official-layout weights, or those with BatchNorm statistics and '
+                        'classifier bias calibrated on the first val window with real past frames (default)')
+    p.add_argument('--noise-windows', type=int, default=2,
+                   help='windows on which the reference also runs on 1e-6 input noise')
+    p.add_argument('--phase', choices=['all', 'forward', 'calibrate'], default='all')
     p.add_argument('--reuse-reference', action='store_true',
                    help='keep the official-pipeline arg-max of an earlier run (same weights, data)')
     args = p.parse_args()
     work = args.work
     os.makedirs(work, exist_ok=True)
-    data = os.path.join(work, 'data')
+    data = os.path.join(work, 'data' if args.rig == 'level' else 'data_' + args.rig)
     if args.phase == 'forward':
-        return phase_forward(work, data, args.compat)
+        return phase_forward(work, data, args.compat, args.weights, args.noise_windows)
+    if args.phase == 'calibrate':
+        return phase_calibrate(work, data, args.compat)
     bins = args.bin_dir or os.path.join(os.environ.get('CARGO_TARGET_DIR', os.path.join(ROOT, 'target')),
                                         'release')
     fo = os.path.join(bins, 'forecastocc')
-    res = {'geometry': args.geometry, 'compat': args.compat}
+    res = {'geometry': args.geometry, 'compat': args.compat, 'rig': args.rig,
+           'weights': args.weights}
     if not os.path.isdir(os.path.join(data, 'v1.0-mini')):
         run([fo, 'synth', '--format', 'nuscenes', '--scenes', str(args.scenes), '--keyframes',
-             str(args.keyframes), '--image-size', '1600x900', '--out', data])
+             str(args.keyframes), '--image-size', '1600x900', '--rig', args.rig, '--out', data])
     if not os.path.isfile(os.path.join(work, 'forecastocc_random.pth')):
         run([sys.executable, os.path.join(HERE, 'fullsize_predict_check.py'), '--phase', 'weights',
              '--work', work])
-    pred = os.path.join(work, 'pred_' + args.geometry + ('_compat' if args.compat else ''))
+    pth = os.path.join(work, 'forecastocc_random.pth')
+    if args.weights == 'calibrated':
+        pth = os.path.join(work, 'forecastocc_calibrated.pth')
+        # calibrated on this data: redone whenever the reference is
+        if not (args.reuse_reference and os.path.isfile(pth)):
+            run([sys.executable, os.path.abspath(__file__), '--phase', 'calibrate', '--work', work,
+                 '--rig', args.rig] + (['--compat'] if args.compat else []))
+        with open(os.path.join(work, 'calibrate.json')) as f:
+            res['calibrate'] = json.load(f)
+    tag = args.geometry + ('_compat' if args.compat else '') + '_' + args.rig + '_' + args.weights
+    pred = os.path.join(work, 'pred_' + tag)
     shutil.rmtree(pred, ignore_errors=True)
     arch = ['--preset', 'official_nuscenes']
     if args.geometry == 'f64':
@@ -256,19 +382,22 @@ def main():
         with open(cfg, 'w') as f:
             f.write(text.replace('geometry = "f32"', 'geometry = "f64"'))
         arch = ['--config', cfg]
-    cmd = ['/usr/bin/time', '-v', fo, 'predict', '--weights', os.path.join(work, 'forecastocc_random.pth'),
+    cmd = ['/usr/bin/time', '-v', fo, 'predict', '--weights', pth,
            *arch, '--data', data, '--out', pred, '--pngs', '0'] + (['--compat'] if args.compat else [])
     res['predict_wall_s'], res['predict_peak_rss_gib'] = run(cmd, os.path.join(work, 'predict.log'))
     if not (args.reuse_reference and os.path.isfile(os.path.join(work, 'official.json'))):
-        run([sys.executable, os.path.abspath(__file__), '--phase', 'forward', '--work', work]
-            + (['--compat'] if args.compat else []))
+        run([sys.executable, os.path.abspath(__file__), '--phase', 'forward', '--work', work,
+             '--rig', args.rig, '--weights', args.weights, '--noise-windows',
+             str(args.noise_windows)] + (['--compat'] if args.compat else []))
     with open(os.path.join(work, 'official.json')) as f:
         res['official'] = json.load(f)
     res['argmax_agreement'], res['argmax_agreement_per_horizon'], rows = compare(
         os.path.join(work, 'official'), pred)
     res['windows'] = rows
-    res['pass'] = bool(rows) and res['argmax_agreement'] >= 0.999
-    name = 'result_' + args.geometry + ('_compat' if args.compat else '') + '.json'
+    res['reference_self_agreement'] = self_agreement(os.path.join(work, 'official'),
+                                                     os.path.join(work, 'official_noise'))
+    res['pass'] = bool(rows) and min(res['argmax_agreement_per_horizon']) >= 0.9995
+    name = 'result_' + tag + '.json'
     with open(os.path.join(work, name), 'w') as f:
         json.dump(res, f, indent=1)
     print(json.dumps(res, indent=1))
