@@ -123,7 +123,7 @@ mod tests {
         let inv = lu_inverse(&m);
         for (i, row) in m.iter().enumerate() {
             for j in 0..4 {
-                let v: f64 = (0..4).map(|k| row[k] * inv[k][j]).sum();
+                let v: f64 = row.iter().zip(&inv).map(|(a, r)| a * r[j]).sum();
                 let want = if i == j { 1.0 } else { 0.0 };
                 assert!((v - want).abs() < 1e-13, "({i},{j}) = {v}");
             }

@@ -204,13 +204,11 @@ fn differences(
         }
         metric.scores(&total)
     };
-    let mut out = [[0.0; NUM_HORIZONS]; 2];
-    for h in 0..NUM_HORIZONS {
+    let per_h: [(f64, f64); NUM_HORIZONS] = std::array::from_fn(|h| {
         let (sa, sb) = (sum(a, h), sum(b, h));
-        out[0][h] = sa.miou - sb.miou;
-        out[1][h] = sa.iou - sb.iou;
-    }
-    out
+        (sa.miou - sb.miou, sa.iou - sb.iou)
+    });
+    [per_h.map(|d| d.0), per_h.map(|d| d.1)]
 }
 
 /// A Markdown table of comparisons: one row per `(label, bootstrap)`, columns the mIoU and IoU
