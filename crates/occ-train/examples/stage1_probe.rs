@@ -60,49 +60,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let train_s = t.elapsed().as_secs_f64();
     let ckpt = summary.checkpoint.ok_or("no checkpoint")?;
     let hidden = ProgressBar::hidden();
-    if std::env::var("STAGE1_PROBE_OWN_VAL").map_or(true, |v| v != "0") {
-        let pred = run.join("pred_current");
+    // predicts `split` of `dataset` into RUN/`folder` and prints its score as `name`
+    let score = |dataset: &Path, split: Split, name: &str, folder: &str| {
+        let pred = run.join(folder);
         let _ = std::fs::remove_dir_all(&pred);
-        occ_train::predict_copy_current(&ckpt, &data, Split::Val, &pred, &hidden)?;
+        occ_train::predict_copy_current(&ckpt, dataset, split, &pred, &hidden)?;
         report(
-            &data,
+            dataset,
             &pred,
-            "val",
-            Split::Val,
+            name,
+            split,
             train_s,
             summary.steps,
             summary.mean_step_s,
-        )?;
+        )
+    };
+    if std::env::var("STAGE1_PROBE_OWN_VAL").map_or(true, |v| v != "0") {
+        score(&data, Split::Val, "val", "pred_current")?;
     }
     if let Some(heldout) = std::env::var_os("STAGE1_PROBE_HELDOUT") {
-        let heldout = PathBuf::from(heldout);
-        let pred = run.join("pred_current_heldout");
-        let _ = std::fs::remove_dir_all(&pred);
-        occ_train::predict_copy_current(&ckpt, &heldout, Split::Val, &pred, &hidden)?;
-        report(
-            &heldout,
-            &pred,
-            "heldout",
+        score(
+            &PathBuf::from(heldout),
             Split::Val,
-            train_s,
-            summary.steps,
-            summary.mean_step_s,
+            "heldout",
+            "pred_current_heldout",
         )?;
     }
     if std::env::var_os("STAGE1_PROBE_TRAIN").is_some() {
         // the same score on the training windows: separates underfitting from overfitting
-        let pred = run.join("pred_current_train");
-        let _ = std::fs::remove_dir_all(&pred);
-        occ_train::predict_copy_current(&ckpt, &data, Split::Train, &pred, &hidden)?;
-        report(
-            &data,
-            &pred,
-            "train",
-            Split::Train,
-            train_s,
-            summary.steps,
-            summary.mean_step_s,
-        )?;
+        score(&data, Split::Train, "train", "pred_current_train")?;
     }
     Ok(())
 }

@@ -23,10 +23,9 @@ fn read_semantics(path: &Path) -> (Vec<usize>, Vec<u8>) {
     (shape, array.into_u8().expect("uint8"))
 }
 
-#[test]
-fn kitti_geometry_training_predict_and_eval() {
+/// Sequences 00 (train) and 08 (val), frames 0..=35: samples at frames 0 and 5 each.
+fn small_kitti_set() -> tempfile::TempDir {
     let data = tempfile::tempdir().expect("tempdir");
-    // sequences 00 (train) and 08 (val), frames 0..=35: samples at frames 0 and 5 each
     let synth = KittiSynthConfig {
         seed: 4,
         num_sequences: 2,
@@ -35,6 +34,12 @@ fn kitti_geometry_training_predict_and_eval() {
         ..Default::default()
     };
     write_kitti(&synth, data.path(), &ProgressBar::hidden()).expect("synth");
+    data
+}
+
+#[test]
+fn kitti_geometry_training_predict_and_eval() {
+    let data = small_kitti_set();
     let model_cfg = occ_model::ForecastOccConfig::preset("kitti_mono_tiny").expect("preset");
 
     // --- geometry of the val sample at frame 5: context [5, 0, 5, 5]
@@ -251,15 +256,7 @@ fn kitti_geometry_training_predict_and_eval() {
 
 #[test]
 fn an_image_of_another_size_than_its_sequence_is_refused() {
-    let data = tempfile::tempdir().expect("tempdir");
-    let synth = KittiSynthConfig {
-        seed: 4,
-        num_sequences: 2,
-        labelled_frames: 8,
-        image_size: (248, 75),
-        ..Default::default()
-    };
-    write_kitti(&synth, data.path(), &ProgressBar::hidden()).expect("synth");
+    let data = small_kitti_set();
     let model_cfg = occ_model::ForecastOccConfig::preset("kitti_mono_tiny").expect("preset");
     // the val sample at frame 5 has frame 0 in its context: make frame 0 larger
     let layout = occ_data::kitti::KittiLayout::new(data.path());
