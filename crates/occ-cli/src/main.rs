@@ -185,6 +185,10 @@ fn main() -> ExitCode {
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) if is_broken_pipe(&err) => ExitCode::SUCCESS,
+        Err(err) if is_interrupted(&err) => {
+            eprintln!("stopped: {err:#}");
+            ExitCode::from(occ_train::interrupt::EXIT_INTERRUPTED)
+        }
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::from(2)
@@ -216,6 +220,18 @@ fn is_broken_pipe(err: &anyhow::Error) -> bool {
     err.chain().any(|e| {
         e.downcast_ref::<std::io::Error>()
             .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
+/// True when `err` is a command stopped by SIGTERM or SIGINT after saving its state
+/// ([`occ_train::interrupt`]): exit status [`occ_train::interrupt::EXIT_INTERRUPTED`].
+fn is_interrupted(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.downcast_ref::<train_cmd::Interrupted>().is_some()
+            || matches!(
+                e.downcast_ref::<occ_train::OccTrainError>(),
+                Some(occ_train::OccTrainError::Interrupted { .. })
+            )
     })
 }
 

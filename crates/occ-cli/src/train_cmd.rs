@@ -11,7 +11,7 @@ use occ_train::class_weights::ClassWeighting;
 use occ_train::losses::FsaVariant;
 use occ_train::trainer::BarProgress;
 use occ_train::{
-    Architecture, ForecasterChoice, PredictMethod, PredictOptions, Stage, TrainConfig,
+    Architecture, ForecasterChoice, PredictMethod, PredictOptions, Stage, StopReason, TrainConfig,
 };
 
 use crate::bench_cmd::KernelsArg;
@@ -299,6 +299,11 @@ pub struct PredictArgs {
     /// predict.json.
     #[arg(long, default_value = "f32", value_name = "PRECISION")]
     pub precision: occ_model::Precision,
+    /// Continue a prediction stopped by SIGTERM or SIGINT (exit status 75) or killed: the
+    /// windows already written to `OUT.partial` are kept and skipped. The other options must be
+    /// the ones it was started with. Without --resume a left-over `OUT.partial` is discarded.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 /// The training config of `args`: `--train-config` (or the defaults), then every flag given.
@@ -404,6 +409,7 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
 /// Config, data, training and checkpoint errors.
 pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     let cfg = train_config(args)?;
+    occ_train::interrupt::install().context("installing the SIGTERM/SIGINT handlers")?;
     let summary = occ_train::train(&cfg, &args.data, &args.run, &BarProgress::default())
         .with_context(|| format!("training into {}", args.run.display()))?;
     let fmt = |l: Option<f32>| l.map_or_else(|| "-".into(), |v| format!("{v:.4}"));
@@ -420,8 +426,37 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         println!("checkpoint: {}", c.display());
     }
     println!("loss curves: {}", args.run.join("loss.svg").display());
+    if summary.stop == StopReason::Interrupted {
+        return Err(Interrupted {
+            signal: occ_train::interrupt::requested().unwrap_or("a signal"),
+            run: args.run.clone(),
+        }
+        .into());
+    }
     Ok(())
 }
+
+/// `train` stopped by SIGTERM or SIGINT after checkpointing the step it finished: exit status
+/// [`occ_train::interrupt::EXIT_INTERRUPTED`], so a job script can requeue with `--resume`.
+#[derive(Debug)]
+pub struct Interrupted {
+    signal: &'static str,
+    run: PathBuf,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "training stopped by {} after saving a checkpoint; continue with the same command \
+             and --resume (run folder {})",
+            self.signal,
+            self.run.display()
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
 
 /// Runs `forecastocc predict`.
 ///
@@ -452,7 +487,9 @@ pub fn predict(args: &PredictArgs) -> anyhow::Result<()> {
         kernels: args.kernels.mode(),
         device: args.device,
         precision: args.precision,
+        resume: args.resume,
     };
+    occ_train::interrupt::install().context("installing the SIGTERM/SIGINT handlers")?;
     let bar = progress_bar(if args.streaming { "stream" } else { "predict" });
     let summary = occ_train::predict_with(&args.weights, &args.data, split, &args.out, &opts, &bar)
         .with_context(|| format!("predicting with {}", args.weights.display()))?;

@@ -6,6 +6,7 @@ mod device;
 mod eval_compare;
 mod eval_record;
 mod kill_resume;
+mod preempt;
 mod view;
 
 /// Runs the `forecastocc` binary with `args`, asserts that it succeeded (showing its stderr

@@ -112,6 +112,23 @@ pub enum OccTrainError {
     /// Inference could not run as asked (unknown sample, empty split, unfitting model).
     #[error("predict: {0}")]
     Predict(String),
+    /// `predict` stopped on SIGTERM or SIGINT ([`crate::interrupt`]): the finished windows are
+    /// kept in `partial` for `--resume`.
+    #[error(
+        "stopped by {signal} after {done} of {total} windows; they are kept in {}: run the same \
+         command with --resume to finish",
+        partial.display()
+    )]
+    Interrupted {
+        /// The signal.
+        signal: &'static str,
+        /// Windows written so far (this call and the ones it resumed).
+        done: usize,
+        /// Windows of the split.
+        total: usize,
+        /// The folder holding them.
+        partial: PathBuf,
+    },
     /// The loss became NaN or infinite.
     #[error("non-finite loss {value} at step {step}")]
     NonFinite {

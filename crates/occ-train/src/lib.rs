@@ -32,6 +32,7 @@ pub mod demo;
 pub mod ema;
 pub mod error;
 pub mod grid_map;
+pub mod interrupt;
 pub mod kitti_data;
 pub mod losses;
 pub mod optim;
@@ -48,6 +49,7 @@ pub use predict::{
     predict_with,
 };
 pub use trainer::{
-    ForecasterChoice, Stage, TrainConfig, TrainProgress, TrainSummary, load_trained, train,
+    ForecasterChoice, Stage, StopReason, TrainConfig, TrainProgress, TrainSummary, load_trained,
+    train,
 };
 pub use weights::{Architecture, LoadedWeights, WeightsFormat, load_weights};

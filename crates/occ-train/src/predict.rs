@@ -43,6 +43,7 @@ use occ_model::{
     StageTimes, StreamingForecaster,
 };
 
+use crate::checkpoint::{LOCK_FILE, RunLock};
 use crate::data::{Loader, LoaderConfig, Sample, SampleSource, SourceMode, WindowSource};
 use crate::kitti_data::{KittiSource, is_kitti_root, model_to_kitti};
 use crate::weights::{Architecture, WeightsFormat, load_weights};
@@ -101,6 +102,10 @@ pub struct PredictOptions {
     pub device: DeviceChoice,
     /// Float precision ([`occ_model::precision`]): f32 (default), f16 / bf16 on a GPU kind.
     pub precision: Precision,
+    /// Continue a prediction stopped by SIGTERM, SIGINT or a kill: the windows already in
+    /// `<out>.partial` are kept and skipped ([`Staging`]). The options and weights must be the
+    /// ones it was started with. Without it a left-over `<out>.partial` is discarded.
+    pub resume: bool,
 }
 
 impl Default for PredictOptions {
@@ -117,6 +122,7 @@ impl Default for PredictOptions {
             kernels: KernelMode::Fast,
             device: DeviceChoice::Cpu,
             precision: Precision::F32,
+            resume: false,
         }
     }
 }
@@ -156,8 +162,11 @@ pub struct PredictSummary {
     pub used_ema: bool,
     /// Split name.
     pub split: String,
-    /// Files written (one per window).
+    /// Files written (one per window), including the ones a resumed call found done.
     pub files: usize,
+    /// Of these, the windows found done in `<out>.partial` by `--resume`.
+    #[serde(default)]
+    pub resumed: usize,
     /// The model grid the arg-max was taken on.
     pub model_grid: VoxelGridSpec,
     /// Seconds in the model (upload, forward, arg-max, download), all windows.
@@ -291,11 +300,13 @@ impl PredictSet {
 /// `step-*.ckpt` (with its `.json`) or a run folder: then its newest complete checkpoint
 /// ([`load_trained`]).
 ///
-/// Output is all or nothing: the files are written into a temporary sibling folder
-/// `<out_dir>.tmp-<pid>` that is moved into place only once every window is done ([`Staging`]:
+/// Output is all or nothing: the files are written into a sibling folder `<out_dir>.partial`
+/// that is moved into place only once every window is done ([`Staging`]:
 /// renamed when `out_dir` does not exist, else its files moved in, replacing same-named files
 /// and keeping the others). On an error the temporary folder is removed and `out_dir` is left
-/// as it was (not created when it did not exist).
+/// as it was (not created when it did not exist). On SIGTERM or SIGINT ([`crate::interrupt`])
+/// the call stops after the window it is writing and keeps `<out_dir>.partial`;
+/// [`PredictOptions::resume`] continues it.
 ///
 /// # Errors
 /// An unreadable, incomplete or unfitting checkpoint, a model with other than 3 horizons (on
@@ -408,8 +419,35 @@ pub fn predict_with(
             ),
         }));
     }
-    let staging = Staging::create(out_dir)?;
+    let weights_sha256 = crate::weights::sha256_file(&checkpoint)?;
+    let identity = serde_json::json!({
+        "weights_sha256": weights_sha256,
+        "method": opts.method.as_str(),
+        "use_ema": opts.use_ema,
+        "split": split.as_str(),
+        "sample": opts.sample,
+        "compat": opts.compat,
+        "architecture": architecture,
+        "streaming": opts.streaming,
+        "kernels": format!("{:?}", opts.kernels),
+        "device": opts.device.to_string(),
+        "precision": opts.precision.to_string(),
+        "windows": keys.len(),
+    });
+    let mut staging = Staging::open(out_dir, &identity, opts.resume)?;
     let tmp_dir = staging.dir.clone();
+    // the windows still to do (all of them unless resumed)
+    let todo: Vec<usize> = (0..keys.len())
+        .filter(|&i| !prediction_path(&tmp_dir, &keys[i]).is_file())
+        .collect();
+    let resumed = keys.len() - todo.len();
+    if resumed > 0 {
+        log::warn!(
+            "resuming: {resumed} of {} windows already done in {}",
+            keys.len(),
+            tmp_dir.display()
+        );
+    }
     let engine = Engine::new(model, opts.kernels);
     let kernels = engine.kernels();
     let mut stream = opts.streaming.then(|| StreamingForecaster::new(&engine));
@@ -423,7 +461,10 @@ pub fn predict_with(
         (PredictMethod::Forecast, ForecasterConfig::Pdcast(_)) => occ_model::forecast::PDCAST_NAME,
     };
     let mut pngs = Vec::new();
-    let source = set.source();
+    let source: Arc<dyn SampleSource> = Arc::new(Subset {
+        inner: set.source(),
+        indices: todo.clone(),
+    });
     let loader_cfg = LoaderConfig {
         batch_size: 1,
         workers: opts.workers,
@@ -432,8 +473,9 @@ pub fn predict_with(
     };
     let mut loader = Loader::new(source, loader_cfg, 0, 0, 0);
     progress.set_length(keys.len() as u64);
+    progress.set_position(resumed as u64);
     let (mut forward_s, mut load_wait_s, mut write_s) = (0.0, 0.0, 0.0);
-    let mut files = 0;
+    let mut files = resumed;
     while let Some(batch) = {
         let t = Instant::now();
         let b = loader.next_batch();
@@ -441,7 +483,8 @@ pub fn predict_with(
         b
     } {
         let batch = batch?;
-        for (&index, sample) in batch.indices.iter().zip(&batch.samples) {
+        for (&at, sample) in batch.indices.iter().zip(&batch.samples) {
+            let index = todo[at];
             let t = Instant::now();
             let horizons = match stream.as_mut() {
                 Some(st) => {
@@ -463,17 +506,33 @@ pub fn predict_with(
                 let figure = set.figure(index, &[(method_name, &mapped)])?;
                 let file = |dir: &Path| prediction_path(dir.join("png"), &keys[index]);
                 occ_eval::figures::save_png(&figure, &file(&tmp_dir).with_extension("png"))?;
-                pngs.push(file(out_dir).with_extension("png"));
             }
             write_s += t.elapsed().as_secs_f64();
             files += 1;
             progress.inc(1);
+            if let Some(signal) = crate::interrupt::requested() {
+                staging.keep();
+                return Err(OccTrainError::Interrupted {
+                    signal,
+                    done: files,
+                    total: keys.len(),
+                    partial: tmp_dir,
+                });
+            }
+        }
+    }
+    drop(loader);
+    for &index in &pictured {
+        let file =
+            |dir: &Path| prediction_path(dir.join("png"), &keys[index]).with_extension("png");
+        if file(&tmp_dir).is_file() {
+            pngs.push(file(out_dir));
         }
     }
     staging.commit()?;
     let total_s = started.elapsed().as_secs_f64();
     Ok(PredictSummary {
-        weights_sha256: crate::weights::sha256_file(&checkpoint)?,
+        weights_sha256,
         checkpoint,
         weights_format: loaded.format,
         architecture,
@@ -490,6 +549,7 @@ pub fn predict_with(
         used_ema,
         split: split.as_str().to_string(),
         files,
+        resumed,
         model_grid: grid,
         forward_s,
         forward_fps: files as f64 / forward_s.max(1e-9),
@@ -502,24 +562,40 @@ pub fn predict_with(
     })
 }
 
-/// The temporary sibling folder `<out>.tmp-<pid>` that [`predict_with`] writes into, so that a
-/// failed run leaves no partial output: [`Self::commit`] moves it into place, dropping it
-/// uncommitted (an error or a panic) removes it.
+/// The folder `<out>.partial` that [`predict_with`] writes into, so that a failed run leaves no
+/// partial output and a stopped one can be resumed: [`Self::commit`] moves it into place.
 ///
 /// - `<out>` missing: the whole folder is renamed into place (atomic on one filesystem);
 /// - `<out>` exists (empty or not): each new file is moved into it, replacing a file of the
 ///   same name and leaving other files alone (as when predict wrote into it directly), so a
 ///   failure changes nothing there.
+///
+/// It is locked ([`RunLock`], a second process is refused) and records what it was started
+/// with in `partial.json`. Dropped uncommitted (an error or a panic), a folder this call created
+/// is removed; one it resumed is kept, and so is one marked [`Self::keep`] (SIGTERM). Each
+/// prediction file in it is complete (written atomically), so `--resume` skips the windows whose
+/// file is there.
 struct Staging {
-    /// The temporary folder.
+    /// The staging folder `<out>.partial`.
     dir: PathBuf,
     /// The final output folder.
     out: PathBuf,
+    lock: Option<RunLock>,
+    /// Whether this call started the folder (not resumed it).
+    fresh: bool,
+    kept: bool,
     committed: bool,
 }
 
+/// The suffix of the staging folder of [`Staging`].
+pub const PARTIAL_SUFFIX: &str = ".partial";
+/// What a staging folder was started with (weights, method, options).
+const PARTIAL_FILE: &str = "partial.json";
+
 impl Staging {
-    fn create(out: &Path) -> Result<Self> {
+    /// Opens `<out>.partial` for a prediction with `identity`: resumed when `resume` and it
+    /// holds one with the same identity, else started afresh (a left-over one is discarded).
+    fn open(out: &Path, identity: &serde_json::Value, resume: bool) -> Result<Self> {
         if out.exists() && !out.is_dir() {
             return Err(OccTrainError::Predict(format!(
                 "the output path exists and is not a folder: {}",
@@ -531,27 +607,95 @@ impl Staging {
             Ok(p) => p,
             Err(_) => out.to_path_buf(),
         };
-        if resolved.file_name().is_none() {
+        let Some(name) = resolved.file_name() else {
             return Err(OccTrainError::Predict(format!(
                 "the output folder has no name: {}",
                 out.display()
             )));
-        }
-        let dir = occ_data::atomic::temp_path(&resolved);
-        if dir.exists() {
-            // left by an earlier run of a process with the same id that was killed
-            std::fs::remove_dir_all(&dir).map_err(|e| OccTrainError::io(&dir, e))?;
-        }
-        std::fs::create_dir_all(&dir).map_err(|e| OccTrainError::io(&dir, e))?;
-        Ok(Self {
-            dir,
+        };
+        let mut name = name.to_os_string();
+        name.push(PARTIAL_SUFFIX);
+        let dir = resolved.with_file_name(name);
+        let lock = RunLock::acquire(&dir)?;
+        let record = dir.join(PARTIAL_FILE);
+        let found = match std::fs::read(&record) {
+            Ok(bytes) => serde_json::from_slice::<serde_json::Value>(&bytes).ok(),
+            Err(_) => None,
+        };
+        let mut staging = Self {
+            dir: dir.clone(),
             out: out.to_path_buf(),
+            lock: Some(lock),
+            fresh: true,
+            kept: false,
             committed: false,
-        })
+        };
+        match found {
+            Some(found) if resume => {
+                if &found != identity {
+                    let differ: Vec<String> = identity
+                        .as_object()
+                        .into_iter()
+                        .flatten()
+                        .filter(|(k, v)| found.get(k.as_str()) != Some(v))
+                        .map(|(k, v)| {
+                            format!(
+                                "{k}: {} now, {} then",
+                                v,
+                                found.get(k.as_str()).unwrap_or(&serde_json::Value::Null)
+                            )
+                        })
+                        .collect();
+                    staging.kept = true;
+                    return Err(OccTrainError::Predict(format!(
+                        "--resume: {} was started with other settings ({}); run the command it \
+                         was started with, or drop --resume to start over",
+                        dir.display(),
+                        differ.join("; ")
+                    )));
+                }
+                staging.fresh = false;
+                return Ok(staging);
+            }
+            Some(_) => log::warn!(
+                "discarding the interrupted prediction in {} (--resume would continue it)",
+                dir.display()
+            ),
+            None => {}
+        }
+        // a fresh start: everything but the lock goes
+        for entry in std::fs::read_dir(&dir).map_err(|e| OccTrainError::io(&dir, e))? {
+            let entry = entry.map_err(|e| OccTrainError::io(&dir, e))?;
+            if entry.file_name() == LOCK_FILE {
+                continue;
+            }
+            let path = entry.path();
+            let removed = if path.is_dir() && !path.is_symlink() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            removed.map_err(|e| OccTrainError::io(&path, e))?;
+        }
+        let text = serde_json::to_vec_pretty(identity).map_err(|e| OccTrainError::Json {
+            path: record.clone(),
+            source: e,
+        })?;
+        occ_data::atomic::write_atomic(&record, &text)?;
+        Ok(staging)
+    }
+
+    /// Keeps the folder when dropped uncommitted (a stop to be resumed).
+    fn keep(&mut self) {
+        self.kept = true;
     }
 
     /// Moves the staged files into the output folder.
     fn commit(mut self) -> Result<()> {
+        for name in [PARTIAL_FILE, LOCK_FILE] {
+            let p = self.dir.join(name);
+            std::fs::remove_file(&p).map_err(|e| OccTrainError::io(&p, e))?;
+        }
         if !self.out.exists() {
             std::fs::rename(&self.dir, &self.out).map_err(|e| OccTrainError::io(&self.out, e))?;
         } else {
@@ -559,16 +703,35 @@ impl Staging {
             std::fs::remove_dir_all(&self.dir).map_err(|e| OccTrainError::io(&self.dir, e))?;
         }
         self.committed = true;
+        drop(self.lock.take());
         Ok(())
     }
 }
 
 impl Drop for Staging {
     fn drop(&mut self) {
-        if !self.committed {
+        drop(self.lock.take());
+        if !self.committed && self.fresh && !self.kept {
             // best effort: the error that got us here is the one to report
             let _ = std::fs::remove_dir_all(&self.dir);
         }
+    }
+}
+
+/// Sample `indices[i]` of `inner` as sample `i`: the windows a resumed prediction still has to
+/// do.
+struct Subset {
+    inner: Arc<dyn SampleSource>,
+    indices: Vec<usize>,
+}
+
+impl SampleSource for Subset {
+    fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    fn get(&self, index: usize, aug_seed: u64) -> Result<Sample> {
+        self.inner.get(self.indices[index], aug_seed)
     }
 }
 
@@ -793,32 +956,26 @@ mod tests {
     fn staging_moves_into_place_or_leaves_nothing() {
         let root = tempfile::tempdir().expect("tempdir");
         let out = root.path().join("pred");
-        let names = |dir: &Path| -> Vec<String> {
-            let mut v: Vec<String> = std::fs::read_dir(dir)
-                .expect("dir")
-                .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-                .collect();
-            v.sort();
-            v
-        };
-        // dropped uncommitted (an error): nothing is left, not even the temporary folder
-        let staging = Staging::create(&out).expect("create");
+        let id = serde_json::json!({"weights_sha256": "ab", "windows": 2});
+        // dropped uncommitted (an error): nothing is left, not even the staging folder
+        let staging = Staging::open(&out, &id, false).expect("open");
         std::fs::write(staging.dir.join("a.npz"), b"a").expect("write");
         drop(staging);
         assert!(names(root.path()).is_empty(), "{:?}", names(root.path()));
-        // committed to a missing folder: renamed into place
-        let staging = Staging::create(&out).expect("create");
+        // committed to a missing folder: renamed into place, without its bookkeeping
+        let staging = Staging::open(&out, &id, false).expect("open");
         std::fs::create_dir_all(staging.dir.join("08")).expect("mkdir");
         std::fs::write(staging.dir.join("08/000000.npz"), b"new").expect("write");
         staging.commit().expect("commit");
         assert_eq!(names(root.path()), ["pred"]);
+        assert_eq!(names(&out), ["08"]);
         assert_eq!(
             std::fs::read(out.join("08/000000.npz")).expect("read"),
             b"new"
         );
         // committed to an existing folder: same names replaced, other files kept
         std::fs::write(out.join("keep.txt"), b"old").expect("write");
-        let staging = Staging::create(&out).expect("create");
+        let staging = Staging::open(&out, &id, false).expect("open");
         std::fs::create_dir_all(staging.dir.join("08")).expect("mkdir");
         std::fs::write(staging.dir.join("08/000000.npz"), b"newer").expect("write");
         staging.commit().expect("commit");
@@ -831,7 +988,59 @@ mod tests {
         // a file in the way is refused before anything is written
         let file = root.path().join("file");
         std::fs::write(&file, b"x").expect("write");
-        assert!(Staging::create(&file).is_err());
+        assert!(Staging::open(&file, &id, false).is_err());
+        assert_eq!(names(root.path()), ["file", "pred"]);
+    }
+
+    fn names(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn a_kept_staging_folder_resumes_only_with_the_same_settings() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let out = root.path().join("pred");
+        let id = serde_json::json!({"weights_sha256": "ab", "windows": 2});
+        let mut staging = Staging::open(&out, &id, false).expect("open");
+        std::fs::write(staging.dir.join("a.npz"), b"a").expect("write");
+        // a second process is refused while the first holds it
+        let err = Staging::open(&out, &id, true)
+            .err()
+            .expect("locked")
+            .to_string();
+        assert!(err.contains("another process"), "{err}");
+        staging.keep();
+        drop(staging);
+        assert_eq!(names(root.path()), ["pred.partial"]);
+        // other weights: refused, naming the difference, and the folder is kept
+        let other = serde_json::json!({"weights_sha256": "cd", "windows": 2});
+        let err = Staging::open(&out, &other, true)
+            .err()
+            .expect("mismatch")
+            .to_string();
+        assert!(
+            err.contains("weights_sha256: \"cd\" now, \"ab\" then"),
+            "{err}"
+        );
+        assert_eq!(
+            names(&root.path().join("pred.partial")),
+            [".lock", "a.npz", "partial.json"]
+        );
+        // the same settings: resumed with the file; an error now keeps the folder
+        let staging = Staging::open(&out, &id, true).expect("resume");
+        assert!(staging.dir.join("a.npz").is_file());
+        drop(staging);
+        assert!(root.path().join("pred.partial/a.npz").is_file());
+        // without --resume the left-over is discarded
+        let staging = Staging::open(&out, &id, false).expect("fresh");
+        assert_eq!(names(&staging.dir), [".lock", "partial.json"]);
+        drop(staging);
+        assert!(names(root.path()).is_empty(), "{:?}", names(root.path()));
     }
 
     #[test]

@@ -748,6 +748,13 @@ fn train_locked(
             {
                 break 'outer StopReason::TimeBudget;
             }
+            if let Some(signal) = crate::interrupt::requested() {
+                log::warn!(
+                    "{signal}: saving a checkpoint of step {} and stopping",
+                    trainer.state.step
+                );
+                break 'outer StopReason::Interrupted;
+            }
             let t0 = Instant::now();
             let Some(batch) = loader.next_batch() else {
                 break;

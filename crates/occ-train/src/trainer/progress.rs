@@ -39,6 +39,8 @@ pub enum StopReason {
     MaxSteps,
     /// Time budget spent.
     TimeBudget,
+    /// SIGTERM or SIGINT ([`crate::interrupt`]): the step in progress was finished and saved.
+    Interrupted,
 }
 
 /// What [`train`](crate::trainer::train) returns.
