@@ -3,6 +3,7 @@
 mod broken_pipe;
 mod corruptions;
 mod device;
+mod disk_full;
 mod eval_compare;
 mod eval_record;
 mod kill_resume;

@@ -1133,11 +1133,16 @@ pub fn write_npz(
             });
         }
     }
-    crate::atomic::write_atomic_with(path, |w| {
-        write_npz_to(w, arrays, compression)
-            .map(|_| ())
-            .map_err(std::io::Error::other)
-    })
+    // The archive is built in memory, then written in one go: a full disk or an I/O error
+    // then fails a plain write (named once, with the OS's reason), never an unfinished
+    // `ZipWriter` whose drop prints to stderr.
+    let bytes = write_npz_to(std::io::Cursor::new(Vec::new()), arrays, compression)
+        .map_err(|e| OccDataError::Zip {
+            reason: e.to_string(),
+            path: path.to_path_buf(),
+        })?
+        .into_inner();
+    crate::atomic::write_atomic(path, &bytes)
 }
 
 #[cfg(test)]
