@@ -93,6 +93,7 @@ pub fn progress_bar(what: &str) -> ProgressBar {
 
 /// Runs `synth`.
 pub fn synth(args: &SynthArgs) -> anyhow::Result<()> {
+    occ_data::places::output_dir(&args.out, "--out")?;
     let summary = write_synth(args)?;
     println!(
         "wrote {} ({} scenes, {} keyframes, {} files, {:.1} MB) to {} in {:.1} s",

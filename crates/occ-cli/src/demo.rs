@@ -70,6 +70,7 @@ const KITTI_KEYFRAMES: usize = 20;
 /// Runs the demo and returns the path of `index.html`.
 pub fn demo(args: &DemoArgs) -> anyhow::Result<PathBuf> {
     let start = Instant::now();
+    occ_data::places::output_dir(&args.out, "--out")?;
     let data = args.out.join("data");
     let report_dir = args.out.join("report");
     let nuscenes_root = data.join("nuscenes");

@@ -125,6 +125,7 @@ fn folder_name(dir: &Path) -> String {
 
 /// Runs `forecastocc eval`: scores, prints the tables, writes metrics.json and the .md.
 pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
+    occ_data::places::output_file(&args.out, "--out")?;
     let policy = if args.strict {
         ExtraFilePolicy::Error
     } else {

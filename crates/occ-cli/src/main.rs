@@ -300,6 +300,7 @@ fn inspect(dir: &Path, json: bool, strict: bool) -> anyhow::Result<()> {
 }
 
 fn render_gt(dir: &Path, sample: Option<&str>, out: &Path) -> anyhow::Result<()> {
+    occ_data::places::output_file(out, "--out")?;
     let figure = if let Some(nusc) = open_nuscenes(dir)? {
         let token = match sample {
             Some(t) => t.to_owned(),

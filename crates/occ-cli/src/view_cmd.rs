@@ -38,6 +38,7 @@ pub struct ViewArgs {
 /// # Errors
 /// Unreadable forecasts or ground truth (named), or more names than files.
 pub fn view(args: &ViewArgs) -> anyhow::Result<()> {
+    occ_data::places::output_file(&args.out, "--out")?;
     if args.names.len() > args.pred.len() {
         bail!(
             "{} --name values for {} forecast files",

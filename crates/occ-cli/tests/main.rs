@@ -7,6 +7,7 @@ mod disk_full;
 mod eval_compare;
 mod eval_record;
 mod kill_resume;
+mod odd_places;
 mod preempt;
 mod view;
 

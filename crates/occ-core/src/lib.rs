@@ -9,6 +9,7 @@ pub mod classes;
 pub mod geometry;
 pub mod grid;
 pub mod lu;
+pub mod path_serde;
 
 pub use geometry::{GeometryError, PinholeCamera, Pose};
 pub use grid::VoxelGridSpec;

@@ -14,6 +14,7 @@ pub mod kitti;
 pub mod npz;
 pub mod nuscenes;
 pub mod occ3d;
+pub mod places;
 #[doc(hidden)]
 pub mod testing;
 pub mod window;

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum OccTrainError {
     /// An operating-system I/O error on a file or folder.
-    #[error("I/O error: {source}: {path}")]
+    #[error("I/O error: {path}")]
     Io {
         /// The file or folder.
         path: PathBuf,
@@ -15,7 +15,7 @@ pub enum OccTrainError {
         source: std::io::Error,
     },
     /// A JSON file that does not parse or does not match the schema.
-    #[error("malformed JSON ({source}): {path}")]
+    #[error("malformed JSON: {path}")]
     Json {
         /// The JSON file.
         path: PathBuf,
@@ -101,7 +101,7 @@ pub enum OccTrainError {
     #[error("data loader worker failed: {0}")]
     Loader(String),
     /// Writing the loss-curve PNG failed.
-    #[error("PNG encoding failed ({source}): {path}")]
+    #[error("PNG encoding failed: {path}")]
     Image {
         /// The PNG file.
         path: PathBuf,

@@ -131,6 +131,7 @@ impl Default for PredictOptions {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PredictSummary {
     /// The weights file read (the newest complete checkpoint of a run folder).
+    #[serde(with = "occ_core::path_serde")]
     pub checkpoint: PathBuf,
     /// Its format.
     pub weights_format: WeightsFormat,
@@ -155,6 +156,7 @@ pub struct PredictSummary {
     #[serde(default)]
     pub precision: String,
     /// The prediction folder.
+    #[serde(with = "occ_core::path_serde")]
     pub out_dir: PathBuf,
     /// Method.
     pub method: PredictMethod,
@@ -185,6 +187,7 @@ pub struct PredictSummary {
     /// without streaming).
     pub frames_encoded: usize,
     /// Pictures written under `out_dir/png/`.
+    #[serde(with = "occ_core::path_serde::vec")]
     pub pngs: Vec<PathBuf>,
 }
 
@@ -320,6 +323,8 @@ pub fn predict_with(
     progress: &ProgressBar,
 ) -> Result<PredictSummary> {
     let started = Instant::now();
+    occ_data::places::input_dir(data_root, "the dataset folder")?;
+    occ_data::places::output_dir(out_dir, "the output folder")?;
     let device = opts.device.device()?;
     opts.precision.check_device(opts.device, &device)?;
     // a run folder or checkpoint folder resolves to its newest complete checkpoint
@@ -596,12 +601,7 @@ impl Staging {
     /// Opens `<out>.partial` for a prediction with `identity`: resumed when `resume` and it
     /// holds one with the same identity, else started afresh (a left-over one is discarded).
     fn open(out: &Path, identity: &serde_json::Value, resume: bool) -> Result<Self> {
-        if out.exists() && !out.is_dir() {
-            return Err(OccTrainError::Predict(format!(
-                "the output path exists and is not a folder: {}",
-                out.display()
-            )));
-        }
+        occ_data::places::output_dir(out, "the output folder")?;
         // `.`, `..` or `dir/..` have no usable name of their own: resolve them first
         let resolved = match out.canonicalize() {
             Ok(p) => p,

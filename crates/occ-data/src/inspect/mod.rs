@@ -65,6 +65,10 @@ pub fn inspect(dir: &Path) -> Result<DatasetReport> {
         let layout = KittiLayout::discover(dir)?;
         return inspect_kitti(&layout).map(DatasetReport::SemanticKitti);
     }
+    if std::fs::symlink_metadata(dir).is_ok() {
+        // a file, or a link that does not resolve, says so
+        crate::places::input_dir(dir, "the dataset folder")?;
+    }
     let reason = if dir.is_dir() {
         "not a dataset folder: found no nuScenes version folder (v1.0-mini/, v1.0-trainval/, \
          v1.0-test/) and no SemanticKITTI sequences/ or dataset/sequences/ folder"

@@ -152,6 +152,7 @@ pub(super) fn percent(part: u64, total: u64) -> f64 {
 #[derive(Debug, Clone, Serialize)]
 pub struct NuScenesReport {
     /// The dataroot (parent of the version folders).
+    #[serde(with = "occ_core::path_serde")]
     pub dataroot: PathBuf,
     /// One report per version folder, in the order trainval, mini, test.
     pub versions: Vec<NuScenesVersionReport>,
@@ -250,6 +251,7 @@ pub struct Occ3dSummary {
 #[derive(Debug, Clone, Serialize)]
 pub struct KittiReport {
     /// The folder containing `sequences/`.
+    #[serde(with = "occ_core::path_serde")]
     pub root: PathBuf,
     /// Sequences found, ascending.
     pub sequences: Vec<KittiSequenceReport>,

@@ -141,12 +141,14 @@ pub struct TrainConfig {
     /// Stage.
     pub stage: Stage,
     /// Stage-1 checkpoint to initialise stage 2 from (everything but `forecast_head`).
+    #[serde(with = "occ_core::path_serde::option")]
     pub init_from: Option<PathBuf>,
     /// Initialise from the EMA weights of `init_from` instead of the raw ones.
     pub init_from_ema: bool,
     /// Image-backbone weights to start from (after `init_from`): timm's `tf_efficientnet_b3`
     /// ImageNet `.pth` (mapped as `import --kind timm-effnet-b3` does) or the backbone burnpack
     /// that import writes. The official recipe's stage 1 starts from them.
+    #[serde(with = "occ_core::path_serde::option")]
     pub init_image_encoder: Option<PathBuf>,
     /// Epochs (official 12).
     pub epochs: u64,
@@ -216,6 +218,7 @@ pub struct TrainConfig {
     /// The dataset root of the run: recorded by [`train`](crate::trainer::train) (its
     /// `data_root` argument replaces this field) and checked on resume.
     /// [`train_with_source`](crate::trainer::train_with_source) writes it as given.
+    #[serde(with = "occ_core::path_serde::option")]
     pub data_root: Option<PathBuf>,
     /// Dataset settings.
     pub data: DataConfig,

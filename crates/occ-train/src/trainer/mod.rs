@@ -105,6 +105,8 @@ pub fn train(
 ) -> Result<TrainSummary> {
     // a device this binary cannot run is the first error, before any data or run folder
     config.device.device()?;
+    occ_data::places::input_dir(data_root, "the dataset folder")?;
+    occ_data::places::output_dir(run_dir, "the run folder")?;
     let model_cfg = config.model_config()?;
     let mode = SourceMode {
         with_future: config.stage == Stage::Forecast,
