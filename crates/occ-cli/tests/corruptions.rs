@@ -213,6 +213,26 @@ fn kitti_seq(ctx: &Ctx) -> PathBuf {
     ctx.data.join("sequences/08")
 }
 
+/// Re-encodes KITTI `image_2/000005.png` in `colour` (same pixels, as far as it holds them).
+fn kitti_image_as(ctx: &Ctx, colour: image::ColorType) {
+    let path = kitti_seq(ctx).join("image_2/000005.png");
+    let img = image::open(&path).expect("png");
+    let converted = match colour {
+        image::ColorType::L8 => image::DynamicImage::ImageLuma8(img.to_luma8()),
+        image::ColorType::Rgb16 => image::DynamicImage::ImageRgb16(img.to_rgb16()),
+        other => panic!("{other:?}"),
+    };
+    std::fs::remove_file(&path).expect("remove");
+    converted.save(&path).expect("save png");
+}
+
+/// A file of `crates/occ-data/tests/fixtures/images/` (tools/parity/image_fixtures.py).
+fn image_fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../occ-data/tests/fixtures/images")
+        .join(name)
+}
+
 /// `configs/tiny.toml` with one line replaced, written to `@W/model.toml`.
 fn tiny_config_with(ctx: &Ctx, from: &str, to: &str) -> String {
     let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/tiny.toml");
@@ -575,6 +595,54 @@ fn rows() -> Vec<Row> {
             avg
         }, &["predict", "--checkpoint", "@W/run/checkpoints/step-00000001.ckpt", "--data", "@D",
              "--out", "@W/pred"], Error("@M holds")),
+        // (10) images as the world makes them (decode.rs `refused_layout`; what Pillow gives:
+        // tools/parity/image_fixtures.py)
+        row("grey 8-bit KITTI image: inspect", Kitti, |ctx| {
+            kitti_image_as(ctx, image::ColorType::L8);
+            String::new()
+        }, INSPECT, Accepted),
+        row("16-bit KITTI image: inspect", Kitti, |ctx| {
+            kitti_image_as(ctx, image::ColorType::Rgb16);
+            String::new()
+        }, INSPECT, Error("a 16-bit image")),
+        row("16-bit KITTI image: render-gt", Kitti, |ctx| {
+            kitti_image_as(ctx, image::ColorType::Rgb16);
+            String::new()
+        }, RENDER_KITTI, Error("000005.png")),
+        row("CMYK camera JPEG: inspect", NuScenes, |ctx| {
+            let jpg = cam_front(ctx);
+            rewrite(&jpg, |_| std::fs::read(image_fixture("cmyk.jpg")).expect("cmyk"));
+            file_name(&jpg)
+        }, INSPECT, Error("a CMYK JPEG")),
+        row("CMYK camera JPEGs: train", NuScenes, |ctx| {
+            for entry in std::fs::read_dir(ctx.data.join("samples/CAM_FRONT")).expect("dir") {
+                let cmyk = std::fs::read(image_fixture("cmyk_64x36.jpg")).expect("cmyk");
+                rewrite(&entry.expect("entry").path(), |_| cmyk);
+            }
+            String::new()
+        }, TRAIN, Error("a CMYK JPEG")),
+        // (11) odd places (occ_data::places)
+        row("camera JPEG that is a link to itself: inspect", NuScenes, |ctx| {
+            let jpg = cam_front(ctx);
+            std::fs::remove_file(&jpg).expect("remove");
+            std::os::unix::fs::symlink(jpg.file_name().expect("name"), &jpg).expect("link");
+            file_name(&jpg)
+        }, INSPECT, Error("Too many levels of symbolic links")),
+        row("--data a link that loops: train", NuScenes, |ctx| {
+            std::os::unix::fs::symlink("loop", ctx.work.join("loop")).expect("link");
+            String::new()
+        }, &["train", "--preset", "tiny", "--stage", "current", "--data", "@W/loop", "--run",
+             "@W/run", "--max-steps", "1"], Error("a symbolic link that loops")),
+        row("--run a file: train", NuScenes, |ctx| {
+            std::fs::write(ctx.work.join("run"), b"x").expect("file");
+            String::new()
+        }, TRAIN, Error("the run folder is a file")),
+        row("eval --out a folder", NuScenes, |ctx| {
+            copy_nu_pred(ctx);
+            std::fs::create_dir(ctx.work.join("m.json")).expect("folder");
+            String::new()
+        }, &["eval", "--pred", "@W/pred", "--data", "@D", "--out", "@W/m.json"],
+            Error("--out is a folder")),
         // (9) arguments
         row("render-gt --sample abc/def (KITTI)", Kitti, nothing,
             &["render-gt", "@D", "--sample", "abc/def", "--out", "@W/gt.png"], Error("abc/def")),

@@ -392,6 +392,33 @@ fn fuzz_camera_image_decode() {
     }
 }
 
+/// The odd images of `tests/fixtures/images` (progressive and EXIF JPEGs, grey, CMYK, palette,
+/// 16-bit; tools/parity/image_fixtures.py) as seeds: other decoder paths than the RGB seeds
+/// above (progressive scans, one and four components, PLTE, 16-bit rows).
+#[test]
+fn fuzz_odd_image_decode() {
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/images");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut names: Vec<String> = std::fs::read_dir(&fixtures)
+        .expect("fixtures")
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".jpg") || n.ends_with(".png"))
+        .collect();
+    names.sort();
+    assert!(names.len() >= 10, "{names:?}");
+    for (i, file) in names.iter().enumerate() {
+        let seed = std::fs::read(fixtures.join(file)).expect("fixture");
+        let path = dir.path().join(file);
+        fuzz(file, 0x0DD + i as u64, 120, &seed, false, Some(file), |b| {
+            put(&path, b);
+            let dims = text(image_dimensions(&path));
+            let sized = text(decode_image_sized(&path, (48, 32), "test record"));
+            dims.and(sized).and(text(decode_image(&path)))
+        });
+    }
+}
+
 /// The data reused by the fuzz tests of `occ-eval` and `occ-train` are built there; this only
 /// checks that a mutated valid input is mostly rejected, i.e. the mutations reach the parsers.
 #[test]

@@ -32,13 +32,11 @@ use crate::viz::{
 /// Width of one camera tile in a figure (pixels).
 const CAMERA_TILE_WIDTH: u32 = 320;
 
+/// A camera image through the same reader as the model's inputs (format, completeness and
+/// colour-layout checks of `occ_data::camera_input::decode_image`), so a picture never shows
+/// an image that training or `inspect` would refuse.
 fn open_rgb(path: &Path) -> Result<RgbImage> {
-    image::open(path)
-        .map(|img| img.to_rgb8())
-        .map_err(|source| OccDataError::Image {
-            path: path.to_owned(),
-            source,
-        })
+    occ_data::camera_input::decode_image(path)
 }
 
 /// The figure of one nuScenes keyframe with its Occ3D ground truth.

@@ -159,6 +159,71 @@ fn jpeg_error(path: &Path, reason: String) -> OccDataError {
     }
 }
 
+/// The sample precision and component count of a JPEG's frame header (SOFn), if it has one
+/// before its first scan.
+fn jpeg_frame(bytes: &[u8]) -> Option<(u8, u8)> {
+    let mut i = 2usize;
+    while i + 4 <= bytes.len() {
+        if bytes[i] != 0xFF {
+            return None;
+        }
+        let marker = bytes[i + 1];
+        if marker == 0xFF {
+            i += 1; // fill byte
+            continue;
+        }
+        let len = usize::from(u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]));
+        match marker {
+            // SOF0-SOF15 but DHT (C4), JPG (C8) and DAC (CC)
+            0xC0..=0xCF if !matches!(marker, 0xC4 | 0xC8 | 0xCC) => {
+                let precision = *bytes.get(i + 4)?;
+                let components = *bytes.get(i + 9)?;
+                return Some((precision, components));
+            }
+            0xDA => return None,
+            _ => i += 2 + len,
+        }
+    }
+    None
+}
+
+/// Why an image whose colour layout Pillow would not turn into the camera's 8-bit RGB is refused
+/// (`tools/parity/image_fixtures.py` lists what Pillow gives for each): 16-bit samples (Pillow
+/// keeps only the high bytes of RGB and clips grey at 255), CMYK and 12-bit JPEGs. Grey (with
+/// or without alpha), RGBA and palette images are accepted: their RGB conversion is exact and
+/// the same as Pillow's `convert('RGB')`.
+fn refused_layout(format: ImageFormat, bytes: &[u8], colour: image::ColorType) -> Option<String> {
+    use image::ColorType as C;
+    if format == ImageFormat::Jpeg {
+        match jpeg_frame(bytes) {
+            Some((p, _)) if p != 8 => {
+                return Some(format!(
+                    "a {p}-bit JPEG: only 8-bit samples decode as Pillow does; convert it to an \
+                     8-bit RGB JPEG"
+                ));
+            }
+            Some((_, 4)) => {
+                return Some(
+                    "a CMYK JPEG: camera images are RGB, and Pillow's CMYK-to-RGB formula is not \
+                     colour-managed; convert it to an RGB JPEG"
+                        .into(),
+                );
+            }
+            _ => {}
+        }
+    }
+    match colour {
+        C::L8 | C::La8 | C::Rgb8 | C::Rgba8 => None,
+        C::L16 | C::La16 | C::Rgb16 | C::Rgba16 => Some(format!(
+            "a 16-bit image ({colour:?}): Pillow reads 16-bit RGB by its high bytes and clips \
+             16-bit grey at 255, so no 8-bit RGB is the official one; convert it to 8-bit RGB"
+        )),
+        other => Some(format!(
+            "samples of type {other:?}: only 8-bit grey, RGB and RGBA are read"
+        )),
+    }
+}
+
 fn decode_checked(path: &Path, expected: Option<((u32, u32), &str)>) -> Result<RgbImage> {
     let bytes = std::fs::read(path).map_err(|e| OccDataError::io(path, e))?;
     let format = check_image_format(path, &bytes[..bytes.len().min(FORMAT_SNIFF_BYTES)])?;
@@ -172,6 +237,10 @@ fn decode_checked(path: &Path, expected: Option<((u32, u32), &str)>) -> Result<R
     let decoder = image::ImageReader::with_format(std::io::Cursor::new(&bytes), format)
         .into_decoder()
         .map_err(image_err)?;
+    let colour = image::ImageDecoder::color_type(&decoder);
+    if let Some(reason) = refused_layout(format, &bytes, colour) {
+        return Err(OccDataError::invalid(path, reason));
+    }
     if let Some((want, record)) = expected {
         check_size(
             path,
@@ -274,6 +343,55 @@ mod tests {
             acc.wrapping_add((i as u32 + 1).wrapping_mul(u32::from(b)))
         });
         assert_eq!(checksum, 3_944_546_850);
+    }
+
+    #[test]
+    fn odd_images_decode_as_pillow_does_or_are_refused() {
+        // tools/parity/image_fixtures.py wrote the files and what Pillow gives for each
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/images");
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("pillow.json")).expect("pillow.json"))
+                .expect("json");
+        let files = manifest["files"].as_object().expect("files");
+        assert_eq!(files.len(), 11, "{files:?}");
+        for (name, want) in files {
+            let path = dir.join(name);
+            let size = (
+                want["size"][0].as_u64().expect("w") as u32,
+                want["size"][1].as_u64().expect("h") as u32,
+            );
+            match want.get("refuse").and_then(|r| r.as_str()) {
+                Some(reason) => {
+                    let err = decode_image(&path).expect_err(name).to_string();
+                    assert!(err.contains(reason) && err.contains(name), "{name}: {err}");
+                    // and on the path that knows the size
+                    assert!(decode_image_sized(&path, size, "the record").is_err());
+                }
+                None => {
+                    let img = decode_image_sized(&path, size, "the record")
+                        .unwrap_or_else(|e| panic!("{name}: {e}"));
+                    let raw = img.as_raw();
+                    let checksum = raw.iter().enumerate().fold(0u32, |acc, (i, &b)| {
+                        acc.wrapping_add((i as u32 + 1).wrapping_mul(u32::from(b)))
+                    });
+                    let first: Vec<u64> = raw[..6].iter().map(|&b| u64::from(b)).collect();
+                    assert_eq!(
+                        (u64::from(checksum), first),
+                        (
+                            want["checksum"].as_u64().expect("checksum"),
+                            want["first"]
+                                .as_array()
+                                .expect("first")
+                                .iter()
+                                .map(|v| v.as_u64().expect("byte"))
+                                .collect::<Vec<_>>()
+                        ),
+                        "{name} ({}) decodes differently from Pillow",
+                        want["pillow_mode"]
+                    );
+                }
+            }
+        }
     }
 
     #[test]
