@@ -9,6 +9,7 @@ mod eval_record;
 mod kill_resume;
 mod odd_places;
 mod preempt;
+mod soak;
 mod view;
 
 /// Runs the `forecastocc` binary with `args`, asserts that it succeeded (showing its stderr
