@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU code path (README, "GPUs (wgpu), so far") against the CPU, on any Vulkan adapter:
+# The GPU code path (docs/gpu.md, "GPUs (wgpu), so far") against the CPU, on any Vulkan adapter:
 # lavapipe by default (`apt-get install mesa-vulkan-drivers`), a real GPU with DEVICE=gpu.
 #   CARGO_TARGET_DIR=target-gpu cargo build --release -p occ-cli --features gpu
 #   BIN=target-gpu/release/forecastocc bash tools/gpu_smoke.sh [WORK_DIR]

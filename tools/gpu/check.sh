@@ -13,8 +13,8 @@
 # cut to what is left of the budget (less 20 s for the summary), and a step with under 15 s
 # left is skipped.
 #
-# Steps (README, "GPUs (wgpu), so far"), for each binary in .gpu/bin (wgsl: burn's WGSL
-# compiler; spirv: its SPIR-V compiler):
+# Steps (docs/gpu.md, "GPUs (wgpu), so far"), for each binary in .gpu/bin (wgsl: burn's
+# WGSL compiler; spirv: its SPIR-V compiler):
 #  a. backend parity of the tiny model against the CPU run saved by prepare.sh: 3 stage-1
 #     training steps from the same weights (loss and gradient norm per step) and predict (the
 #     arg-max of every voxel);

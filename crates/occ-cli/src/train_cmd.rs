@@ -295,7 +295,7 @@ pub struct PredictArgs {
     pub device: occ_model::DeviceChoice,
     /// Float precision of the weights and the arithmetic: f32 (default, as the official model),
     /// or f16 / bf16 on a GPU kind (`--device gpu`, `gpu:N`, `gpu-cpu`) whose adapter has that
-    /// arithmetic; the README's "GPUs (wgpu)" gives the error measured against f32. Recorded in
+    /// arithmetic; docs/gpu.md, "GPUs (wgpu)", gives the error measured against f32. Recorded in
     /// predict.json.
     #[arg(long, default_value = "f32", value_name = "PRECISION")]
     pub precision: occ_model::Precision,

@@ -26,7 +26,8 @@
 //! 2e-4's and then climbed back after ~200 steps, so the demo stays at 2e-4. The nuScenes
 //! stage-1 occupancy CE is weighted by inverse-sqrt class frequency
 //! ([`ClassWeighting::InverseSqrt`]; no gain at 300 steps, +0.46 val mIoU at 560 and more
-//! classes learnt: README, "The demo's recipe"); the other runs keep the official unweighted CE.
+//! classes learnt: docs/demo-recipe.md, "The demo's recipe"); the other runs keep the official
+//! unweighted CE.
 //! The nuScenes stage 1 also trains the preset's image semantic head
 //! ([`TrainConfig::image_semantic_weight`] 1.0, not official): each camera's context features
 //! are asked for the classes of the LiDAR points that land in them, a direct signal to the
@@ -168,8 +169,8 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig 
         lr_step_epochs: Vec::new(),
         // nuScenes stage 1: inverse-sqrt weights, measured at 2.52 val mIoU after 560 steps
         // against 2.06 unweighted, with sidewalk learnt too, and rising to 3.26 by 2,000 steps
-        // (no gain at 300: README, "The demo's recipe"); the stage-2 runs and the monocular
-        // runs keep the official unweighted CE
+        // (no gain at 300: docs/demo-recipe.md, "The demo's recipe"); the stage-2 runs and the
+        // monocular runs keep the official unweighted CE
         class_weights: if kind == DemoRunKind::Stage1 {
             ClassWeighting::InverseSqrt
         } else {
@@ -177,7 +178,7 @@ pub fn demo_config(kind: DemoRunKind, seed: u64, max_steps: u64) -> TrainConfig 
         },
         // nuScenes stage 1: the image semantic loss (the LiDAR points' Occ3D classes on the
         // context features; not official), +0.69 / +0.49 / +0.37 val mIoU at 600 steps, seeds 0-2
-        // (README, "The demo's recipe")
+        // (docs/demo-recipe.md, "The demo's recipe")
         image_semantic_weight: if kind == DemoRunKind::Stage1 {
             1.0
         } else {

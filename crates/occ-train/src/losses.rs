@@ -286,8 +286,8 @@ pub fn depth_bce(pred: Tensor<4>, one_hot: Tensor<4>, fg: Tensor<3>) -> Tensor<1
 }
 
 /// Soft per-patch class targets of the image semantic loss (not official; the demo's
-/// auxiliary signal, README "The demo's recipe"): each `downsample x downsample` patch of a
-/// per-pixel label map (`NO_LABEL` = 255 where no LiDAR point lands) becomes the class
+/// auxiliary signal, docs/demo-recipe.md "The demo's recipe"): each `downsample x downsample`
+/// patch of a per-pixel label map (`NO_LABEL` = 255 where no LiDAR point lands) becomes the class
 /// histogram of its labelled pixels, normalised to sum 1, and a foreground flag (1 when the
 /// patch holds any labelled pixel). Returns `(targets [m, h, w, classes], fg [m, h, w])` with
 /// `h = height / downsample`, `w = width / downsample`; labels `>= classes` count as unlabelled.

@@ -15,7 +15,7 @@
 //! gradients), which is how the one wgpu defect found so far was located: a reduction over a
 //! size-1 dimension of a conv output (`occ_model::common::spatial_mean`).
 //!
-//! Run (a GPU build; README, "GPUs (wgpu)"):
+//! Run (a GPU build; docs/gpu.md, "GPUs (wgpu)"):
 //! `CARGO_TARGET_DIR=target-gpu cargo test --release -p occ-train --features gpu --test integration backend_parity`
 
 use burn::module::Module;

@@ -6,7 +6,7 @@
 //!
 //! What is measured, per horizon's logits against the float32 forward on the same backend:
 //! max |diff| / max |f32|, and the share of voxels whose arg-max class agrees. The bounds are
-//! the measured errors with headroom (README, "GPUs (wgpu)", gives the numbers): a mistake
+//! the measured errors with headroom (docs/gpu.md, "GPUs (wgpu)", gives the numbers): a mistake
 //! such as a weight left in float32 next to f16 activations panics in burn, and one left
 //! uncast to the narrow type would show as no error at all, which the lower bound catches.
 

@@ -491,8 +491,8 @@ fn check_stage(stage: Stage, name: &str) {
     // the reference's own float32 drift (its distance from its float64 run) where that is
     // larger, for as long as the reference is reproducible itself: once its float32 and float64
     // runs part by more than 1e-4, the trajectory is chaotic (stage 1 from step 9, the trained
-    // tiny encoder's train-mode BatchNorm over 2 images; README, "Training parity with
-    // PyTorch") and the later steps are printed, not compared
+    // tiny encoder's train-mode BatchNorm over 2 images; docs/training-parity.md, "Training
+    // parity with PyTorch") and the later steps are printed, not compared
     let losses64 = fx.f64s(&format!("{name}.losses64"));
     let norms64 = fx.f64s(&format!("{name}.grad_norms64"));
     let parts = |a: f64, b: f64, by: f64| (a - b).abs() > by * b.abs();

@@ -2,7 +2,7 @@
 //! Occ3D voxel it falls in (official-spec.md §4.3's projection, the same nearest point per
 //! pixel as the depth targets), so a pixel's label is the class of the surface its depth
 //! target hits. Not part of the official recipe: an auxiliary image-level signal for a model
-//! trained from random weights (the demo's, README "The demo's recipe"). Works on any
+//! trained from random weights (the demo's, docs/demo-recipe.md "The demo's recipe"). Works on any
 //! nuScenes + Occ3D set: the labels come from `labels.npz`, not from lidarseg.
 
 use glam::DVec3;
