@@ -147,7 +147,7 @@ const HUGEPAGE_TUNABLE: &str = "glibc.malloc.hugetlb=1";
 /// `FORECASTOCC_HUGEPAGES=0`. The tensors of a full-size forward are 80-330 MB blocks that
 /// glibc maps fresh for each allocation; with 4 KiB pages the kernel spent ~13 % of a forward
 /// zeroing pages on first touch (perf), and huge pages made `forecastocc bench` faster
-/// (docs/choices.md).  Returns only when no re-run happened.
+/// (docs/choices.md). Returns only when no re-run happened.
 fn rerun_with_huge_pages() {
     if !cfg!(all(target_os = "linux", target_env = "gnu"))
         || std::env::var_os("GLIBC_TUNABLES").is_some()
