@@ -70,10 +70,109 @@ pub struct BenchArgs {
     /// Write the report as JSON here (what tools/bench_pytorch.py --rust reads).
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Time training steps instead of an inference forward: stage 1 and stage 2 (ForecastOcc,
+    /// initialised from that stage 1) of the demo's recipe, each `--warmup` steps and then
+    /// `--steps` timed ones (forward, losses, backward, clip, AdamW, EMA, with the loader), on
+    /// the demo preset unless --preset names another. Prints median / mean / min seconds per
+    /// step, samples per second, the loader wait and the cores actually used.
+    #[arg(long, conflicts_with_all = ["weights", "streaming", "config"])]
+    pub train: bool,
+    /// --train: untimed steps first.
+    #[arg(long, default_value_t = 5, requires = "train")]
+    pub warmup: u64,
+    /// --train: timed steps per stage.
+    #[arg(long, default_value_t = 20, requires = "train")]
+    pub steps: u64,
+    /// --train: time stage 1 only.
+    #[arg(long, requires = "train")]
+    pub stage1_only: bool,
+    /// --train: the nuScenes-format dataset to train on; default: a synthetic one (2 scenes x
+    /// 12 keyframes, the demo's camera size; 1600x900 for the official presets) written to a
+    /// temporary folder and removed afterwards.
+    #[arg(long, requires = "train")]
+    pub data: Option<PathBuf>,
+}
+
+/// `bench --train`: the training benchmark ([`occ_train::bench_train`]).
+fn bench_train(args: &BenchArgs) -> anyhow::Result<()> {
+    use occ_train::demo::{DemoRunKind, demo_config};
+    if args.steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    let preset = if args.preset == DEFAULT_PRESET {
+        occ_train::demo::DEMO_PRESET.to_string()
+    } else {
+        args.preset.clone()
+    };
+    let Some(model) = ForecastOccConfig::preset(&preset) else {
+        bail!(
+            "unknown preset {preset:?} (known: {})",
+            occ_model::PRESET_NAMES.join(", ")
+        );
+    };
+    let with_preset = |kind| {
+        let mut c = demo_config(kind, 0, 0);
+        c.preset = preset.clone();
+        c.device = args.device;
+        // the demo's auxiliary image loss needs its head; other presets train without it
+        if !model.image_semantic_head {
+            c.image_semantic_weight = 0.0;
+        }
+        c
+    };
+    let stage1 = with_preset(DemoRunKind::Stage1);
+    let stage2 = with_preset(DemoRunKind::ForecastOcc);
+    let work = std::env::temp_dir().join(format!("forecastocc-bench-train-{}", std::process::id()));
+    let result = (|| {
+        let data = match &args.data {
+            Some(d) => d.clone(),
+            None => {
+                let d = work.join("data");
+                eprintln!("bench: writing a synthetic dataset to {}", d.display());
+                crate::commands::write_synth(&crate::commands::SynthArgs {
+                    format: crate::commands::SynthFormat::Nuscenes,
+                    scenes: 2,
+                    out: d.clone(),
+                    seed: 0,
+                    image_size: preset.starts_with("official").then_some((1600, 900)),
+                    keyframes: Some(12),
+                    val_scenes: None,
+                    rig: crate::commands::SynthRig::Level,
+                })?;
+                d
+            }
+        };
+        let opts = occ_train::bench_train::TrainBenchOptions {
+            warmup: args.warmup,
+            steps: args.steps,
+        };
+        occ_train::bench_train::bench_train(
+            &stage1,
+            (!args.stage1_only).then_some(&stage2),
+            &data,
+            &work,
+            opts,
+            |line| eprintln!("bench: {line}"),
+        )
+        .context("timing training steps")
+    })();
+    let _ = std::fs::remove_dir_all(&work);
+    let report = result?;
+    print!("{}", report.table_markdown());
+    if let Some(path) = &args.json {
+        let json = serde_json::to_vec_pretty(&report)?;
+        occ_data::atomic::write_atomic(path, &json)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
 }
 
 /// Runs `forecastocc bench`, prints the table and writes the JSON.
 pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
+    if args.train {
+        return bench_train(args);
+    }
     let (cfg, name) = match &args.config {
         Some(path) => (
             ForecastOccConfig::from_toml_file(path)

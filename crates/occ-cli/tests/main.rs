@@ -1,5 +1,6 @@
 //! The integration tests of occ-cli, one target (one link) with a module per topic.
 
+mod bench_train;
 mod broken_pipe;
 mod corruptions;
 mod device;

@@ -25,6 +25,7 @@
 //! is per parameter, it has no EMA, and its optimizer records are keyed by `ParamId`, which a
 //! freshly built model does not share; everything here is keyed by the dotted parameter path.
 
+pub mod bench_train;
 pub mod checkpoint;
 pub mod class_weights;
 pub mod data;
