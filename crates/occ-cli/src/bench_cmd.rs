@@ -159,13 +159,7 @@ fn bench_train(args: &BenchArgs) -> anyhow::Result<()> {
     let _ = std::fs::remove_dir_all(&work);
     let report = result?;
     print!("{}", report.table_markdown());
-    if let Some(path) = &args.json {
-        let json = serde_json::to_vec_pretty(&report)?;
-        occ_data::atomic::write_atomic(path, &json)
-            .with_context(|| format!("writing {}", path.display()))?;
-        println!("wrote {}", path.display());
-    }
-    Ok(())
+    write_json(args.json.as_deref(), &serde_json::to_vec_pretty(&report)?)
 }
 
 /// Runs `forecastocc bench`, prints the table and writes the JSON.
@@ -220,9 +214,13 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         }
     };
     print!("{}", report.table_markdown());
-    if let Some(path) = &args.json {
-        let json = serde_json::to_vec_pretty(&report)?;
-        occ_data::atomic::write_atomic(path, &json)
+    write_json(args.json.as_deref(), &serde_json::to_vec_pretty(&report)?)
+}
+
+/// Writes the JSON `bytes` to `path` (atomically), when one is given.
+fn write_json(path: Option<&std::path::Path>, bytes: &[u8]) -> anyhow::Result<()> {
+    if let Some(path) = path {
+        occ_data::atomic::write_atomic(path, bytes)
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }

@@ -2,9 +2,8 @@
 //! measured (between 0 and the machine's cores), and the scratch folder is removed.
 
 use std::path::Path;
-use std::process::Command;
 
-const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
+use crate::{run_ok, s, synth_nuscenes};
 
 #[test]
 fn the_training_benchmark_times_both_stages_and_cleans_up() {
@@ -12,28 +11,8 @@ fn the_training_benchmark_times_both_stages_and_cleans_up() {
     let _ = std::fs::remove_dir_all(&root);
     let data = root.join("data");
     let json = root.join("bench.json");
-    let run = |args: &[&str]| {
-        let out = Command::new(BIN).args(args).output().expect("runs");
-        assert!(
-            out.status.success(),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        out
-    };
-    let s = |p: &Path| p.to_str().expect("utf-8").to_owned();
-    run(&[
-        "synth",
-        "--scenes",
-        "2",
-        "--keyframes",
-        "9",
-        "--image-size",
-        "64x36",
-        "--out",
-        &s(&data),
-    ]);
-    let out = run(&[
+    synth_nuscenes(&data, 2, 9, "64x36");
+    let out = run_ok(&[
         "bench",
         "--train",
         "--preset",
@@ -43,9 +22,9 @@ fn the_training_benchmark_times_both_stages_and_cleans_up() {
         "--steps",
         "3",
         "--data",
-        &s(&data),
+        s(&data),
         "--json",
-        &s(&json),
+        s(&json),
     ]);
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(

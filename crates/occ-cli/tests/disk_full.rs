@@ -9,28 +9,12 @@
 //! disk at the right moment and copies what the command left to a normal folder for the checks.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
+
+use crate::{run_ok, s, synth_nuscenes};
 
 const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
 const NO_SPACE: &str = "No space left on device";
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
-
-fn run_ok(args: &[&str]) -> Output {
-    let out = Command::new(BIN)
-        .args(args)
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("forecastocc runs");
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
 
 /// Runs `script` with `sh -eu` in a fresh user + mount namespace where `$FS` is an empty tmpfs
 /// of `size_kib` KiB, `$BIN` the binary and `$KEEP` a normal folder to copy results into.
@@ -108,19 +92,7 @@ fn setup() -> (PathBuf, PathBuf) {
     let (data, run) = (root.join("data"), root.join("run"));
     if !run.join("checkpoints").is_dir() {
         let _ = std::fs::remove_dir_all(&root);
-        run_ok(&[
-            "synth",
-            "--format",
-            "nuscenes",
-            "--scenes",
-            "2",
-            "--keyframes",
-            "30",
-            "--image-size",
-            "64x36",
-            "--out",
-            s(&data),
-        ]);
+        synth_nuscenes(&data, 2, 30, "64x36");
         run_ok(&train_args(&data, &run, "2"));
     }
     (data, run)

@@ -13,17 +13,70 @@ mod preempt;
 mod soak;
 mod view;
 
-/// Runs the `forecastocc` binary with `args`, asserts that it succeeded (showing its stderr
-/// otherwise) and returns its stdout.
-fn forecastocc_ok(args: &[&str]) -> String {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_forecastocc"))
-        .args(args)
-        .output()
-        .expect("runs");
+use std::ffi::OsStr;
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// The `forecastocc` binary with `args` (RUST_LOG removed, so log output is the default).
+fn forecastocc<S: AsRef<OsStr>>(args: &[S]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_forecastocc"));
+    c.args(args).env_remove("RUST_LOG");
+    c
+}
+
+/// Runs `forecastocc` with `args`, asserts that it succeeded (showing its stderr otherwise) and
+/// returns its output.
+fn run_ok<S: AsRef<OsStr> + std::fmt::Debug>(args: &[S]) -> Output {
+    let out = forecastocc(args).output().expect("forecastocc runs");
     assert!(
         out.status.success(),
         "{args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    out
+}
+
+/// [`run_ok`], returning its stdout.
+fn forecastocc_ok(args: &[&str]) -> String {
+    String::from_utf8_lossy(&run_ok(args).stdout).into_owned()
+}
+
+/// The sorted file names in `dir` (empty when it cannot be read).
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// `path` as UTF-8 text (the tests' own folders are).
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// Writes a synthetic nuScenes set of `scenes` x `keyframes` with `WxH` cameras to `out`.
+fn synth_nuscenes(out: &Path, scenes: usize, keyframes: usize, size: &str) {
+    let (scenes, keyframes) = (scenes.to_string(), keyframes.to_string());
+    let mut args: Vec<&OsStr> = [
+        "synth",
+        "--format",
+        "nuscenes",
+        "--scenes",
+        &scenes,
+        "--keyframes",
+        &keyframes,
+        "--image-size",
+        size,
+        "--out",
+    ]
+    .into_iter()
+    .map(OsStr::new)
+    .collect();
+    args.push(out.as_os_str());
+    run_ok(&args);
 }

@@ -13,24 +13,17 @@ use std::os::unix::fs::symlink;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use crate::{forecastocc, run_ok, synth_nuscenes};
+
 const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
 
 fn run(args: &[&OsStr]) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("forecastocc runs")
+    forecastocc(args).output().expect("forecastocc runs")
 }
 
+/// [`run_ok`]'s stdout.
 fn ok(args: &[&OsStr]) -> String {
-    let out = run(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    String::from_utf8_lossy(&run_ok(args).stdout).into_owned()
 }
 
 /// Runs `args`, expecting status 2 and an error containing every one of `want`.
@@ -48,19 +41,7 @@ fn os(s: &str) -> &OsStr {
 }
 
 fn synth(out: &Path) {
-    ok(&[
-        os("synth"),
-        os("--format"),
-        os("nuscenes"),
-        os("--scenes"),
-        os("2"),
-        os("--keyframes"),
-        os("9"),
-        os("--image-size"),
-        os("64x36"),
-        os("--out"),
-        out.as_os_str(),
-    ]);
+    synth_nuscenes(out, 2, 9, "64x36");
 }
 
 fn train<'a>(data: &'a Path, run_dir: &'a Path, steps: &'a str) -> Vec<&'a OsStr> {

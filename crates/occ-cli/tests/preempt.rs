@@ -1,38 +1,19 @@
 //! Preemption as a cluster scheduler does it (`occ_train::interrupt`): SIGTERM during `train`
 //! checkpoints the step it finished and exits with status 75; `--resume` then ends exactly where
-//! an uninterrupted run ends. Two signals in a row exit at once (143) and still leave only
+//! an uninterrupted run ends. A second signal exits at once (143) and still leaves only
 //! complete checkpoints. SIGTERM during `predict` keeps the finished windows in `OUT.partial`,
 //! and `predict --resume` writes only the others, giving the uninterrupted run's files.
 //!
 //! Only `std::process`: this test does not link burn.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
+use crate::{forecastocc as command, names, run_ok, s, synth_nuscenes};
+
 const MAX_STEPS: u64 = 16;
 const EXIT_INTERRUPTED: i32 = 75;
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
-
-fn command(args: &[String]) -> Command {
-    let mut c = Command::new(BIN);
-    c.args(args).env_remove("RUST_LOG");
-    c
-}
-
-fn run_ok(args: &[String]) -> Output {
-    let out = command(args).output().expect("forecastocc runs");
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
 
 fn strings(v: &[&str]) -> Vec<String> {
     v.iter().map(|s| s.to_string()).collect()
@@ -44,19 +25,7 @@ fn dataset(root: &Path) -> PathBuf {
     let _guard = ONE_WRITER.lock().unwrap_or_else(|e| e.into_inner());
     let data = root.join("data");
     if !data.join("v1.0-trainval").is_dir() {
-        run_ok(&strings(&[
-            "synth",
-            "--format",
-            "nuscenes",
-            "--scenes",
-            "2",
-            "--keyframes",
-            "30",
-            "--image-size",
-            "64x36",
-            "--out",
-            s(&data),
-        ]));
+        synth_nuscenes(&data, 2, 30, "64x36");
     }
     data
 }
@@ -90,18 +59,6 @@ fn train_args(data: &Path, run: &Path) -> Vec<String> {
     v
 }
 
-fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .collect()
-        })
-        .unwrap_or_default();
-    v.sort();
-    v
-}
-
 fn signal(child: &Child, name: &str) {
     let status = Command::new("kill")
         .args([format!("-{name}"), child.id().to_string()])
@@ -120,6 +77,20 @@ fn wait_until(child: &mut Child, what: &str, ready: impl Fn() -> bool) {
         assert!(start.elapsed() < Duration::from_secs(60), "never {what}");
         std::thread::sleep(Duration::from_millis(2));
     }
+}
+
+/// Whether no signal waits for delivery to the process `pid` (`SigPnd` and `ShdPnd` of
+/// `/proc/PID/status` are zero).
+fn no_signal_pending(pid: u32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .filter(|l| l.starts_with("SigPnd:") || l.starts_with("ShdPnd:"))
+        .all(|l| {
+            l.split_whitespace()
+                .nth(1)
+                .is_some_and(|v| v.bytes().all(|b| b == b'0'))
+        })
 }
 
 fn metric_lines(run: &Path) -> usize {
@@ -240,10 +211,23 @@ fn a_second_signal_exits_at_once_leaving_only_complete_checkpoints() {
     wait_until(&mut child, "two steps were recorded", || {
         metric_lines(&run) >= 2
     });
+    // the first signal, once delivered (its handler sets the flag), then the process stopped
+    // wherever it is (in the step or in the checkpoint write it asked for) and the second
+    // signal made to arrive there: it ends the process at once
     signal(&child, "TERM");
+    let pid = child.id();
+    wait_until(&mut child, "the first signal was delivered", || {
+        no_signal_pending(pid)
+    });
+    signal(&child, "STOP");
     signal(&child, "TERM");
+    signal(&child, "CONT");
     let status = child.wait().expect("wait");
-    assert_eq!(status.code(), Some(128 + 15), "{status:?}");
+    assert_eq!(
+        status.code(),
+        Some(128 + 15),
+        "not the immediate exit of a second signal: {status:?}"
+    );
     let (steps, _temporaries) = checkpoints(&run);
     assert!(!steps.is_empty(), "no complete checkpoint");
     // every standing checkpoint is whole: resume picks the newest and runs to the end

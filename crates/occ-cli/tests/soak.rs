@@ -12,6 +12,8 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::{run_ok, s};
+
 const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
 const STEPS: usize = 300;
 const WINDOWS: usize = 200;
@@ -19,10 +21,6 @@ const WINDOWS: usize = 200;
 const TRAIN_GROWTH_MB: f64 = 10.0;
 /// Allowed growth of the predict peak, windows 20-80 to the last 60.
 const PREDICT_GROWTH_MB: f64 = 8.0;
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
 
 fn rss_mb(pid: u32) -> Option<f64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
@@ -88,29 +86,21 @@ fn memory_levels_off_over_300_steps_and_200_windows() {
     let _ = std::fs::remove_dir_all(&root);
     let (data, run, pred) = (root.join("data"), root.join("run"), root.join("pred"));
     // one training scene of 207 keyframes: 201 windows
-    let out = Command::new(BIN)
-        .args([
-            "synth",
-            "--format",
-            "nuscenes",
-            "--scenes",
-            "1",
-            "--val-scenes",
-            "0",
-            "--keyframes",
-            "207",
-            "--image-size",
-            "32x18",
-            "--out",
-            s(&data),
-        ])
-        .output()
-        .expect("synth");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_ok(&[
+        "synth",
+        "--format",
+        "nuscenes",
+        "--scenes",
+        "1",
+        "--val-scenes",
+        "0",
+        "--keyframes",
+        "207",
+        "--image-size",
+        "32x18",
+        "--out",
+        s(&data),
+    ]);
 
     let steps = STEPS.to_string();
     let metrics = run.join("metrics.jsonl");
