@@ -169,3 +169,60 @@ pub(crate) fn oracle_on_a_small_set() -> (tempfile::TempDir, tempfile::TempDir, 
         .expect("oracle");
     (data, pred, n)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::evaluate::{Convention, ExtraFilePolicy, evaluate_nuscenes_with};
+    use crate::predictions::prediction_path;
+
+    #[test]
+    fn eval_warns_about_an_extra_file_and_strict_fails_naming_it() {
+        let (data, pred, n) = oracle_on_a_small_set();
+        assert_eq!(n, 2);
+        let eval = |policy| {
+            evaluate_nuscenes_with(
+                data.path(),
+                pred.path(),
+                Split::Val,
+                Convention::Official,
+                policy,
+                &ProgressBar::hidden(),
+            )
+        };
+        // clean folder: nothing to report either way
+        assert!(
+            eval(ExtraFilePolicy::Error)
+                .expect("clean")
+                .extra
+                .is_empty()
+        );
+        std::fs::write(pred.path().join("stale-notes.txt"), b"x").expect("write");
+        // a prediction of a train-split sample is not part of val
+        let train = build_windows(&load_nuscenes(data.path()).expect("load"), Split::Train)
+            .expect("windows");
+        let train_key = &train[0].current;
+        std::fs::copy(
+            std::fs::read_dir(pred.path())
+                .expect("dir")
+                .map(|e| e.expect("entry").path())
+                .find(|p| p.extension().is_some_and(|e| e == "npz"))
+                .expect("a prediction"),
+            prediction_path(pred.path(), train_key),
+        )
+        .expect("copy");
+        let r = eval(ExtraFilePolicy::Warn).expect("warn only");
+        assert!((r.official.as_ref().expect("official").iou()[0] - 100.0).abs() < 1e-9);
+        assert_eq!(r.extra.unexpected, ["stale-notes.txt"]);
+        assert_eq!(r.extra.not_in_split, [format!("{train_key}.npz")]);
+        let err = eval(ExtraFilePolicy::Error)
+            .expect_err("strict")
+            .to_string();
+        assert!(
+            err.contains("stale-notes.txt")
+                && err.contains(&format!("{train_key}.npz"))
+                && err.contains("--strict"),
+            "{err}"
+        );
+    }
+}

@@ -21,7 +21,7 @@
 //! Occ3D leaves a class undefined), `meta`, the raw `confusion` matrices, `windows` (each
 //! window's key and its own headline `miou` and `iou` per horizon, in split order) and the
 //! metric `card` (`crate::card`: convention, horizons, lifting, model and weights hash, split
-//! and windows). Each window's confusions stay in [`EvalResult::windows`] for the paired
+//! and windows); [`crate::metrics_json`] writes it. Each window's confusions stay in [`EvalResult::windows`] for the paired
 //! bootstrap of [`crate::bootstrap`].
 
 use std::fmt::Write as _;
@@ -36,9 +36,9 @@ use occ_data::occ3d::{Occ3dLabels, read_semantics};
 use occ_data::window::{Window, build_windows};
 use rayon::prelude::*;
 use serde::Serialize;
-use serde_json::{Map, Value, json};
+use serde_json::{Map, Value};
 
-use crate::card::{Provenance, card_json};
+use crate::provenance::Provenance;
 use crate::metrics::{
     Confusion, MetricError, Scores, add_forecastocc, add_occ3d, add_ssc, forecastocc_scores,
     occ3d_confusion, occ3d_scores, ssc_confusion, ssc_scores,
@@ -396,7 +396,7 @@ impl MetricResult {
         out
     }
 
-    fn flat_json(&self) -> Map<String, Value> {
+    pub(crate) fn flat_json(&self) -> Map<String, Value> {
         self.flat()
             .into_iter()
             .map(|(k, v)| (k, json_number(v)))
@@ -405,7 +405,7 @@ impl MetricResult {
 }
 
 /// NaN/inf become `null` (JSON has no NaN).
-fn json_number(v: f64) -> Value {
+pub(crate) fn json_number(v: f64) -> Value {
     serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
 }
 
@@ -497,100 +497,8 @@ impl EvalResult {
         }
         out
     }
-
-    /// The `metrics.json` document (see the module doc).
-    pub fn to_json(&self) -> Value {
-        let mut root = Map::new();
-        let headline = self.official.as_ref().or(self.ssc.as_ref());
-        if let Some(m) = headline {
-            root.extend(m.flat_json());
-        }
-        if let Some(m) = &self.occ3d {
-            root.insert("occ3d".into(), Value::Object(m.flat_json()));
-        }
-        let conventions: Map<String, Value> = self
-            .metrics()
-            .iter()
-            .map(|m| {
-                let section = if Some(m.metric) == headline.map(|h| h.metric) {
-                    "top-level".to_string()
-                } else {
-                    m.metric.name().to_string()
-                };
-                (
-                    section,
-                    json!({ "name": m.metric.name(), "description": m.metric.description() }),
-                )
-            })
-            .collect();
-        root.insert(
-            "meta".into(),
-            json!({
-                "dataset": self.dataset,
-                "split": self.split,
-                "samples": self.num_samples,
-                "horizons": HORIZON_LABELS,
-                "conventions": conventions,
-            }),
-        );
-        let confusion: Map<String, Value> = self
-            .metrics()
-            .iter()
-            .map(|m| {
-                let per_h: Map<String, Value> = HORIZON_LABELS
-                    .iter()
-                    .zip(&m.horizons)
-                    .map(|(label, h)| {
-                        let n = h.confusion.num_classes;
-                        let rows: Vec<&[u64]> = h.confusion.counts.chunks(n).collect();
-                        (label.to_string(), json!(rows))
-                    })
-                    .collect();
-                (m.metric.name().to_string(), Value::Object(per_h))
-            })
-            .collect();
-        root.insert("confusion".into(), Value::Object(confusion));
-        // each window's own headline scores, for tests of differences between methods
-        if let Some(metric) = headline.map(|h| h.metric) {
-            let windows: Vec<Value> = self
-                .windows
-                .iter()
-                .filter_map(|w| {
-                    let c = w.get(metric)?;
-                    let scores = c.each_ref().map(|c| metric.scores(c));
-                    Some(json!({
-                        "key": w.key,
-                        "miou": scores.each_ref().map(|s| json_number(s.miou)),
-                        "iou": scores.each_ref().map(|s| json_number(s.iou)),
-                    }))
-                })
-                .collect();
-            if !windows.is_empty() {
-                root.insert("windows".into(), Value::Array(windows));
-            }
-        }
-        root.insert("card".into(), card_json(self));
-        Value::Object(root)
-    }
-
-    /// Writes [`Self::to_json`] (pretty) to `path` atomically.
-    ///
-    /// # Errors
-    /// I/O, naming the file.
-    pub fn write_json(&self, path: impl AsRef<Path>) -> Result<(), OccDataError> {
-        let path = path.as_ref();
-        let mut text = serde_json::to_string_pretty(&self.to_json())
-            .map_err(|e| OccDataError::io(path, std::io::Error::other(e)))?;
-        text.push('\n');
-        occ_data::atomic::write_atomic(path, text.as_bytes())
-    }
 }
 
-impl Serialize for EvalResult {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        self.to_json().serialize(serializer)
-    }
-}
 
 // ---------------------------------------------------------------------------------------------
 // nuScenes
@@ -1211,55 +1119,6 @@ mod tests {
         );
     }
 
-    #[test]
-    fn eval_warns_about_an_extra_file_and_strict_fails_naming_it() {
-        let (data, pred, n) = crate::baselines::oracle_on_a_small_set();
-        assert_eq!(n, 2);
-        let eval = |policy| {
-            evaluate_nuscenes_with(
-                data.path(),
-                pred.path(),
-                Split::Val,
-                Convention::Official,
-                policy,
-                &ProgressBar::hidden(),
-            )
-        };
-        // clean folder: nothing to report either way
-        assert!(
-            eval(ExtraFilePolicy::Error)
-                .expect("clean")
-                .extra
-                .is_empty()
-        );
-        std::fs::write(pred.path().join("stale-notes.txt"), b"x").expect("write");
-        // a prediction of a train-split sample is not part of val
-        let train = build_windows(&load_nuscenes(data.path()).expect("load"), Split::Train)
-            .expect("windows");
-        let train_key = &train[0].current;
-        std::fs::copy(
-            std::fs::read_dir(pred.path())
-                .expect("dir")
-                .map(|e| e.expect("entry").path())
-                .find(|p| p.extension().is_some_and(|e| e == "npz"))
-                .expect("a prediction"),
-            prediction_path(pred.path(), train_key),
-        )
-        .expect("copy");
-        let r = eval(ExtraFilePolicy::Warn).expect("warn only");
-        assert!((r.official.as_ref().expect("official").iou()[0] - 100.0).abs() < 1e-9);
-        assert_eq!(r.extra.unexpected, ["stale-notes.txt"]);
-        assert_eq!(r.extra.not_in_split, [format!("{train_key}.npz")]);
-        let err = eval(ExtraFilePolicy::Error)
-            .expect_err("strict")
-            .to_string();
-        assert!(
-            err.contains("stale-notes.txt")
-                && err.contains(&format!("{train_key}.npz"))
-                && err.contains("--strict"),
-            "{err}"
-        );
-    }
 
     #[test]
     fn json_has_official_keys_and_null_for_undefined_occ3d_classes() {

@@ -46,13 +46,14 @@ pub enum DeviceError {
          {GPU_BUILD_COMMAND}"
     )]
     NotBuilt(DeviceChoice),
-    /// A `--precision` the device cannot run ([`crate::precision::Precision::check_device`]).
+    /// A `--precision` the device cannot run (`Precision::check_device` of `crate::precision`).
     #[error("--precision {precision} on --device {choice}: {reason}")]
     Precision {
         /// The device.
         choice: DeviceChoice,
-        /// The precision asked for.
-        precision: crate::precision::Precision,
+        /// The precision asked for (its `--precision` name: the type lives in
+        /// `crate::precision`, which depends on this module, not the other way round).
+        precision: String,
         /// Why not.
         reason: String,
     },

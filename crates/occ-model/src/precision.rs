@@ -82,7 +82,7 @@ impl Precision {
         let refuse = |reason: &str| {
             Err(DeviceError::Precision {
                 choice,
-                precision: self,
+                precision: self.to_string(),
                 reason: reason.to_owned(),
             })
         };

@@ -9,6 +9,7 @@
 use burn::nn::PaddingConfig3d;
 use rayon::prelude::*;
 
+pub use super::epilogue::Epilogue;
 use super::fold::{fold_batch_norm, values_f64};
 use super::gemm::gemm_rowmajor;
 use super::volume::ClVolume;
@@ -19,28 +20,6 @@ use crate::common::{Act, ConvModule3d};
 const SHIFT_TILE_ROWS: usize = 512;
 /// Target size of one im2col tile of the strided path, in f32 values.
 const GATHER_TILE_VALUES: usize = 1 << 16;
-
-/// What happens to a tile after the product: `act(x + bias)`, then `+ residual`, then ReLU.
-#[derive(Debug, Clone, Copy)]
-pub struct Epilogue<'a> {
-    /// ReLU before the residual (the conv module's own activation).
-    pub relu: bool,
-    /// Residual added after the activation (same geometry as the output).
-    pub residual: Option<&'a ClVolume>,
-    /// ReLU after the residual (the block's final activation).
-    pub relu_after_residual: bool,
-}
-
-impl Epilogue<'_> {
-    /// The module's own activation only.
-    pub fn act(relu: bool) -> Self {
-        Self {
-            relu,
-            residual: None,
-            relu_after_residual: false,
-        }
-    }
-}
 
 /// A folded 3D convolution.
 #[derive(Debug, Clone)]

@@ -45,6 +45,7 @@ pub mod attention;
 pub mod conv2d;
 pub mod conv3d;
 pub mod efficientnet;
+pub mod epilogue;
 pub(crate) mod fold;
 mod gemm;
 pub mod occ3d;

@@ -41,7 +41,7 @@
 
 use rayon::prelude::*;
 
-use super::conv3d::Epilogue;
+use super::epilogue::Epilogue;
 use super::gemm::gemm_strided;
 use super::volume::ClVolume;
 
