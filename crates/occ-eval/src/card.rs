@@ -15,8 +15,8 @@ use std::fmt::Write as _;
 use serde_json::{Value, json};
 
 use crate::evaluate::{DatasetKind, EvalResult, Metric};
-pub use crate::provenance::Provenance;
 use crate::predictions::HORIZON_LABELS;
+pub use crate::provenance::Provenance;
 
 /// How a convention scores, in words: (mask, absent classes, classes in the mean).
 fn convention_terms(metric: Metric) -> (&'static str, &'static str, &'static str) {

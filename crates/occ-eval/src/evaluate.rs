@@ -38,7 +38,6 @@ use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Map, Value};
 
-use crate::provenance::Provenance;
 use crate::metrics::{
     Confusion, MetricError, Scores, add_forecastocc, add_occ3d, add_ssc, forecastocc_scores,
     occ3d_confusion, occ3d_scores, ssc_confusion, ssc_scores,
@@ -47,6 +46,7 @@ use crate::predictions::{
     ForecastGrid, HORIZON_LABELS, NUM_HORIZONS, is_side_file, key_of, kitti_key, prediction_path,
     read_forecast_file,
 };
+use crate::provenance::Provenance;
 
 /// Everything that can go wrong while evaluating.
 #[derive(Debug, thiserror::Error)]
@@ -498,7 +498,6 @@ impl EvalResult {
         out
     }
 }
-
 
 // ---------------------------------------------------------------------------------------------
 // nuScenes
@@ -1118,7 +1117,6 @@ mod tests {
             "{msg}"
         );
     }
-
 
     #[test]
     fn json_has_official_keys_and_null_for_undefined_occ3d_classes() {

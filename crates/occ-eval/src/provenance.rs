@@ -67,4 +67,3 @@ impl Provenance {
         self.lifting.as_deref() == Some("official_compat")
     }
 }
-

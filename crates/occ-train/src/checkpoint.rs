@@ -39,6 +39,11 @@ pub const CHECKPOINT_EXT: &str = "ckpt";
 pub const SIDE_EXT: &str = "json";
 /// Sub-folder of a run folder holding the checkpoints.
 pub const CHECKPOINT_SUBDIR: &str = "checkpoints";
+
+/// Folder of the checkpoints of a run.
+pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join(CHECKPOINT_SUBDIR)
+}
 /// The run's resolved training config, in the run folder.
 pub const CONFIG_FILE: &str = "config.json";
 /// One JSON line per step, in the run folder.

@@ -30,7 +30,7 @@ use occ_data::occ3d::read_semantics;
 use occ_data::window::Window;
 use occ_model::{CameraGeometry, ForecastOccConfig, SampleGeometry};
 
-use crate::trainer::config::{DataConfig, resolve_version};
+use crate::data_config::{DataConfig, resolve_version};
 use crate::{OccTrainError, Result};
 
 /// One training sample on the host, in the model's layouts.

@@ -443,7 +443,7 @@ mod tests {
         assert!(out.iter().all(|&c| c != OCC3D_FREE));
         // the mapping is the pooling's inverse on labels that are constant per model voxel:
         // pooling the mapped volume gives the model labels back
-        assert_eq!(crate::data::resample_labels(&out, &grid), full);
+        assert_eq!(resample_labels(&out, &grid), full);
         // spot checks of the nearest rule: Occ3D (i, j, k) -> floor((centre - lower) / 2)
         for (i, j, k) in [(0, 0, 0), (4, 5, 4), (199, 100, 15), (102, 97, 12)] {
             let c = |n: usize, lo: f64| -40.0 + 0.4 * n as f64 + 0.2 - lo;

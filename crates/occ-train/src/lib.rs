@@ -29,6 +29,7 @@ pub mod bench_train;
 pub mod checkpoint;
 pub mod class_weights;
 pub mod data;
+pub mod data_config;
 pub mod demo;
 pub mod ema;
 pub mod error;

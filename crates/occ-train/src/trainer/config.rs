@@ -1,7 +1,6 @@
 //! The training configuration (official-spec.md §10 recipe, as the defaults): [`TrainConfig`]
-//! (serde, explicit defaults, `deny_unknown_fields`) with its dataset settings [`DataConfig`],
-//! the [`Stage`] and [`ForecasterChoice`] choices, and the nuScenes version lookup
-//! [`resolve_version`].
+//! (serde, explicit defaults, `deny_unknown_fields`) with its dataset settings [`DataConfig`]
+//! (from [`crate::data_config`]) and the [`Stage`] and [`ForecasterChoice`] choices.
 
 use std::path::{Path, PathBuf};
 
@@ -9,6 +8,7 @@ use occ_model::ForecastOccConfig;
 use occ_model::forecast::{ForecasterConfig, NaiveForecasterConfig, PdcastConfig};
 
 use crate::class_weights::ClassWeighting;
+pub use crate::data_config::{DataConfig, resolve_version};
 use crate::ema::EMA_DECAY;
 use crate::losses::{DEPTH_LOSS_WEIGHT, FSA_LAYER_WEIGHT, FsaVariant};
 use crate::optim::{AdamWConfig, LrSchedule};
@@ -62,64 +62,6 @@ fn pdcast_for(cfg: &ForecastOccConfig) -> PdcastConfig {
         .with_window(window)
         .with_num_context(cfg.num_context())
         .with_num_future_frames(cfg.num_horizons())
-}
-
-/// The nuScenes version folder of `data_root` for `version` (`auto` = the first of
-/// [`Version::ALL`](occ_data::nuscenes::Version::ALL) present).
-///
-/// # Errors
-/// [`OccTrainError::Config`] when `auto` finds no version folder.
-pub fn resolve_version(data_root: &Path, version: &str) -> Result<String> {
-    if version != "auto" {
-        return Ok(version.to_string());
-    }
-    use occ_data::nuscenes::Version;
-    Version::find(data_root)
-        .map(|v| v.as_str().to_string())
-        .ok_or_else(|| {
-            OccTrainError::Config(format!(
-                "no nuScenes version folder ({}) under {}",
-                Version::all_names(),
-                data_root.display()
-            ))
-        })
-}
-
-/// Dataset settings of [`train`](crate::trainer::train).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DataConfig {
-    /// nuScenes version folder (`v1.0-trainval`, `v1.0-mini`, ...), or `auto` (default): the
-    /// first of [`occ_data::nuscenes::Version::ALL`] present under the data root.
-    pub version: String,
-    /// Occ3D root relative to the data root (holding `gts/`).
-    pub occ_dir: String,
-    /// Official camera indices fed to the model; `None` = the first `num_cams`.
-    pub cams: Option<Vec<usize>>,
-    /// Random image augmentation.
-    pub augment: bool,
-    /// LiDAR depth supervision.
-    pub depth: bool,
-}
-
-impl Default for DataConfig {
-    fn default() -> Self {
-        Self {
-            version: "auto".into(),
-            occ_dir: ".".into(),
-            cams: None,
-            augment: true,
-            depth: true,
-        }
-    }
-}
-
-impl DataConfig {
-    /// The official camera indices fed to a model of `num_cams` cameras: [`Self::cams`], or
-    /// the first `num_cams` when it is `None`.
-    pub fn cams_or_first(&self, num_cams: usize) -> Vec<usize> {
-        self.cams.clone().unwrap_or_else(|| (0..num_cams).collect())
-    }
 }
 
 /// Everything [`train`](crate::trainer::train) needs; serde with explicit defaults and

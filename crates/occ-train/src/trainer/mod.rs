@@ -38,10 +38,11 @@ use std::time::Instant;
 use burn::prelude::*;
 use occ_model::{ForecastOcc, ForecastOccConfig, ForwardMode};
 
+pub use crate::checkpoint::checkpoint_dir;
 use crate::checkpoint::{
-    CHECKPOINT_SUBDIR, CONFIG_FILE, Checkpoint, LOSS_PLOT_FILE, LoopState, METRICS_FILE, RunLock,
-    clear_run, describe_run, latest_checkpoint, load_checkpoint, read_side_file,
-    remove_stale_files, save_checkpoint,
+    CONFIG_FILE, Checkpoint, LOSS_PLOT_FILE, LoopState, METRICS_FILE, RunLock, clear_run,
+    describe_run, latest_checkpoint, load_checkpoint, read_side_file, remove_stale_files,
+    save_checkpoint,
 };
 use crate::class_weights::{ClassWeighting, class_histogram, class_weights};
 use crate::data::{HostBatch, Loader, LoaderConfig, SampleSource, SourceMode, WindowSource, mix};
@@ -57,33 +58,12 @@ pub use crate::trainer::config::{
     DataConfig, ForecasterChoice, Stage, TrainConfig, resolve_version,
 };
 pub use crate::trainer::progress::{
-    BarProgress, NoProgress, StepRecord, StopReason, TrainProgress, TrainSummary,
+    BarProgress, LossParts, NoProgress, StepRecord, StopReason, TrainProgress, TrainSummary,
 };
 use crate::trainer::resume::stored_config;
 pub use crate::trainer::resume::{RESUMABLE_FIELDS, START_ONLY_FIELDS, resume_mismatches};
 pub use crate::trainer::trained::{TrainedModel, load_trained, load_trained_model};
 use crate::{OccTrainError, Result};
-
-/// Loss values of one step.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct LossParts {
-    /// Total.
-    pub loss: f32,
-    /// Alignment (all layers, weighted).
-    pub loss_fsa: f32,
-    /// Occupancy CE.
-    pub loss_occ: f32,
-    /// Depth BCE (weighted).
-    pub loss_depth: f32,
-    /// Image semantic CE (weighted; `None` unless `image_semantic_weight > 0`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub loss_semantic: Option<f32>,
-    /// RMS of the alignment targets (the frozen encoder's features of the future frames;
-    /// `None` in stage 1). Near zero means the targets carry no information: see
-    /// [`FSA_TARGET_RMS_WARN`].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fsa_target_rms: Option<f32>,
-}
 
 /// Alignment targets with an RMS below this draw a warning. A randomly initialised image
 /// encoder left frozen in eval mode gives neck features of RMS ~7e-4 on the demo set (after
@@ -137,11 +117,6 @@ pub fn train(
         ..config.clone()
     };
     train_with_source(&config, source, run_dir, progress)
-}
-
-/// Folder of the checkpoints of a run.
-pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
-    run_dir.join(CHECKPOINT_SUBDIR)
 }
 
 /// The training state the loop carries.

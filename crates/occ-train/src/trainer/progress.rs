@@ -5,7 +5,26 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::trainer::LossParts;
+/// Loss values of one step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossParts {
+    /// Total.
+    pub loss: f32,
+    /// Alignment (all layers, weighted).
+    pub loss_fsa: f32,
+    /// Occupancy CE.
+    pub loss_occ: f32,
+    /// Depth BCE (weighted).
+    pub loss_depth: f32,
+    /// Image semantic CE (weighted; `None` unless `image_semantic_weight > 0`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loss_semantic: Option<f32>,
+    /// RMS of the alignment targets (the frozen encoder's features of the future frames;
+    /// `None` in stage 1). Near zero means the targets carry no information: see
+    /// [`FSA_TARGET_RMS_WARN`](crate::trainer::FSA_TARGET_RMS_WARN).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fsa_target_rms: Option<f32>,
+}
 
 /// One metrics line (`metrics.jsonl`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use burn::prelude::*;
 use occ_model::ForecastOcc;
 
+use crate::checkpoint::checkpoint_dir;
 use crate::checkpoint::{Checkpoint, LoopState, list_checkpoints, load_checkpoint, read_side_file};
 use crate::state::{float_entries, load_host};
-use crate::trainer::checkpoint_dir;
 use crate::trainer::config::TrainConfig;
 use crate::{OccTrainError, Result};
 
