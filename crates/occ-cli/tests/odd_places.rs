@@ -264,7 +264,7 @@ fn a_read_only_output_folder_is_named_with_the_reason() {
     let commands = [
         format!("train --preset tiny --stage current --max-steps 1 --data {d} --run \"$RO/run\""),
         format!("predict --weights {r} --data {d} --out \"$RO/pred\""),
-        format!("synth --scenes 1 --keyframes 9 --image-size 64x36 --out \"$RO/data\""),
+        "synth --scenes 1 --keyframes 9 --image-size 64x36 --out \"$RO/data\"".to_string(),
         format!("render-gt {d} --out \"$RO/gt.png\""),
     ];
     let script: String = std::iter::once("mount -t tmpfs -o ro occ-test \"$RO\"\n".to_owned())
