@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::{run_ok, s, synth_nuscenes};
+use crate::{run_ok, s, synth_nuscenes, tiny_train_args};
 
 const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
 const NO_SPACE: &str = "No space left on device";
@@ -93,33 +93,13 @@ fn setup() -> (PathBuf, PathBuf) {
     if !run.join("checkpoints").is_dir() {
         let _ = std::fs::remove_dir_all(&root);
         synth_nuscenes(&data, 2, 30, "64x36");
-        run_ok(&train_args(&data, &run, "2"));
+        run_ok(&train_args(&data, &run, 2));
     }
     (data, run)
 }
 
-fn train_args<'a>(data: &'a Path, run: &'a Path, steps: &'a str) -> Vec<&'a str> {
-    vec![
-        "train",
-        "--preset",
-        "tiny",
-        "--stage",
-        "current",
-        "--epochs",
-        "100",
-        "--warmup",
-        "0",
-        "--checkpoint-every",
-        "2",
-        "--seed",
-        "3",
-        "--max-steps",
-        steps,
-        "--data",
-        s(data),
-        "--run",
-        s(run),
-    ]
+fn train_args(data: &Path, run: &Path, steps: u64) -> Vec<String> {
+    tiny_train_args(data, run, steps, 2, 3)
 }
 
 #[test]
@@ -127,7 +107,7 @@ fn a_checkpoint_that_does_not_fit_stops_training_and_keeps_the_previous_one() {
     let (data, _) = setup();
     let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("disk_full_train");
     let _ = std::fs::remove_dir_all(&root);
-    let args = train_args(&data, Path::new("$FS/run"), "40")
+    let args = train_args(&data, Path::new("$FS/run"), 40)
         .iter()
         .map(|a| {
             if a.starts_with('$') {
@@ -175,8 +155,8 @@ fn a_checkpoint_that_does_not_fit_stops_training_and_keeps_the_previous_one() {
         assert!(ckpts.contains(&other), "{n} alone: {ckpts:?}");
     }
     assert!(!ckpts.is_empty());
-    let mut resume = train_args(&data, &run, "40");
-    resume.push("--resume");
+    let mut resume = train_args(&data, &run, 40);
+    resume.push("--resume".into());
     let out = run_ok(&resume);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.starts_with("40 steps ("), "{stdout}");

@@ -80,3 +80,42 @@ fn synth_nuscenes(out: &Path, scenes: usize, keyframes: usize, size: &str) {
     args.push(out.as_os_str());
     run_ok(&args);
 }
+
+/// `train` of the tiny preset's stage 1: `steps` steps from `data` into `run`, no warm-up, a
+/// checkpoint every `checkpoint_every` steps, seed `seed`.
+fn tiny_train_args(
+    data: &Path,
+    run: &Path,
+    steps: u64,
+    checkpoint_every: u64,
+    seed: u64,
+) -> Vec<String> {
+    let (steps, every, seed) = (
+        steps.to_string(),
+        checkpoint_every.to_string(),
+        seed.to_string(),
+    );
+    [
+        "train",
+        "--preset",
+        "tiny",
+        "--stage",
+        "current",
+        "--epochs",
+        "1000",
+        "--warmup",
+        "0",
+        "--checkpoint-every",
+        &every,
+        "--seed",
+        &seed,
+        "--max-steps",
+        &steps,
+        "--data",
+        s(data),
+        "--run",
+        s(run),
+    ]
+    .map(String::from)
+    .to_vec()
+}

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::{forecastocc as command, names, run_ok, s, synth_nuscenes};
+use crate::{forecastocc as command, names, run_ok, s, synth_nuscenes, tiny_train_args};
 
 const MAX_STEPS: u64 = 16;
 const EXIT_INTERRUPTED: i32 = 75;
@@ -31,32 +31,8 @@ fn dataset(root: &Path) -> PathBuf {
 }
 
 fn train_args(data: &Path, run: &Path) -> Vec<String> {
-    let mut v = strings(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--stage",
-        "current",
-        "--epochs",
-        "100",
-        "--lr",
-        "1e-3",
-        "--warmup",
-        "0",
-        "--checkpoint-every",
-        "1000",
-        "--seed",
-        "5",
-    ]);
-    v.extend([
-        "--max-steps".into(),
-        MAX_STEPS.to_string(),
-        "--data".into(),
-        s(data).into(),
-        "--run".into(),
-        s(run).into(),
-    ]);
-    v
+    // checkpoint-every 1000: only a signal writes a checkpoint before the end
+    tiny_train_args(data, run, MAX_STEPS, 1000, 5)
 }
 
 fn signal(child: &Child, name: &str) {

@@ -9,12 +9,11 @@
 //! fail it. `tools/bench/memory_curve.py` prints the curve of a longer run.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use crate::{run_ok, s};
+use crate::{run_ok, s, tiny_train_args};
 
-const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
 const STEPS: usize = 300;
 const WINDOWS: usize = 200;
 /// Allowed growth of the training peak, first third (after 30 steps) to last third.
@@ -31,10 +30,11 @@ fn rss_mb(pid: u32) -> Option<f64> {
 
 /// Runs `args`, sampling (progress, RSS MB) every 50 ms, where `progress` counts what the
 /// command has done so far. Returns the samples.
-fn sampled(args: &[&str], progress: impl Fn() -> usize) -> Vec<(usize, f64)> {
-    let mut child = Command::new(BIN)
-        .args(args)
-        .env_remove("RUST_LOG")
+fn sampled<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(
+    args: &[S],
+    progress: impl Fn() -> usize,
+) -> Vec<(usize, f64)> {
+    let mut child = crate::forecastocc(args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -102,30 +102,10 @@ fn memory_levels_off_over_300_steps_and_200_windows() {
         s(&data),
     ]);
 
-    let steps = STEPS.to_string();
     let metrics = run.join("metrics.jsonl");
-    let train = sampled(
-        &[
-            "train",
-            "--preset",
-            "tiny",
-            "--stage",
-            "current",
-            "--epochs",
-            "10",
-            "--warmup",
-            "0",
-            "--checkpoint-every",
-            "100",
-            "--max-steps",
-            &steps,
-            "--data",
-            s(&data),
-            "--run",
-            s(&run),
-        ],
-        || lines(&metrics),
-    );
+    let train = sampled(&tiny_train_args(&data, &run, STEPS as u64, 100, 0), || {
+        lines(&metrics)
+    });
     let (early, late) = (peak(&train, 30..130), peak(&train, 200..STEPS + 1));
     eprintln!("train RSS peak: steps 30-130 {early:.1} MB, 200-300 {late:.1} MB");
     assert!(
