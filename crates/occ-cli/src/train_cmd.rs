@@ -147,6 +147,10 @@ pub struct TrainArgs {
     /// Alignment-loss variant.
     #[arg(long, value_enum)]
     pub fsa: Option<FsaArg>,
+    /// Alignment-loss weight per decoder layer (official 30); 0 turns the alignment loss off
+    /// (the paper's "task loss only" ablation).
+    #[arg(long, value_name = "W", value_parser = finite_non_negative, allow_hyphen_values = true)]
+    pub fsa_weight: Option<f64>,
     /// Class weights of the occupancy CE, computed from the current-frame labels of the
     /// training split at the start (official: none).
     #[arg(long, value_enum)]
@@ -177,6 +181,18 @@ pub struct TrainArgs {
     /// No EMA of the weights.
     #[arg(long)]
     pub no_ema: bool,
+    /// The task loss, the occupancy cross-entropy (default true). `false` in stage 2 with the
+    /// alignment loss on is the paper's "alignment loss only" ablation (the CE is still
+    /// logged); `--fsa-weight 0` is "task loss only".
+    #[arg(long, value_name = "BOOL")]
+    pub task_loss: Option<bool>,
+    /// The alignment loss's regression term, smooth-L1 (official) or Huber (--fsa paper)
+    /// (default true; the paper's ablation of the loss components).
+    #[arg(long, value_name = "BOOL")]
+    pub fsa_regression: Option<bool>,
+    /// The alignment loss's cosine term (default true).
+    #[arg(long, value_name = "BOOL")]
+    pub fsa_cosine: Option<bool>,
     /// Train (true) or freeze (false) the image encoder. Default: trained in stage `current`,
     /// frozen in stage `forecast` (the official recipe).
     #[arg(long, value_name = "BOOL")]
@@ -394,6 +410,18 @@ pub fn train_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     cfg.data.augment &= !args.no_augment;
     cfg.data.depth &= !args.no_depth;
     cfg.ema &= !args.no_ema;
+    if let Some(w) = args.fsa_weight {
+        cfg.fsa_weight = w;
+    }
+    if let Some(on) = args.task_loss {
+        cfg.task_loss = on;
+    }
+    if let Some(on) = args.fsa_regression {
+        cfg.fsa_regression = on;
+    }
+    if let Some(on) = args.fsa_cosine {
+        cfg.fsa_cosine = on;
+    }
     if args.train_image_encoder.is_some() {
         cfg.train_image_encoder = args.train_image_encoder;
     }

@@ -68,39 +68,80 @@ pub fn cosine_rows(x: Tensor<2>, y: Tensor<2>, eps: f64) -> Tensor<1> {
     (dot / denom).reshape([k])
 }
 
-/// Alignment loss of one decoder layer, unweighted.
+/// Which terms of the alignment loss count (the paper's ablation of its components; the
+/// official loss has both).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FsaTerms {
+    /// The regression term: smooth-L1 ([`FsaVariant::Official`]) or Huber
+    /// ([`FsaVariant::Paper`]).
+    pub regression: bool,
+    /// The cosine term `1 - cos`.
+    pub cosine: bool,
+}
+
+impl FsaTerms {
+    /// Both terms, as the official loss.
+    pub const BOTH: Self = Self {
+        regression: true,
+        cosine: true,
+    };
+}
+
+/// Alignment loss of one decoder layer, unweighted, both terms ([`fsa_layer_loss_terms`]).
 ///
 /// # Shapes
 /// - `pred`, `target`: `[items, n_cam, c, h, w]` (items = horizons x batch)
 pub fn fsa_layer_loss(pred: Tensor<5>, target: Tensor<5>, variant: FsaVariant) -> Tensor<1> {
+    fsa_layer_loss_terms(pred, target, variant, FsaTerms::BOTH)
+}
+
+/// Alignment loss of one decoder layer, unweighted, with the chosen `terms` (at least one).
+///
+/// # Shapes
+/// - `pred`, `target`: `[items, n_cam, c, h, w]` (items = horizons x batch)
+pub fn fsa_layer_loss_terms(
+    pred: Tensor<5>,
+    target: Tensor<5>,
+    variant: FsaVariant,
+    terms: FsaTerms,
+) -> Tensor<1> {
     let [items, n, c, h, w] = pred.dims();
     let p = pred.reshape([items * n, c * h * w]);
     let t = target.reshape([items * n, c * h * w]);
-    let cos_term = cosine_rows(p.clone(), t.clone(), COSINE_EPS)
-        .mean()
-        .neg()
-        .add_scalar(1.0);
-    let reg = match variant {
+    let cos_term = terms.cosine.then(|| {
+        cosine_rows(p.clone(), t.clone(), COSINE_EPS)
+            .mean()
+            .neg()
+            .add_scalar(1.0)
+    });
+    let reg = terms.regression.then(|| match variant {
         // mean over items of per-item element means = the overall element mean
-        FsaVariant::Official => smooth_l1_mean(p, t, SMOOTH_L1_BETA),
+        FsaVariant::Official => smooth_l1_mean(p.clone(), t.clone(), SMOOTH_L1_BETA),
         FsaVariant::Paper => {
-            let norm = (p - t).powf_scalar(2.0).sum_dim(1).sqrt();
+            let norm = (p.clone() - t.clone()).powf_scalar(2.0).sum_dim(1).sqrt();
             huber(norm, PAPER_HUBER_DELTA).mean()
         }
-    };
-    reg + cos_term
+    });
+    match (reg, cos_term) {
+        (Some(r), Some(c)) => r + c,
+        (Some(r), None) => r,
+        (None, Some(c)) => c,
+        // validated away (TrainConfig); a zero keeps the graph well-formed
+        (None, None) => (p - t).sum().mul_scalar(0.0),
+    }
 }
 
-/// Deep-supervised alignment: `sum_l weight * fsa_layer_loss(P_l, T)`.
+/// Deep-supervised alignment: `sum_l weight * fsa_layer_loss_terms(P_l, T)`.
 pub fn fsa_loss(
     per_layer: &[Tensor<5>],
     target: &Tensor<5>,
     variant: FsaVariant,
+    terms: FsaTerms,
     weight: f64,
 ) -> Option<Tensor<1>> {
     per_layer
         .iter()
-        .map(|p| fsa_layer_loss(p.clone(), target.clone(), variant).mul_scalar(weight))
+        .map(|p| fsa_layer_loss_terms(p.clone(), target.clone(), variant, terms).mul_scalar(weight))
         .reduce(|a, b| a + b)
 }
 
@@ -469,8 +510,27 @@ mod tests {
             3.0,
             1e-6,
         );
-        let two = fsa_loss(&[p.clone(), p], &t, FsaVariant::Official, 30.0).expect("layers");
+        let two = fsa_loss(
+            &[p.clone(), p.clone()],
+            &t,
+            FsaVariant::Official,
+            FsaTerms::BOTH,
+            30.0,
+        )
+        .expect("layers");
         close(scalar(two), 2.0 * 30.0 * 1.625, 1e-4);
+        // each term alone (the paper's ablation of the components)
+        let only = |regression, cosine| {
+            let terms = FsaTerms { regression, cosine };
+            scalar(fsa_layer_loss_terms(
+                p.clone(),
+                t.clone(),
+                FsaVariant::Official,
+                terms,
+            ))
+        };
+        close(only(true, false), 0.625, 1e-6);
+        close(only(false, true), 1.0, 1e-6);
     }
 
     #[test]

@@ -332,3 +332,86 @@ fn the_image_semantic_loss_trains_the_head_and_is_checked() {
         assert!(!dir.path().join("run").exists());
     }
 }
+
+/// The first step's metrics line of a stage-2 run of `cfg` (before any update, so runs that
+/// differ only in their loss switches see the same model and batch).
+fn first_step(cfg: TrainConfig) -> serde_json::Value {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = TrainConfig {
+        max_steps: Some(1),
+        ema: false,
+        ..cfg
+    };
+    train_with_source(&cfg, source(1), dir.path(), &NoProgress).expect("train");
+    let lines = std::fs::read_to_string(dir.path().join("metrics.jsonl")).expect("metrics");
+    serde_json::from_str(lines.lines().next().expect("a line")).expect("json")
+}
+
+#[test]
+fn the_loss_ablation_switches_choose_what_is_trained_on() {
+    let _guard = serial();
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}"));
+    let both = first_step(base(Stage::Forecast));
+    let reg_only = first_step(TrainConfig {
+        fsa_cosine: false,
+        ..base(Stage::Forecast)
+    });
+    let cos_only = first_step(TrainConfig {
+        fsa_regression: false,
+        ..base(Stage::Forecast)
+    });
+    // the two terms add up to the official alignment loss
+    let (b, r, c) = (
+        f(&both, "loss_fsa"),
+        f(&reg_only, "loss_fsa"),
+        f(&cos_only, "loss_fsa"),
+    );
+    assert!(r > 0.0 && c > 0.0, "{r} {c}");
+    assert!((r + c - b).abs() <= 1e-4 * b, "{r} + {c} != {b}");
+    // task loss off: still logged, not in the total
+    let no_task = first_step(TrainConfig {
+        task_loss: false,
+        ..base(Stage::Forecast)
+    });
+    assert!(f(&no_task, "loss_occ") > 0.0);
+    let total = f(&no_task, "loss");
+    let rest = f(&no_task, "loss_fsa") + f(&no_task, "loss_depth");
+    assert!(
+        (total - rest).abs() <= 1e-5 * total.max(1.0),
+        "{total} vs {rest}"
+    );
+    assert!((f(&both, "loss") - total - f(&both, "loss_occ")).abs() <= 1e-4 * total.max(1.0));
+    // switches that leave nothing to train are refused, naming the keys
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (cfg, key) in [
+        (
+            TrainConfig {
+                fsa_regression: false,
+                fsa_cosine: false,
+                ..base(Stage::Forecast)
+            },
+            "fsa_weight",
+        ),
+        (
+            TrainConfig {
+                task_loss: false,
+                ..base(Stage::Current)
+            },
+            "task_loss",
+        ),
+        (
+            TrainConfig {
+                task_loss: false,
+                fsa_weight: 0.0,
+                ..base(Stage::Forecast)
+            },
+            "task_loss",
+        ),
+    ] {
+        let err = train_with_source(&cfg, source(1), dir.path(), &NoProgress)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(err.contains(key), "{err}");
+    }
+}

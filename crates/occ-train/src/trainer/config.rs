@@ -122,8 +122,16 @@ pub struct TrainConfig {
     pub ema_init_updates: u64,
     /// Alignment-loss variant.
     pub fsa_variant: FsaVariant,
-    /// Alignment weight per decoder layer (official 30).
+    /// Alignment weight per decoder layer (official 30); 0 turns the alignment loss off (the
+    /// paper's "task loss only" ablation).
     pub fsa_weight: f64,
+    /// The alignment loss's regression term (smooth-L1 / Huber; official: on).
+    pub fsa_regression: bool,
+    /// The alignment loss's cosine term (official: on).
+    pub fsa_cosine: bool,
+    /// The task loss, the occupancy cross-entropy (official: on). Off in stage 2 is the paper's
+    /// "alignment loss only" ablation; it is still computed and logged, but not trained on.
+    pub task_loss: bool,
     /// Depth-loss weight (official 0.05).
     pub depth_weight: f64,
     /// Weight of the image semantic loss ([`crate::losses::image_semantic_ce`]: the model's
@@ -208,6 +216,9 @@ impl Default for TrainConfig {
             ema_init_updates: 0,
             fsa_variant: FsaVariant::Official,
             fsa_weight: FSA_LAYER_WEIGHT,
+            fsa_regression: true,
+            fsa_cosine: true,
+            task_loss: true,
             depth_weight: DEPTH_LOSS_WEIGHT,
             image_semantic_weight: 0.0,
             class_weights: ClassWeighting::None,
@@ -316,6 +327,18 @@ impl TrainConfig {
                     "image_semantic_weight > 0 needs a model with image_semantic_head = true",
                 );
             }
+        }
+        if !self.fsa_regression && !self.fsa_cosine && self.fsa_weight > 0.0 {
+            return bad(
+                "fsa_regression and fsa_cosine are both off: set fsa_weight to 0 to turn the \
+                 alignment loss off",
+            );
+        }
+        if !self.task_loss && (self.stage == Stage::Current || self.fsa_weight == 0.0) {
+            return bad(
+                "task_loss off leaves nothing to train: stage 1 has no other main loss, and \
+                 stage 2 then needs the alignment loss (fsa_weight > 0)",
+            );
         }
         if self.resume && self.overwrite {
             return bad(

@@ -48,7 +48,7 @@ use crate::class_weights::{ClassWeighting, class_histogram, class_weights};
 use crate::data::{HostBatch, Loader, LoaderConfig, SampleSource, SourceMode, WindowSource, mix};
 use crate::ema::Ema;
 use crate::losses::{
-    depth_bce, fsa_loss, image_semantic_ce, occupancy_ce, occupancy_ce_masked,
+    FsaTerms, depth_bce, fsa_loss, image_semantic_ce, occupancy_ce, occupancy_ce_masked,
     occupancy_ce_weighted,
 };
 use crate::optim::{AdamW, ParamGroupRule, clip_global_norm};
@@ -398,6 +398,10 @@ pub fn compute_losses(
                     &out.forecast_per_layer,
                     t,
                     train.fsa_variant,
+                    FsaTerms {
+                        regression: train.fsa_regression,
+                        cosine: train.fsa_cosine,
+                    },
                     train.fsa_weight,
                 )
             });
@@ -432,9 +436,11 @@ pub fn compute_losses(
         loss_semantic,
         fsa_target_rms: target_rms,
     };
+    // the task loss off (an ablation): logged above, not trained on
+    let task = if train.task_loss { occ } else { zero() };
     let total = match semantic {
-        Some(sem) => occ + depth + fsa + sem,
-        None => occ + depth + fsa,
+        Some(sem) => task + depth + fsa + sem,
+        None => task + depth + fsa,
     };
     let parts = LossParts {
         loss: to_f32(&total),
