@@ -409,8 +409,7 @@ fn the_loss_ablation_switches_choose_what_is_trained_on() {
         ),
     ] {
         let err = train_with_source(&cfg, source(1), dir.path(), &NoProgress)
-            .err()
-            .expect("refused")
+            .expect_err("refused")
             .to_string();
         assert!(err.contains(key), "{err}");
     }
