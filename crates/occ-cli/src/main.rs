@@ -55,11 +55,13 @@ enum Command {
     /// Train ForecastOcc: stage 1 (current occupancy) or stage 2 (forecasting, --init-from a
     /// stage-1 checkpoint), with the official recipe (AdamW, forecaster lr x100, global-norm
     /// clip 5, warmup, EMA). Writes checkpoints, metrics.jsonl, loss.svg and config.json into
-    /// --run; --resume continues a killed run exactly.
+    /// --run; --resume continues a killed run exactly. SIGTERM or SIGINT checkpoints the step in
+    /// progress and exits with status 75 (errors: 2), so a job script can requeue with --resume.
     Train(Box<train_cmd::TrainArgs>),
     /// Write a checkpoint's forecasts for every official window of a split (or one --sample):
     /// OUT/<sample_token>.npz with `semantics`, uint8 (3, 200, 200, 16) for +1/+2/+3 s, the
-    /// layout `eval` reads; --copy-current writes the copy-current baseline instead.
+    /// layout `eval` reads; --copy-current writes the copy-current baseline instead. SIGTERM
+    /// keeps the finished windows in OUT.partial and exits 75; --resume finishes them.
     Predict(train_cmd::PredictArgs),
     /// `predict` as a stream over each scene's keyframes: a ring buffer keeps the encoded images
     /// of the last frames, so each window encodes only its newest frame (same files as
