@@ -14,6 +14,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Instant;
 
+use crate::s;
+
 const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
 
 #[derive(Debug, Clone, Copy)]
@@ -78,10 +80,6 @@ fn ok(args: &[&str]) {
         "{args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
 }
 
 impl Fixtures {

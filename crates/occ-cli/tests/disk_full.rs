@@ -63,6 +63,19 @@ fn fill_leaving(kib: u64) -> String {
     )
 }
 
+/// Shell for [`in_small_fs`]: `prepare`, then the disk filled up to `free_kib` KiB, then
+/// `forecastocc COMMAND` with its stderr in `$KEEP/stderr`, then what is left on the disk
+/// copied to `$KEEP`, and its status printed as `rc=`.
+fn run_on_a_full_disk(prepare: &str, free_kib: u64, command: &str) -> String {
+    format!(
+        "{prepare}{}\
+         rc=0; \"$BIN\" {command} >/dev/null 2>\"$KEEP/stderr\" || rc=$?\n\
+         rm \"$FS/filler\"; cp -a \"$FS/.\" \"$KEEP/\"\n\
+         echo rc=$rc\n",
+        fill_leaving(free_kib)
+    )
+}
+
 fn names_under(dir: &Path, out: &mut Vec<PathBuf>) {
     for e in std::fs::read_dir(dir).expect("dir").flatten() {
         let p = e.path();
@@ -168,16 +181,12 @@ fn predictions_that_do_not_fit_stop_predict_and_leave_nothing() {
     let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("disk_full_predict");
     let _ = std::fs::remove_dir_all(&root);
     // room for the bookkeeping and a few of the 23 prediction files (2.8 KB each)
-    let script = format!(
-        "{}\
-         rc=0; \"$BIN\" predict --weights '{}' --data '{}' --pngs 0 --out \"$FS/pred\" \
-         >/dev/null 2>\"$KEEP/stderr\" || rc=$?\n\
-         rm \"$FS/filler\"; cp -a \"$FS/.\" \"$KEEP/\"\n\
-         echo rc=$rc\n",
-        fill_leaving(20),
+    let command = format!(
+        "predict --weights '{}' --data '{}' --pngs 0 --out \"$FS/pred\"",
         s(&run),
         s(&data)
     );
+    let script = run_on_a_full_disk("", 20, &command);
     let (rc, _) = in_small_fs(&root, 1024, &script);
     let keep = root.join("keep");
     let err = std::fs::read_to_string(keep.join("stderr")).expect("stderr");
@@ -213,16 +222,12 @@ fn a_report_that_does_not_fit_stops_eval_and_leaves_no_partial_file() {
         "--out",
         s(&pred),
     ]);
-    let script = format!(
-        "mkdir \"$FS/report\"\n{}\
-         rc=0; \"$BIN\" eval --pred '{}' --data '{}' --out \"$FS/report/metrics.json\" \
-         >/dev/null 2>\"$KEEP/stderr\" || rc=$?\n\
-         rm \"$FS/filler\"; cp -a \"$FS/.\" \"$KEEP/\"\n\
-         echo rc=$rc\n",
-        fill_leaving(0),
+    let command = format!(
+        "eval --pred '{}' --data '{}' --out \"$FS/report/metrics.json\"",
         s(&pred),
         s(&data)
     );
+    let script = run_on_a_full_disk("mkdir \"$FS/report\"\n", 0, &command);
     let (rc, _) = in_small_fs(&root, 1024, &script);
     let keep = root.join("keep");
     let err = std::fs::read_to_string(keep.join("stderr")).expect("stderr");

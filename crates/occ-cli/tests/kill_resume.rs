@@ -15,10 +15,10 @@
 use std::collections::BTreeMap;
 use std::os::unix::process::ExitStatusExt as _;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_forecastocc");
+use crate::{forecastocc as command, is_temp, names, read_ckpt, run_ok, s, without_elapsed};
 const MAX_STEPS: u64 = 30;
 
 /// When a training process is killed.
@@ -70,44 +70,6 @@ fn base_args(data: &Path, run: &Path) -> Vec<String> {
     v
 }
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
-
-fn command(args: &[String]) -> Command {
-    let mut c = Command::new(BIN);
-    c.args(args).env_remove("RUST_LOG");
-    c
-}
-
-fn run_ok(args: &[String]) -> Output {
-    let out = command(args).output().expect("forecastocc runs");
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = match std::fs::read_dir(dir) {
-        Ok(d) => d
-            .filter_map(|e| e.ok())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .collect(),
-        Err(_) => Vec::new(),
-    };
-    v.sort();
-    v
-}
-
-fn is_temp(name: &str) -> bool {
-    name.rsplit_once(".tmp-").is_some_and(|(b, pid)| {
-        !b.is_empty() && !pid.is_empty() && pid.bytes().all(|c| c.is_ascii_digit())
-    })
-}
-
 /// `step` of `step-<digits>.<ext>`.
 fn step_of(name: &str, ext: &str) -> Option<u64> {
     name.strip_prefix("step-")?
@@ -115,49 +77,6 @@ fn step_of(name: &str, ext: &str) -> Option<u64> {
         .strip_suffix('.')?
         .parse()
         .ok()
-}
-
-/// A parsed checkpoint file: header JSON and the raw tensor data.
-struct Ckpt {
-    header: serde_json::Value,
-    data: Vec<u8>,
-}
-
-/// Reads a checkpoint file, checking that it is whole (the data length matches the header).
-fn read_ckpt(path: &Path) -> Ckpt {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    assert!(
-        bytes.len() >= 16 && &bytes[..8] == b"OCCCKPT1",
-        "{}: magic",
-        path.display()
-    );
-    let hlen = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes")) as usize;
-    let header: serde_json::Value =
-        serde_json::from_slice(&bytes[16..16 + hlen]).expect("checkpoint header");
-    let data = bytes[16 + hlen..].to_vec();
-    let want: u64 = header["tensors"]
-        .as_array()
-        .expect("tensors")
-        .iter()
-        .map(|t| t["len"].as_u64().expect("len") * 4)
-        .sum();
-    assert_eq!(
-        data.len() as u64,
-        want,
-        "{}: a half checkpoint",
-        path.display()
-    );
-    Ckpt { header, data }
-}
-
-/// Removes the wall-clock seconds from a loop state (the only non-deterministic field).
-fn without_elapsed(mut state: serde_json::Value) -> serde_json::Value {
-    state
-        .as_object_mut()
-        .expect("state object")
-        .remove("elapsed_s")
-        .expect("elapsed_s");
-    state
 }
 
 /// The checkpoints of a killed run's folder, checked: a `.ckpt` never stands without its

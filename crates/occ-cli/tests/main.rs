@@ -119,3 +119,55 @@ fn tiny_train_args(
     .map(String::from)
     .to_vec()
 }
+
+/// Whether `name` is an atomic writer's temporary, `<name>.tmp-<pid>`.
+fn is_temp(name: &str) -> bool {
+    name.rsplit_once(".tmp-").is_some_and(|(b, pid)| {
+        !b.is_empty() && !pid.is_empty() && pid.bytes().all(|c| c.is_ascii_digit())
+    })
+}
+
+/// A parsed checkpoint file: header JSON and the raw tensor data.
+struct Ckpt {
+    /// The JSON header.
+    header: serde_json::Value,
+    /// The tensor data.
+    data: Vec<u8>,
+}
+
+/// Reads a checkpoint file, checking that it is whole (the data length matches the header).
+fn read_ckpt(path: &Path) -> Ckpt {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(
+        bytes.len() >= 16 && &bytes[..8] == b"OCCCKPT1",
+        "{}: magic",
+        path.display()
+    );
+    let hlen = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes")) as usize;
+    let header: serde_json::Value =
+        serde_json::from_slice(&bytes[16..16 + hlen]).expect("checkpoint header");
+    let data = bytes[16 + hlen..].to_vec();
+    let want: u64 = header["tensors"]
+        .as_array()
+        .expect("tensors")
+        .iter()
+        .map(|t| t["len"].as_u64().expect("len") * 4)
+        .sum();
+    assert_eq!(
+        data.len() as u64,
+        want,
+        "{}: a half checkpoint",
+        path.display()
+    );
+    Ckpt { header, data }
+}
+
+/// Removes the wall-clock seconds from a loop state (the only non-deterministic field).
+fn without_elapsed(mut state: serde_json::Value) -> serde_json::Value {
+    state
+        .as_object_mut()
+        .expect("state object")
+        .remove("elapsed_s")
+        .expect("elapsed_s");
+    state
+}

@@ -10,7 +10,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::{forecastocc as command, names, run_ok, s, synth_nuscenes, tiny_train_args};
+use crate::{
+    forecastocc as command, is_temp, names, read_ckpt, run_ok, s, synth_nuscenes, tiny_train_args,
+    without_elapsed,
+};
 
 const MAX_STEPS: u64 = 16;
 const EXIT_INTERRUPTED: i32 = 75;
@@ -82,7 +85,7 @@ fn checkpoints(run: &Path) -> (Vec<u64>, Vec<String>) {
     let mut temporaries = Vec::new();
     let all = names(&run.join("checkpoints"));
     for n in &all {
-        if n.contains(".tmp-") {
+        if is_temp(n) {
             temporaries.push(n.clone());
         } else if let Some(step) = n
             .strip_prefix("step-")
@@ -102,17 +105,11 @@ fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// The checkpoint's data with the wall-clock `elapsed_s` of its header removed.
+/// The checkpoint's header and data with the wall-clock `elapsed_s` removed.
 fn checkpoint_without_clock(path: &Path) -> (serde_json::Value, Vec<u8>) {
-    let bytes = read(path);
-    let hlen = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes")) as usize;
-    let mut header: serde_json::Value =
-        serde_json::from_slice(&bytes[16..16 + hlen]).expect("checkpoint header");
-    header["state"]
-        .as_object_mut()
-        .expect("state")
-        .remove("elapsed_s");
-    (header, bytes[16 + hlen..].to_vec())
+    let mut ckpt = read_ckpt(path);
+    ckpt.header["state"] = without_elapsed(ckpt.header["state"].take());
+    (ckpt.header, ckpt.data)
 }
 
 #[test]
@@ -171,14 +168,8 @@ fn a_second_signal_exits_at_once_leaving_only_complete_checkpoints() {
     let _ = std::fs::remove_dir_all(&root);
     let data = dataset(&Path::new(env!("CARGO_TARGET_TMPDIR")).join("preempt_data"));
     let run = root.join("run");
-    let mut args = train_args(&data, &run);
     // a checkpoint every step: the second signal may land in the middle of a write
-    let every = args
-        .iter()
-        .position(|a| a == "--checkpoint-every")
-        .expect("flag")
-        + 1;
-    args[every] = "1".into();
+    let args = tiny_train_args(&data, &run, MAX_STEPS, 1, 5);
     let mut child = command(&args)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -221,10 +212,7 @@ fn sigterm_during_predict_keeps_the_windows_and_resume_finishes_them() {
     let _ = std::fs::remove_dir_all(&root);
     let data = dataset(&Path::new(env!("CARGO_TARGET_TMPDIR")).join("preempt_data"));
     let run = root.join("run");
-    let mut train = train_args(&data, &run);
-    let steps = train.iter().position(|a| a == "--max-steps").expect("flag") + 1;
-    train[steps] = "2".into();
-    run_ok(&train);
+    run_ok(&tiny_train_args(&data, &run, 2, 1000, 5));
     let predict = |out: &Path| -> Vec<String> {
         strings(&[
             "predict",
