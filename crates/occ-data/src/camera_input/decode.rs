@@ -64,6 +64,19 @@ fn check_image_format(path: &Path, head: &[u8]) -> Result<ImageFormat> {
 /// lengths fit the data, entropy-coded scan data ending in a marker, and EOI followed by
 /// padding only. Returns why the data are incomplete or malformed.
 pub fn check_jpeg_structure(bytes: &[u8]) -> std::result::Result<(), String> {
+    walk_jpeg(bytes).map(|_| ())
+}
+
+/// The sample precision and component count of a JPEG's first frame header (SOFn).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct JpegFrame {
+    precision: u8,
+    components: u8,
+}
+
+/// [`check_jpeg_structure`]'s walk, also returning the first frame header met on the way.
+fn walk_jpeg(bytes: &[u8]) -> std::result::Result<Option<JpegFrame>, String> {
+    let mut frame = None;
     let truncated = |at: usize| {
         format!(
             "truncated: the data end at byte {at} before the EOI marker (0xFFD9) (file size {})",
@@ -92,7 +105,7 @@ pub fn check_jpeg_structure(bytes: &[u8]) -> std::result::Result<(), String> {
             0xD9 => {
                 let rest = &bytes[i..];
                 return if rest.iter().all(|&b| b == 0x00 || b == 0xFF) {
-                    Ok(())
+                    Ok(frame)
                 } else {
                     Err(format!(
                         "{} bytes of data follow the EOI marker at byte {start}",
@@ -122,6 +135,18 @@ pub fn check_jpeg_structure(bytes: &[u8]) -> std::result::Result<(), String> {
                          bytes but the data end at byte {}",
                         bytes.len()
                     ));
+                }
+                // SOF0-SOF15 but DHT (C4), JPG (C8) and DAC (CC): precision, height, width,
+                // component count
+                if frame.is_none()
+                    && matches!(marker, 0xC0..=0xCF)
+                    && !matches!(marker, 0xC4 | 0xC8 | 0xCC)
+                    && len >= 8
+                {
+                    frame = Some(JpegFrame {
+                        precision: bytes[i + 2],
+                        components: bytes[i + 7],
+                    });
                 }
                 i += len;
                 if marker == 0xDA {
@@ -159,50 +184,26 @@ fn jpeg_error(path: &Path, reason: String) -> OccDataError {
     }
 }
 
-/// The sample precision and component count of a JPEG's frame header (SOFn), if it has one
-/// before its first scan.
-fn jpeg_frame(bytes: &[u8]) -> Option<(u8, u8)> {
-    let mut i = 2usize;
-    while i + 4 <= bytes.len() {
-        if bytes[i] != 0xFF {
-            return None;
-        }
-        let marker = bytes[i + 1];
-        if marker == 0xFF {
-            i += 1; // fill byte
-            continue;
-        }
-        let len = usize::from(u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]));
-        match marker {
-            // SOF0-SOF15 but DHT (C4), JPG (C8) and DAC (CC)
-            0xC0..=0xCF if !matches!(marker, 0xC4 | 0xC8 | 0xCC) => {
-                let precision = *bytes.get(i + 4)?;
-                let components = *bytes.get(i + 9)?;
-                return Some((precision, components));
-            }
-            0xDA => return None,
-            _ => i += 2 + len,
-        }
-    }
-    None
-}
-
 /// Why an image whose colour layout Pillow would not turn into the camera's 8-bit RGB is refused
 /// (`tools/parity/image_fixtures.py` lists what Pillow gives for each): 16-bit samples (Pillow
 /// keeps only the high bytes of RGB and clips grey at 255), CMYK and 12-bit JPEGs. Grey (with
 /// or without alpha), RGBA and palette images are accepted: their RGB conversion is exact and
 /// the same as Pillow's `convert('RGB')`.
-fn refused_layout(format: ImageFormat, bytes: &[u8], colour: image::ColorType) -> Option<String> {
+fn refused_layout(frame: Option<JpegFrame>, colour: image::ColorType) -> Option<String> {
     use image::ColorType as C;
-    if format == ImageFormat::Jpeg {
-        match jpeg_frame(bytes) {
-            Some((p, _)) if p != 8 => {
+    if let Some(JpegFrame {
+        precision,
+        components,
+    }) = frame
+    {
+        match (precision, components) {
+            (p, _) if p != 8 => {
                 return Some(format!(
                     "a {p}-bit JPEG: only 8-bit samples decode as Pillow does; convert it to an \
                      8-bit RGB JPEG"
                 ));
             }
-            Some((_, 4)) => {
+            (_, 4) => {
                 return Some(
                     "a CMYK JPEG: camera images are RGB, and Pillow's CMYK-to-RGB formula is not \
                      colour-managed; convert it to an RGB JPEG"
@@ -227,9 +228,11 @@ fn refused_layout(format: ImageFormat, bytes: &[u8], colour: image::ColorType) -
 fn decode_checked(path: &Path, expected: Option<((u32, u32), &str)>) -> Result<RgbImage> {
     let bytes = std::fs::read(path).map_err(|e| OccDataError::io(path, e))?;
     let format = check_image_format(path, &bytes[..bytes.len().min(FORMAT_SNIFF_BYTES)])?;
-    if format == ImageFormat::Jpeg {
-        check_jpeg_structure(&bytes).map_err(|reason| jpeg_error(path, reason))?;
-    }
+    let frame = if format == ImageFormat::Jpeg {
+        walk_jpeg(&bytes).map_err(|reason| jpeg_error(path, reason))?
+    } else {
+        None
+    };
     let image_err = |source| OccDataError::Image {
         path: path.to_path_buf(),
         source,
@@ -238,7 +241,7 @@ fn decode_checked(path: &Path, expected: Option<((u32, u32), &str)>) -> Result<R
         .into_decoder()
         .map_err(image_err)?;
     let colour = image::ImageDecoder::color_type(&decoder);
-    if let Some(reason) = refused_layout(format, &bytes, colour) {
+    if let Some(reason) = refused_layout(frame, colour) {
         return Err(OccDataError::invalid(path, reason));
     }
     if let Some((want, record)) = expected {
